@@ -1,0 +1,58 @@
+import numpy as np
+import pytest
+
+import warpframe as wf
+from warpframe.meshes import icosphere
+from warpframe.metrics import mean_edge_length, vertex_normals
+
+
+def test_mixed_noise_statistics():
+    V, F = icosphere(5)
+    n = len(V)
+    r, sigma, amp = 0.2, 0.3, 1.5
+    noisy, mask = wf.add_mixed_noise(V, F, impulse_ratio=r, sigma=sigma, amplitude=amp, seed=42)
+    # impulse fraction within 5 binomial standard deviations
+    assert abs(mask.mean() - r) < 5 * np.sqrt(r * (1 - r) / n)
+    N = vertex_normals(V, F)
+    L = mean_edge_length(V, F)
+    d = np.sum((noisy - V) * N, axis=1) / L
+    # displacement is along the normal
+    np.testing.assert_allclose(np.linalg.norm(noisy - V, axis=1), np.abs(d) * L, rtol=1e-9, atol=1e-12)
+    assert abs(np.std(d[~mask]) - sigma) < 0.05 * sigma
+    assert abs(np.mean(d[~mask])) < 5 * sigma / np.sqrt((~mask).sum())
+    assert np.max(np.abs(d[mask])) <= amp
+    assert abs(np.std(d[mask]) - amp / np.sqrt(3)) < 0.05 * amp / np.sqrt(3)
+
+
+def test_noise_is_seeded_and_bbox_scale():
+    V, F = icosphere(2)
+    a = wf.add_mixed_noise(V, F, impulse_ratio=0.1, sigma=0.01, amplitude=0.05, scale="bbox", seed=3)
+    b = wf.add_mixed_noise(V, F, impulse_ratio=0.1, sigma=0.01, amplitude=0.05, scale="bbox", seed=3)
+    np.testing.assert_array_equal(a[0], b[0])
+    diag = np.linalg.norm(V.max(0) - V.min(0))
+    assert np.max(np.linalg.norm(a[0] - V, axis=1)) <= 0.05 * diag + 1e-12
+
+
+def test_field_noise_impulses_within_range():
+    f = np.linspace(-2, 5, 5000)
+    noisy, mask = wf.add_mixed_noise_field(f, impulse_ratio=0.4, sigma=0.2, seed=1)
+    assert abs(mask.mean() - 0.4) < 5 * np.sqrt(0.24 / 5000)
+    assert noisy[mask].min() >= -2 and noisy[mask].max() <= 5
+    assert abs(np.std((noisy - f)[~mask]) - 0.2) < 0.05 * 0.2
+
+
+def test_noise_validation():
+    V, F = icosphere(1)
+    with pytest.raises(ValueError, match="impulse_ratio"):
+        wf.add_mixed_noise(V, F, impulse_ratio=1.5, sigma=0.1, amplitude=1.0)
+    with pytest.raises(ValueError, match="scale"):
+        wf.add_mixed_noise(V, F, impulse_ratio=0.1, sigma=0.1, amplitude=1.0, scale="mm")
+
+
+def test_metrics():
+    V, F = icosphere(2)
+    assert wf.snr(V, V) == float("inf")
+    assert wf.normal_error(V, F, V) == pytest.approx(0.0, abs=1e-6)
+    W = V * 1.01
+    assert wf.vertex_error(W, V) == pytest.approx(0.01 / (2 * np.sqrt(3)), rel=1e-6)  # |V| = 1, diag = 2√3
+    assert 30 < wf.snr(V + 0.01, V) < 50

@@ -1,0 +1,33 @@
+import importlib.resources
+import subprocess
+import sys
+from pathlib import Path
+
+import warpframe
+
+
+def test_kernels_subpackage_is_installed(tmp_path):
+    code = (
+        "import importlib.util, importlib.resources, warpframe.kernels.filterbank as fb;"
+        "assert importlib.util.find_spec('kernels') is None, 'a top-level kernels package is installed';"
+        "print(fb.__file__)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, check=True)
+    assert "filterbank.py" in out.stdout
+    files = {p.name for p in importlib.resources.files("warpframe.kernels").iterdir()}
+    assert "filterbank.py" in files
+
+
+def test_readme_test_command_is_what_ci_runs():
+    root = Path(__file__).resolve().parents[1]
+    readme = (root / "README.md").read_text()
+    ci = (root / ".ci" / "run").read_text()
+    marker = "TEST_COMMAND="
+    line = next(ln for ln in ci.splitlines() if ln.startswith(marker))
+    cmd = line[len(marker):].strip().strip("'")
+    assert cmd in readme
+
+
+def test_public_api_exports():
+    for name in ["denoise", "denoise_field", "Frame", "energy", "add_mixed_noise", "snr", "normal_error"]:
+        assert hasattr(warpframe, name)

@@ -1,0 +1,147 @@
+import dataclasses
+
+import numpy as np
+import pytest
+
+import warpframe as wf
+from warpframe import solver as solver_mod
+from warpframe.meshes import icosphere, omega1
+from warpframe.model import bbox_normalization, energy_terms, normalize
+from warpframe.topology import build_topology
+
+from reference_solvers import chambolle_pock
+
+
+@pytest.fixture(scope="module")
+def small_noisy():
+    V, F = icosphere(1)
+    V = V * (1 + 0.1 * V[:, :1])
+    noisy, _ = wf.add_mixed_noise(V, F, impulse_ratio=0.2, sigma=0.2, amplitude=1.0, seed=1)
+    return V, F, noisy
+
+
+CASES = [
+    ("l1+l2", "coordinate", 2.0),
+    ("l1+l2", "vertex", 2.0),
+    ("l1", "coordinate", 2.0),
+    ("l1", "vertex", 2.0),
+    ("l2", "none", 0.005),
+    ("l2", "coordinate", 0.005),
+]
+
+
+@pytest.mark.parametrize("fidelity, group, nu", CASES)
+def test_reaches_the_minimum(small_noisy, fidelity, group, nu):
+    V, F, noisy = small_noisy
+    c, s = bbox_normalization(noisy)
+    Sn = normalize(noisy, c, s)
+    topo = build_topology(F, len(V))
+    x = chambolle_pock(topo, Sn, lam=11.0, nu=nu, fidelity=fidelity, group=group, iters=20000)
+    e_ref = energy_terms(x, Sn, topo, lam=11.0, nu=nu, fidelity=fidelity, group=group)["total"]
+    res = wf.denoise(noisy, F, lam=11.0, nu=nu, fidelity=fidelity, group=group, tol=1e-6, max_outer=500)
+    assert res.converged
+    e = energy_terms(normalize(res.vertices, c, s), Sn, topo, lam=11.0, nu=nu, fidelity=fidelity, group=group)["total"]
+    assert e == pytest.approx(res.energy[-1], rel=1e-9)
+    assert abs(e - e_ref) <= 1e-4 * e_ref
+    # the result is not the input: the minimum is a real smoothing
+    assert np.max(np.abs(res.vertices - noisy)) > 1e-3 * s
+
+
+def test_default_tolerance_is_within_gap(small_noisy):
+    V, F, noisy = small_noisy
+    c, s = bbox_normalization(noisy)
+    Sn = normalize(noisy, c, s)
+    topo = build_topology(F, len(V))
+    x = chambolle_pock(topo, Sn, lam=11.0, nu=2.0, fidelity="l1+l2", group="coordinate", iters=20000)
+    e_ref = energy_terms(x, Sn, topo, lam=11.0, nu=2.0)["total"]
+    res = wf.denoise(noisy, F, lam=11.0, nu=2.0)
+    assert res.converged and abs(res.energy[-1] - e_ref) <= 1e-4 * e_ref
+
+
+def test_paper_and_default_schedules_agree(small_noisy):
+    V, F, noisy = small_noisy
+    a = wf.denoise(noisy, F, lam=11.0, nu=2.0, schedule="paper", tol=1e-6, max_outer=1000)
+    b = wf.denoise(noisy, F, lam=11.0, nu=2.0, tol=1e-6)
+    assert a.converged and b.converged
+    assert a.energy[-1] == pytest.approx(b.energy[-1], rel=1e-5)
+    assert b.inner_iterations < a.inner_iterations / 3
+    np.testing.assert_allclose(a.vertices, b.vertices, atol=1e-3 * np.ptp(noisy))
+
+
+def test_energy_decreases_from_input(small_noisy):
+    V, F, noisy = small_noisy
+    res = wf.denoise(noisy, F)
+    assert res.energy[-1] < res.initial_energy
+
+
+def test_paper_nu_is_a_no_op(small_noisy):
+    # DESIGN §2: on normalised meshes the paper's ν = 0.2 returns the input unchanged.
+    V, F, noisy = small_noisy
+    res = wf.denoise(noisy, F, lam=11.0, nu=0.2, tol=1e-7)
+    np.testing.assert_allclose(res.vertices, noisy, atol=1e-5 * np.ptp(noisy))
+
+
+def test_denoising_raises_snr():
+    V, F = omega1(3)
+    noisy, _ = wf.add_mixed_noise(V, F, impulse_ratio=0.2, sigma=0.3, amplitude=2.0, seed=0)
+    res = wf.denoise(noisy, F)
+    before, after = wf.snr(noisy, V), wf.snr(res.vertices, V)
+    assert after >= before + 3.0, (before, after)
+    assert wf.normal_error(res.vertices, F, V) < wf.normal_error(noisy, F, V)
+
+
+def test_output_dtype_and_order(small_noisy):
+    V, F, noisy = small_noisy
+    r32 = wf.denoise(noisy.astype(np.float32), F)
+    assert r32.vertices.dtype == np.float32 and r32.vertices.shape == noisy.shape
+    r64 = wf.denoise(noisy, F)
+    np.testing.assert_allclose(r32.vertices, r64.vertices, atol=1e-5 * np.ptp(noisy))
+    ri = wf.denoise(np.round(noisy * 1000).astype(np.int64), F)
+    assert ri.vertices.dtype == np.float64
+
+
+def test_divergence_is_an_error(small_noisy):
+    V, F, noisy = small_noisy
+    # the paper's step τ = 1 diverges for λ = 11 (DESIGN §3): that must raise, never return a mesh
+    paper_tau = dataclasses.replace(solver_mod.SCHEDULES["paper"], tau=1.0)
+    with pytest.raises(wf.DivergenceError, match="no result"):
+        wf.denoise(noisy, F, lam=11.0, nu=2.0, schedule=paper_tau, max_outer=50)
+
+
+def test_denoise_field_shapes():
+    V, F = icosphere(2)
+    f = np.sin(3 * V[:, 0]) + (V[:, 2] > 0)
+    noisy, _ = wf.add_mixed_noise_field(f, impulse_ratio=0.2, sigma=0.05, seed=0)
+    r = wf.denoise_field(noisy, F, nu=1.0)
+    assert r.vertices.shape == f.shape
+    assert np.linalg.norm(r.vertices - f) < np.linalg.norm(noisy - f)
+    r2 = wf.denoise_field(np.stack([noisy, 2 * noisy], 1), F, nu=1.0)
+    assert r2.vertices.shape == (len(f), 2)
+
+
+@pytest.mark.parametrize(
+    "kw, exc, match",
+    [
+        ({"lam": -1.0}, ValueError, "lam"),
+        ({"lam": 0.0}, ValueError, "lam"),
+        ({"nu": 0.0}, ValueError, "nu"),
+        ({"tol": -1e-3}, ValueError, "tol"),
+        ({"nu": "big"}, TypeError, "nu"),
+        ({"fidelity": "l3"}, ValueError, "fidelity"),
+        ({"group": "face"}, ValueError, "group"),
+        ({"backend": "torch"}, ValueError, "backend"),
+        ({"schedule": "slow"}, ValueError, "schedule"),
+        ({"max_outer": 0}, ValueError, "max_outer"),
+        ({"inner_iters": 0}, ValueError, "inner_iters"),
+    ],
+)
+def test_parameter_validation(small_noisy, kw, exc, match):
+    V, F, noisy = small_noisy
+    with pytest.raises(exc, match=match):
+        wf.denoise(noisy, F, **kw)
+
+
+def test_field_length_mismatch():
+    V, F = icosphere(1)
+    with pytest.raises(ValueError, match="out of range"):
+        wf.denoise_field(np.zeros(len(V) - 1), F)

@@ -1,0 +1,168 @@
+import numpy as np
+import pytest
+
+from warpframe.meshes import icosphere, tri_grid
+from warpframe.topology import (
+    BOUNDARY,
+    ISOLATED,
+    NONMANIFOLD,
+    REGULAR,
+    build_topology,
+    locality_permutation,
+    validate_vertices,
+)
+
+
+def oriented_corners(F):
+    return {tuple(f) for f in np.concatenate([F, np.roll(F, 1, 1), np.roll(F, 2, 1)]).tolist()}
+
+
+def test_grid_classes_and_ring_order():
+    nx, ny = 6, 5
+    V, F = tri_grid(nx, ny)
+    t = build_topology(F, len(V))
+    interior = np.zeros((ny + 1, nx + 1), dtype=bool)
+    interior[1:-1, 1:-1] = True
+    interior = interior.ravel()
+    assert np.array_equal(t.kind == REGULAR, interior)
+    assert np.all(t.kind[~interior] == BOUNDARY)
+    corners = oriented_corners(F)
+    for v in np.flatnonzero(interior):
+        r = t.ring(v)
+        assert r[0] == r.min()
+        # consecutive neighbours span a face of the mesh, counter-clockwise around v
+        assert all((v, int(r[j]), int(r[(j + 1) % 6])) in corners for j in range(6))
+
+
+def test_boundary_ring_follows_orientation():
+    V, F = tri_grid(4, 4)
+    t = build_topology(F, len(V))
+    corners = oriented_corners(F)
+    for v in np.flatnonzero(t.kind == BOUNDARY):
+        r = t.ring(v)
+        assert t.ring_ordered[v]
+        assert all((v, int(r[j]), int(r[j + 1])) in corners for j in range(len(r) - 1))
+
+
+def test_classes_on_mixed_mesh(mixed):
+    V, F = mixed
+    t = build_topology(F, len(V))
+    c = t.counts()
+    assert c["isolated"] == 1
+    assert c["non-manifold"] == 1  # the bow-tie centre
+    assert c["irregular"] == 12  # the icosahedron's valence-5 vertices
+    assert c["regular"] == (30 + 12)  # icosphere(1) valence-6 vertices + grid interior 4*3
+    bow = np.flatnonzero(t.kind == NONMANIFOLD)[0]
+    assert t.valence[bow] == 4
+    assert t.valence[t.kind == ISOLATED][0] == 0
+
+
+def test_reverse_and_padded_tables(mixed):
+    V, F = mixed
+    t = build_topology(F, len(V))
+    rows = t.row_of_entries()
+    assert np.array_equal(t.neighbors[t.reverse], rows)
+    assert np.array_equal(rows[t.reverse], t.neighbors)
+    table, rslot = t.padded()
+    assert table.shape == (len(V), t.max_valence) and table.dtype == np.int32
+    for v in range(len(V)):
+        k = t.valence[v]
+        assert np.array_equal(table[v, :k], t.ring(v))
+        assert np.all(table[v, k:] == -1)
+        for s in range(k):
+            assert table[table[v, s], rslot[v, s]] == v
+
+
+def test_nonmanifold_edge_and_flipped_orientation():
+    V, F = tri_grid(4, 4)
+    # a third face on an interior edge -> non-manifold edge
+    e = F[10, :2]
+    V2 = np.concatenate([V, [[0.0, 0.0, 1.0]]])
+    F2 = np.concatenate([F, [[e[0], e[1], len(V)]]])
+    t = build_topology(F2, len(V2))
+    assert t.nonmanifold_edges == 1
+    assert np.all(t.kind[e] == NONMANIFOLD)
+    # flip the orientation of half of the faces: the vertices on the seam are not regular
+    F3 = F.copy()
+    F3[: len(F) // 2] = F3[: len(F) // 2, ::-1]
+    t3 = build_topology(F3, len(V))
+    assert t3.flipped_edges > 0
+    assert t3.counts()["regular"] < build_topology(F, len(V)).counts()["regular"]
+
+
+def test_permuted_topology_is_a_relabelling(mixed):
+    V, F = mixed
+    t = build_topology(F, len(V))
+    perm = np.random.default_rng(0).permutation(len(V))
+    tp = t.permuted(perm)
+    inv = np.empty_like(perm)
+    inv[perm] = np.arange(len(perm))
+    for new in range(len(V)):
+        assert np.array_equal(tp.ring(new), inv[t.ring(perm[new])])
+    rows = tp.row_of_entries()
+    assert np.array_equal(tp.neighbors[tp.reverse], rows)
+
+
+def test_locality_permutation_reduces_bandwidth():
+    V, F = icosphere(3)
+    perm0 = np.random.default_rng(1).permutation(len(V))
+    inv0 = np.empty_like(perm0)
+    inv0[perm0] = np.arange(len(V))
+    t = build_topology(inv0[F], len(V))
+    perm, inv = locality_permutation(t)
+    assert np.array_equal(np.sort(perm), np.arange(len(V)))
+    assert np.array_equal(inv[perm], np.arange(len(V)))
+    rows = t.row_of_entries()
+    before = np.abs(rows - t.neighbors).mean()
+    after = np.abs(inv[rows] - inv[t.neighbors]).mean()
+    assert after < before / 5
+
+
+def test_large_valence_fan_stays_compact():
+    k = 150
+    ang = np.linspace(0, 2 * np.pi, k, endpoint=False)
+    V = np.concatenate([[[0.0, 0.0, 0.0]], np.stack([np.cos(ang), np.sin(ang), 0 * ang], 1)])
+    F = np.stack([np.zeros(k, int), 1 + np.arange(k), 1 + (np.arange(k) + 1) % k], 1)
+    t = build_topology(F, len(V))
+    assert t.valence[0] == k
+    assert t.ring_ordered[0] and t.ring(0)[0] == 1
+    assert t.neighbors.nbytes == 4 * 2 * (2 * k)  # CSR: O(E), not O(n * max valence)
+
+
+@pytest.mark.parametrize(
+    "faces, n, exc, match",
+    [
+        (np.zeros((0, 3), int), 3, ValueError, "empty"),
+        (np.array([[0, 1, 2.0]]), 3, TypeError, "integer"),
+        (np.array([[0, 1]]), 3, ValueError, r"\(m, 3\)"),
+        (np.array([[0, 1, 2, 3]]), 4, ValueError, "triangulated"),
+        (np.array([[0, 1, 5]]), 3, ValueError, "out of range"),
+        (np.array([[0, -1, 2]]), 3, ValueError, "negative"),
+        (np.array([[0, 1, 1]]), 3, ValueError, "repeated"),
+        (np.array([["a", "b", "c"]]), 3, TypeError, "integer"),
+    ],
+)
+def test_face_validation(faces, n, exc, match):
+    with pytest.raises(exc, match=match):
+        build_topology(faces, n)
+
+
+@pytest.mark.parametrize(
+    "verts, exc, match",
+    [
+        (np.zeros((0, 3)), ValueError, "empty"),
+        (np.zeros((4, 2)), ValueError, r"\(n, 3\)"),
+        (np.array([[0, 0, np.nan]]), ValueError, "NaN"),
+        (np.array([[0, 0, np.inf]]), ValueError, "NaN or Inf"),
+        (np.array([["x", "y", "z"]]), TypeError, "numeric"),
+        (np.ones((2, 3), dtype=complex), TypeError, "numeric"),
+    ],
+)
+def test_vertex_validation(verts, exc, match):
+    with pytest.raises(exc, match=match):
+        validate_vertices(verts)
+
+
+def test_integer_and_float16_vertices_are_accepted():
+    assert validate_vertices(np.ones((3, 3), dtype=np.int32)).dtype == np.float64
+    assert validate_vertices(np.ones((3, 3), dtype=np.float16)).dtype == np.float32

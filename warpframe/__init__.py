@@ -1,0 +1,29 @@
+"""warpframe: feature-preserving denoising of triangle meshes and mesh functions under mixed
+Gaussian and impulse noise, with a wavelet-frame ℓ1+ℓ2 model solved by ALM-APG on Warp
+(CPU/CUDA), OpenCL and a NumPy reference."""
+
+from .frame import Frame
+from .metrics import normal_error, snr, vertex_error
+from .model import energy
+from .noise import add_mixed_noise, add_mixed_noise_field
+from .solver import DenoiseResult, DivergenceError, Schedule, denoise, denoise_field
+from .topology import Topology, build_topology
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "DenoiseResult",
+    "DivergenceError",
+    "Frame",
+    "Schedule",
+    "Topology",
+    "add_mixed_noise",
+    "add_mixed_noise_field",
+    "build_topology",
+    "denoise",
+    "denoise_field",
+    "energy",
+    "normal_error",
+    "snr",
+    "vertex_error",
+]

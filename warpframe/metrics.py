@@ -1,0 +1,76 @@
+"""Quality metrics: the paper's SNR, mean face-normal angle θ, vertex RMS error."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .model import bbox_normalization
+
+
+def face_normals(vertices, faces) -> np.ndarray:
+    """(m, 3) unit face normals (zero for zero-area faces)."""
+    V = np.asarray(vertices, dtype=np.float64)
+    F = np.asarray(faces, dtype=np.int64)
+    c = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    nrm = np.linalg.norm(c, axis=1, keepdims=True)
+    return np.divide(c, nrm, out=np.zeros_like(c), where=nrm > 0)
+
+
+def vertex_normals(vertices, faces) -> np.ndarray:
+    """(n, 3) area-weighted unit vertex normals (zero where undefined)."""
+    V = np.asarray(vertices, dtype=np.float64)
+    F = np.asarray(faces, dtype=np.int64)
+    c = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])  # 2·area·normal
+    N = np.zeros_like(V)
+    for k in range(3):
+        np.add.at(N, F[:, k], c)
+    nrm = np.linalg.norm(N, axis=1, keepdims=True)
+    return np.divide(N, nrm, out=np.zeros_like(N), where=nrm > 0)
+
+
+def mean_edge_length(vertices, faces) -> float:
+    V = np.asarray(vertices, dtype=np.float64)
+    F = np.asarray(faces, dtype=np.int64)
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    e = np.unique(np.sort(e, axis=1), axis=0)
+    return float(np.mean(np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1)))
+
+
+def _shape_check(S, S_true):
+    S = np.asarray(S, dtype=np.float64)
+    T = np.asarray(S_true, dtype=np.float64)
+    if S.shape != T.shape:
+        raise ValueError(f"shapes differ: {S.shape} vs {T.shape}")
+    return S, T
+
+
+def snr(S, S_true, *, normalize: bool = True) -> float:
+    """The paper's SNR in dB: ``-20 log10(‖S − S_true‖ / ‖S_true‖)``.
+
+    With ``normalize`` (the default, for vertex positions), both are first centred on the
+    bounding-box centre of ``S_true`` and divided by its diagonal.
+    """
+    S, T = _shape_check(S, S_true)
+    if normalize and T.ndim == 2 and T.shape[1] == 3:
+        c, s = bbox_normalization(T)
+        S, T = (S - c) / s, (T - c) / s
+    err = np.linalg.norm(S - T)
+    ref = np.linalg.norm(T)
+    if err == 0:
+        return float("inf")
+    return float(-20.0 * np.log10(err / ref))
+
+
+def normal_error(vertices, faces, vertices_true) -> float:
+    """θ: mean angle in degrees between corresponding face normals."""
+    a = face_normals(vertices, faces)
+    b = face_normals(vertices_true, faces)
+    cos = np.clip(np.sum(a * b, axis=1), -1.0, 1.0)
+    return float(np.degrees(np.mean(np.arccos(cos))))
+
+
+def vertex_error(vertices, vertices_true) -> float:
+    """Vertex RMS error relative to the bounding-box diagonal of ``vertices_true``."""
+    S, T = _shape_check(vertices, vertices_true)
+    _, diag = bbox_normalization(T)
+    return float(np.sqrt(np.mean(np.sum((S - T) ** 2, axis=1))) / diag)
