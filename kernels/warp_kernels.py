@@ -1,0 +1,514 @@
+"""Warp kernels for the wavelet frame W, its adjoint, and the fused ALM-APG steps.
+
+One thread per vertex throughout. The mesh is given in CSR form (``offsets``, ``nbrs``) with
+``rev`` the reverse-slot table, so the adjoint is a gather: no atomics, and results are bitwise
+reproducible.
+
+Data layout: a function with d columns is stored as ``q = ceil(d / 3)`` *lanes* of 3-vectors,
+``S[v, b]`` holding columns ``3b .. 3b + 2`` (unused columns are zero and stay zero). Vertex
+positions are exactly one lane. Frame coefficients are ``(n, q, R)`` arrays of lanes, rows
+fastest. Working in 3-vectors lets the compiler keep the three coordinates in registers, which
+made the adjoint gather about six times faster on the CPU than a loop over coordinates.
+
+The filter bank is a compile-time constant built from ``filterbank.FILTERS``: rows whose index
+is known at compile time fold into the arithmetic. Where the adjoint needs a column picked at
+run time (the slot of a vertex in its neighbour's ring) it reads the same table from a small
+array ``MT`` (see :func:`transposed_table`).
+
+Every kernel is generic over the float type and overloaded for float32 and float64 below, so
+the module compiles once. Reductions write per-vertex float64 partials, summed in fixed blocks.
+"""
+
+from typing import Any
+
+import numpy as np
+import warp as wp
+
+from .filterbank import FILTERS
+
+wp.set_module_options({"enable_backward": False})
+
+GROUP_NONE = 0
+GROUP_COORDINATE = 1
+GROUP_VERTEX = 2
+
+IntArray = wp.array(dtype=wp.int32)
+
+_FULL = np.concatenate([FILTERS, FILTERS[:, 1:].sum(axis=1, keepdims=True)], axis=1)  # (7, 8)
+# Columns 0-6 are M; column 7 is Σ_{j=1..6} M[r, j], the weight of a non-regular vertex's ring mean.
+MF = wp.constant(wp.types.matrix(shape=(7, 8), dtype=wp.float64)(*[float(x) for x in _FULL.ravel()]))
+
+
+def transposed_table(np_dtype) -> np.ndarray:
+    """(8, 7) array with ``MT[j, r] = MF[r, j]``, for columns chosen at run time."""
+    return np.ascontiguousarray(_FULL.T, dtype=np_dtype)
+
+
+# ----------------------------------------------------------------------------- lane helpers
+
+
+@wp.func
+def lane_sqrt(x: Any):
+    return type(x)(wp.sqrt(x[0]), wp.sqrt(x[1]), wp.sqrt(x[2]))
+
+
+@wp.func
+def lane_abs_sum(x: Any):
+    return wp.float64(wp.abs(x[0])) + wp.float64(wp.abs(x[1])) + wp.float64(wp.abs(x[2]))
+
+
+@wp.func
+def lane_clamp(x: Any, radius: Any):
+    return type(x)(wp.clamp(x[0], -radius, radius), wp.clamp(x[1], -radius, radius), wp.clamp(x[2], -radius, radius))
+
+
+@wp.func
+def lane_ball_scale(sumsq: Any, radius: Any):
+    """Per lane: the factor min(1, radius / sqrt(sumsq)) that projects onto the ball."""
+    one = type(radius)(1.0)
+    f0 = one
+    f1 = one
+    f2 = one
+    n0 = wp.sqrt(sumsq[0])
+    n1 = wp.sqrt(sumsq[1])
+    n2 = wp.sqrt(sumsq[2])
+    if n0 > radius:
+        f0 = radius / n0
+    if n1 > radius:
+        f1 = radius / n1
+    if n2 > radius:
+        f2 = radius / n2
+    return type(sumsq)(f0, f1, f2)
+
+
+@wp.func
+def dot64(x: Any):
+    return wp.float64(x[0]) * wp.float64(x[0]) + wp.float64(x[1]) * wp.float64(x[1]) + wp.float64(x[2]) * wp.float64(x[2])
+
+
+# ----------------------------------------------------------------------------- the frame
+
+
+@wp.func
+def ring_column(S: wp.array2d(dtype=Any), offsets: IntArray, nbrs: IntArray, regular: IntArray, v: int, b: int):
+    """The data column [S(v), S(P1), ..., S(P6)] of vertex v, lane b."""
+    s0 = S[v, b]
+    start = offsets[v]
+    deg = offsets[v + 1] - start
+    p1 = s0
+    p2 = s0
+    p3 = s0
+    p4 = s0
+    p5 = s0
+    p6 = s0
+    if regular[v] != 0:
+        p1 = S[nbrs[start], b]
+        p2 = S[nbrs[start + 1], b]
+        p3 = S[nbrs[start + 2], b]
+        p4 = S[nbrs[start + 3], b]
+        p5 = S[nbrs[start + 4], b]
+        p6 = S[nbrs[start + 5], b]
+    elif deg > 0:
+        acc = S.dtype()
+        for p in range(start, start + deg):
+            acc += S[nbrs[p], b]
+        mean = acc / type(s0[0])(deg)
+        p1 = mean
+        p2 = mean
+        p3 = mean
+        p4 = mean
+        p5 = mean
+        p6 = mean
+    return s0, p1, p2, p3, p4, p5, p6
+
+
+@wp.func
+def frow(r: int, s0: Any, p1: Any, p2: Any, p3: Any, p4: Any, p5: Any, p6: Any):
+    """Row r of the filter bank applied to a data column of lanes."""
+    return (
+        type(s0[0])(MF[r, 0]) * s0 + type(s0[0])(MF[r, 1]) * p1 + type(s0[0])(MF[r, 2]) * p2
+        + type(s0[0])(MF[r, 3]) * p3 + type(s0[0])(MF[r, 4]) * p4 + type(s0[0])(MF[r, 5]) * p5
+        + type(s0[0])(MF[r, 6]) * p6
+    )
+
+
+@wp.func
+def high_coeffs(S: wp.array2d(dtype=Any), offsets: IntArray, nbrs: IntArray, regular: IntArray, v: int, b: int):
+    """High-pass rows 2-7 of (W S) at vertex v, lane b."""
+    s0, p1, p2, p3, p4, p5, p6 = ring_column(S, offsets, nbrs, regular, v, b)
+    return (
+        frow(1, s0, p1, p2, p3, p4, p5, p6),
+        frow(2, s0, p1, p2, p3, p4, p5, p6),
+        frow(3, s0, p1, p2, p3, p4, p5, p6),
+        frow(4, s0, p1, p2, p3, p4, p5, p6),
+        frow(5, s0, p1, p2, p3, p4, p5, p6),
+        frow(6, s0, p1, p2, p3, p4, p5, p6),
+    )
+
+
+@wp.func
+def adjoint_high_at(
+    alpha: wp.array3d(dtype=Any),
+    MT: wp.array2d(dtype=Any),
+    offsets: IntArray,
+    nbrs: IntArray,
+    rev: IntArray,
+    regular: IntArray,
+    m: int,
+    b: int,
+):
+    """(W_highᵀ alpha)[m, lane b] as a gather; ``alpha`` is (n, q, 6): rows 2-7 only."""
+    acc = alpha.dtype()
+    for r in range(6):
+        acc += type(acc[0])(MF[r + 1, 0]) * alpha[m, b, r]
+    start = offsets[m]
+    end = offsets[m + 1]
+    if end == start:  # isolated: its six slots hold the vertex itself
+        for r in range(6):
+            acc += type(acc[0])(MF[r + 1, 7]) * alpha[m, b, r]
+    for p in range(start, end):
+        k = nbrs[p]
+        col = 7
+        f = MT.dtype(1.0)
+        if regular[k] != 0:
+            col = rev[p] - offsets[k] + 1
+        else:
+            f = MT.dtype(1.0) / MT.dtype(offsets[k + 1] - offsets[k])
+        for r in range(6):
+            acc += (MT[col, r + 1] * f) * alpha[k, b, r]
+    return acc
+
+
+# ----------------------------------------------------------------------------- operator kernels
+
+
+@wp.kernel
+def analysis(
+    S: wp.array2d(dtype=Any),
+    offsets: IntArray,
+    nbrs: IntArray,
+    regular: IntArray,
+    out: wp.array3d(dtype=Any),
+):
+    """out[v, b, :] = all seven rows of W S."""
+    v = wp.tid()
+    for b in range(S.shape[1]):
+        s0, p1, p2, p3, p4, p5, p6 = ring_column(S, offsets, nbrs, regular, v, b)
+        for r in range(7):
+            out[v, b, r] = frow(r, s0, p1, p2, p3, p4, p5, p6)
+
+
+@wp.kernel
+def adjoint(
+    alpha: wp.array3d(dtype=Any),
+    MT: wp.array2d(dtype=Any),
+    offsets: IntArray,
+    nbrs: IntArray,
+    rev: IntArray,
+    regular: IntArray,
+    out: wp.array2d(dtype=Any),
+):
+    """out = Wᵀ alpha for all seven rows; ``alpha`` is (n, q, 7)."""
+    m = wp.tid()
+    start = offsets[m]
+    end = offsets[m + 1]
+    for b in range(out.shape[1]):
+        acc = alpha.dtype()
+        for r in range(7):
+            acc += type(acc[0])(MF[r, 0]) * alpha[m, b, r]
+        if end == start:
+            for r in range(7):
+                acc += type(acc[0])(MF[r, 7]) * alpha[m, b, r]
+        for p in range(start, end):
+            k = nbrs[p]
+            col = 7
+            f = MT.dtype(1.0)
+            if regular[k] != 0:
+                col = rev[p] - offsets[k] + 1
+            else:
+                f = MT.dtype(1.0) / MT.dtype(offsets[k + 1] - offsets[k])
+            for r in range(7):
+                acc += (MT[col, r] * f) * alpha[k, b, r]
+        out[m, b] = acc
+
+
+@wp.kernel
+def high_pass(
+    S: wp.array2d(dtype=Any),
+    offsets: IntArray,
+    nbrs: IntArray,
+    regular: IntArray,
+    out: wp.array3d(dtype=Any),
+):
+    """out[v, b, :] = rows 2-7 of W S."""
+    v = wp.tid()
+    for b in range(S.shape[1]):
+        h1, h2, h3, h4, h5, h6 = high_coeffs(S, offsets, nbrs, regular, v, b)
+        out[v, b, 0] = h1
+        out[v, b, 1] = h2
+        out[v, b, 2] = h3
+        out[v, b, 3] = h4
+        out[v, b, 4] = h5
+        out[v, b, 5] = h6
+
+
+@wp.kernel
+def high_pass_adjoint(
+    alpha: wp.array3d(dtype=Any),
+    MT: wp.array2d(dtype=Any),
+    offsets: IntArray,
+    nbrs: IntArray,
+    rev: IntArray,
+    regular: IntArray,
+    out: wp.array2d(dtype=Any),
+):
+    m = wp.tid()
+    for b in range(out.shape[1]):
+        out[m, b] = adjoint_high_at(alpha, MT, offsets, nbrs, rev, regular, m, b)
+
+
+# ----------------------------------------------------------------------------- solver kernels
+# params = [sigma, tau, nu, lam, w1]
+
+
+@wp.kernel
+def prox_w(
+    Yb: wp.array2d(dtype=Any),
+    y2: wp.array3d(dtype=Any),
+    offsets: IntArray,
+    nbrs: IntArray,
+    regular: IntArray,
+    params: wp.array(dtype=Any),
+    group: int,
+    g2: wp.array3d(dtype=Any),
+):
+    """g2 = P_ν(y2 − σ W Ȳ): the W block of η − T_β(η) at the extrapolated point."""
+    v = wp.tid()
+    sigma = params[0]
+    nu = params[2]
+    total = wp.float64(0.0)
+    for b in range(Yb.shape[1]):
+        h1, h2, h3, h4, h5, h6 = high_coeffs(Yb, offsets, nbrs, regular, v, b)
+        e1 = y2[v, b, 0] - sigma * h1
+        e2 = y2[v, b, 1] - sigma * h2
+        e3 = y2[v, b, 2] - sigma * h3
+        e4 = y2[v, b, 3] - sigma * h4
+        e5 = y2[v, b, 4] - sigma * h5
+        e6 = y2[v, b, 5] - sigma * h6
+        if group == GROUP_NONE:
+            e1 = lane_clamp(e1, nu)
+            e2 = lane_clamp(e2, nu)
+            e3 = lane_clamp(e3, nu)
+            e4 = lane_clamp(e4, nu)
+            e5 = lane_clamp(e5, nu)
+            e6 = lane_clamp(e6, nu)
+        elif group == GROUP_COORDINATE:
+            ss = wp.cw_mul(e1, e1) + wp.cw_mul(e2, e2) + wp.cw_mul(e3, e3) + wp.cw_mul(e4, e4) + wp.cw_mul(e5, e5) + wp.cw_mul(e6, e6)
+            f = lane_ball_scale(ss, nu)
+            e1 = wp.cw_mul(e1, f)
+            e2 = wp.cw_mul(e2, f)
+            e3 = wp.cw_mul(e3, f)
+            e4 = wp.cw_mul(e4, f)
+            e5 = wp.cw_mul(e5, f)
+            e6 = wp.cw_mul(e6, f)
+        else:
+            total += dot64(e1) + dot64(e2) + dot64(e3) + dot64(e4) + dot64(e5) + dot64(e6)
+        g2[v, b, 0] = e1
+        g2[v, b, 1] = e2
+        g2[v, b, 2] = e3
+        g2[v, b, 3] = e4
+        g2[v, b, 4] = e5
+        g2[v, b, 5] = e6
+    if group == GROUP_VERTEX:
+        nrm = wp.sqrt(total)
+        if nrm > wp.float64(nu):
+            fv = nu / type(nu)(nrm)
+            for b in range(Yb.shape[1]):
+                for r in range(6):
+                    g2[v, b, r] = fv * g2[v, b, r]
+
+
+@wp.kernel
+def apg_step(
+    g2: wp.array3d(dtype=Any),
+    MT: wp.array2d(dtype=Any),
+    St: wp.array2d(dtype=Any),
+    y1: wp.array2d(dtype=Any),
+    offsets: IntArray,
+    nbrs: IntArray,
+    rev: IntArray,
+    regular: IntArray,
+    params: wp.array(dtype=Any),
+    momentum: wp.array(dtype=Any),
+    it: int,
+    X: wp.array2d(dtype=Any),
+    Yb: wp.array2d(dtype=Any),
+):
+    """S⁺ = Ȳ − τ∇H(Ȳ), then Ȳ⁺ = S⁺ + β(S⁺ − S), fused; X and Yb are updated in place."""
+    v = wp.tid()
+    sigma = params[0]
+    tau = params[1]
+    lam = params[3]
+    w1 = params[4]
+    beta = momentum[it]
+    one = type(sigma)(1.0)
+    for b in range(St.shape[1]):
+        wt = adjoint_high_at(g2, MT, offsets, nbrs, rev, regular, v, b)
+        yb = Yb[v, b]
+        st = St[v, b]
+        g1 = w1 * lane_clamp(sigma * (st - yb) + y1[v, b], one)
+        xn = yb - tau * (lam * (yb - st) - g1 - wt)
+        Yb[v, b] = xn + beta * (xn - X[v, b])
+        X[v, b] = xn
+
+
+@wp.kernel
+def dual_step(
+    X: wp.array2d(dtype=Any),
+    St: wp.array2d(dtype=Any),
+    y1: wp.array2d(dtype=Any),
+    y2: wp.array3d(dtype=Any),
+    offsets: IntArray,
+    nbrs: IntArray,
+    regular: IntArray,
+    params: wp.array(dtype=Any),
+    group: int,
+    res_v: wp.array(dtype=wp.float64),
+    energy_v: wp.array(dtype=wp.float64),
+):
+    """y ← P_β(σ(C − AS) + y); per vertex, Σ(Δy/σ)² and the energy E(S) at v."""
+    v = wp.tid()
+    sigma = params[0]
+    nu = params[2]
+    lam = params[3]
+    w1 = params[4]
+    one = type(sigma)(1.0)
+    q = St.shape[1]
+    reg = wp.float64(0.0)
+    hsq = wp.float64(0.0)
+    esq = wp.float64(0.0)
+    # first pass: the regulariser's value and, for the vertex group, the norm of η
+    for b in range(q):
+        h1, h2, h3, h4, h5, h6 = high_coeffs(X, offsets, nbrs, regular, v, b)
+        if group == GROUP_NONE:
+            reg += lane_abs_sum(h1) + lane_abs_sum(h2) + lane_abs_sum(h3) + lane_abs_sum(h4) + lane_abs_sum(h5) + lane_abs_sum(h6)
+        elif group == GROUP_COORDINATE:
+            ss = wp.cw_mul(h1, h1) + wp.cw_mul(h2, h2) + wp.cw_mul(h3, h3) + wp.cw_mul(h4, h4) + wp.cw_mul(h5, h5) + wp.cw_mul(h6, h6)
+            rn = lane_sqrt(ss)
+            reg += wp.float64(rn[0]) + wp.float64(rn[1]) + wp.float64(rn[2])
+        else:
+            hsq += dot64(h1) + dot64(h2) + dot64(h3) + dot64(h4) + dot64(h5) + dot64(h6)
+            esq += dot64(y2[v, b, 0] - sigma * h1) + dot64(y2[v, b, 1] - sigma * h2) + dot64(y2[v, b, 2] - sigma * h3)
+            esq += dot64(y2[v, b, 3] - sigma * h4) + dot64(y2[v, b, 4] - sigma * h5) + dot64(y2[v, b, 5] - sigma * h6)
+    fvert = one
+    if group == GROUP_VERTEX:
+        reg = wp.sqrt(hsq)
+        nrm = wp.sqrt(esq)
+        if nrm > wp.float64(nu):
+            fvert = nu / type(nu)(nrm)
+    # second pass: the dual update and its change
+    res = wp.float64(0.0)
+    fid1 = wp.float64(0.0)
+    fid2 = wp.float64(0.0)
+    for b in range(q):
+        h1, h2, h3, h4, h5, h6 = high_coeffs(X, offsets, nbrs, regular, v, b)
+        o1 = y2[v, b, 0]
+        o2 = y2[v, b, 1]
+        o3 = y2[v, b, 2]
+        o4 = y2[v, b, 3]
+        o5 = y2[v, b, 4]
+        o6 = y2[v, b, 5]
+        e1 = o1 - sigma * h1
+        e2 = o2 - sigma * h2
+        e3 = o3 - sigma * h3
+        e4 = o4 - sigma * h4
+        e5 = o5 - sigma * h5
+        e6 = o6 - sigma * h6
+        if group == GROUP_NONE:
+            e1 = lane_clamp(e1, nu)
+            e2 = lane_clamp(e2, nu)
+            e3 = lane_clamp(e3, nu)
+            e4 = lane_clamp(e4, nu)
+            e5 = lane_clamp(e5, nu)
+            e6 = lane_clamp(e6, nu)
+        elif group == GROUP_COORDINATE:
+            ss = wp.cw_mul(e1, e1) + wp.cw_mul(e2, e2) + wp.cw_mul(e3, e3) + wp.cw_mul(e4, e4) + wp.cw_mul(e5, e5) + wp.cw_mul(e6, e6)
+            f = lane_ball_scale(ss, nu)
+            e1 = wp.cw_mul(e1, f)
+            e2 = wp.cw_mul(e2, f)
+            e3 = wp.cw_mul(e3, f)
+            e4 = wp.cw_mul(e4, f)
+            e5 = wp.cw_mul(e5, f)
+            e6 = wp.cw_mul(e6, f)
+        else:
+            e1 = fvert * e1
+            e2 = fvert * e2
+            e3 = fvert * e3
+            e4 = fvert * e4
+            e5 = fvert * e5
+            e6 = fvert * e6
+        res += dot64(e1 - o1) + dot64(e2 - o2) + dot64(e3 - o3) + dot64(e4 - o4) + dot64(e5 - o5) + dot64(e6 - o6)
+        y2[v, b, 0] = e1
+        y2[v, b, 1] = e2
+        y2[v, b, 2] = e3
+        y2[v, b, 3] = e4
+        y2[v, b, 4] = e5
+        y2[v, b, 5] = e6
+        dr = X[v, b] - St[v, b]
+        fid1 += lane_abs_sum(dr)
+        fid2 += dot64(dr)
+        ny = w1 * lane_clamp(y1[v, b] - sigma * dr, one)
+        res += dot64(ny - y1[v, b])
+        y1[v, b] = ny
+    s = wp.float64(sigma)
+    res_v[v] = res / (s * s)
+    energy_v[v] = wp.float64(w1) * fid1 + wp.float64(0.5) * wp.float64(lam) * fid2 + wp.float64(nu) * reg
+
+
+# ----------------------------------------------------------------------------- small helpers
+
+
+@wp.kernel
+def block_sum(x: wp.array(dtype=wp.float64), block: int, out: wp.array(dtype=wp.float64)):
+    """out[b] = Σ x[b·block : (b+1)·block], summed in a fixed order."""
+    b = wp.tid()
+    start = b * block
+    end = wp.min(start + block, x.shape[0])
+    s = wp.float64(0.0)
+    for i in range(start, end):
+        s += x[i]
+    out[b] = s
+
+
+@wp.kernel
+def sumsq_rows(x: wp.array2d(dtype=Any), out: wp.array(dtype=wp.float64)):
+    v = wp.tid()
+    s = wp.float64(0.0)
+    for b in range(x.shape[1]):
+        s += dot64(x[v, b])
+    out[v] = s
+
+
+@wp.kernel
+def scale_rows(x: wp.array2d(dtype=Any), f: Any):
+    v = wp.tid()
+    for b in range(x.shape[1]):
+        x[v, b] = f * x[v, b]
+
+
+def _declare_overloads():
+    for T, V in ((wp.float32, wp.vec3f), (wp.float64, wp.vec3d)):
+        a1, t2 = wp.array(dtype=T), wp.array2d(dtype=T)
+        v2, v3 = wp.array2d(dtype=V), wp.array3d(dtype=V)
+        wp.overload(analysis, {"S": v2, "out": v3})
+        wp.overload(adjoint, {"alpha": v3, "MT": t2, "out": v2})
+        wp.overload(high_pass, {"S": v2, "out": v3})
+        wp.overload(high_pass_adjoint, {"alpha": v3, "MT": t2, "out": v2})
+        wp.overload(prox_w, {"Yb": v2, "y2": v3, "params": a1, "g2": v3})
+        wp.overload(apg_step, {"g2": v3, "MT": t2, "St": v2, "y1": v2, "params": a1, "momentum": a1, "X": v2, "Yb": v2})
+        wp.overload(dual_step, {"X": v2, "St": v2, "y1": v2, "y2": v3, "params": a1})
+        wp.overload(sumsq_rows, {"x": v2})
+        wp.overload(scale_rows, {"x": v2, "f": T})
+
+
+_declare_overloads()
