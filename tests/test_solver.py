@@ -38,7 +38,7 @@ def test_reaches_the_minimum(small_noisy, fidelity, group, nu):
     topo = build_topology(F, len(V))
     x = chambolle_pock(topo, Sn, lam=11.0, nu=nu, fidelity=fidelity, group=group, iters=20000)
     e_ref = energy_terms(x, Sn, topo, lam=11.0, nu=nu, fidelity=fidelity, group=group)["total"]
-    res = wf.denoise(noisy, F, lam=11.0, nu=nu, fidelity=fidelity, group=group, tol=1e-6, max_outer=500)
+    res = wf.denoise(noisy, F, lam=11.0, nu=nu, fidelity=fidelity, group=group, tol=1e-6, max_outer=500, backend="numpy")
     assert res.converged
     e = energy_terms(normalize(res.vertices, c, s), Sn, topo, lam=11.0, nu=nu, fidelity=fidelity, group=group)["total"]
     assert e == pytest.approx(res.energy[-1], rel=1e-9)
@@ -54,14 +54,14 @@ def test_default_tolerance_is_within_gap(small_noisy):
     topo = build_topology(F, len(V))
     x = chambolle_pock(topo, Sn, lam=11.0, nu=2.0, fidelity="l1+l2", group="coordinate", iters=20000)
     e_ref = energy_terms(x, Sn, topo, lam=11.0, nu=2.0)["total"]
-    res = wf.denoise(noisy, F, lam=11.0, nu=2.0)
+    res = wf.denoise(noisy, F, lam=11.0, nu=2.0, backend="numpy")
     assert res.converged and abs(res.energy[-1] - e_ref) <= 1e-4 * e_ref
 
 
 def test_paper_and_default_schedules_agree(small_noisy):
     V, F, noisy = small_noisy
-    a = wf.denoise(noisy, F, lam=11.0, nu=2.0, schedule="paper", tol=1e-6, max_outer=1000)
-    b = wf.denoise(noisy, F, lam=11.0, nu=2.0, tol=1e-6)
+    a = wf.denoise(noisy, F, lam=11.0, nu=2.0, schedule="paper", tol=1e-6, max_outer=1000, backend="numpy")
+    b = wf.denoise(noisy, F, lam=11.0, nu=2.0, tol=1e-6, backend="numpy")
     assert a.converged and b.converged
     assert a.energy[-1] == pytest.approx(b.energy[-1], rel=1e-5)
     assert b.inner_iterations < a.inner_iterations / 3
@@ -77,14 +77,15 @@ def test_energy_decreases_from_input(small_noisy):
 def test_paper_nu_is_a_no_op(small_noisy):
     # DESIGN §2: on normalised meshes the paper's ν = 0.2 returns the input unchanged.
     V, F, noisy = small_noisy
-    res = wf.denoise(noisy, F, lam=11.0, nu=0.2, tol=1e-7)
+    res = wf.denoise(noisy, F, lam=11.0, nu=0.2, tol=1e-7, backend="numpy")
     np.testing.assert_allclose(res.vertices, noisy, atol=1e-5 * np.ptp(noisy))
 
 
-def test_denoising_raises_snr():
+@pytest.mark.parametrize("backend", ["numpy", "auto"])
+def test_denoising_raises_snr(backend):
     V, F = omega1(3)
     noisy, _ = wf.add_mixed_noise(V, F, impulse_ratio=0.2, sigma=0.3, amplitude=2.0, seed=0)
-    res = wf.denoise(noisy, F)
+    res = wf.denoise(noisy, F, backend=backend)
     before, after = wf.snr(noisy, V), wf.snr(res.vertices, V)
     assert after >= before + 3.0, (before, after)
     assert wf.normal_error(res.vertices, F, V) < wf.normal_error(noisy, F, V)
@@ -92,9 +93,9 @@ def test_denoising_raises_snr():
 
 def test_output_dtype_and_order(small_noisy):
     V, F, noisy = small_noisy
-    r32 = wf.denoise(noisy.astype(np.float32), F)
+    r32 = wf.denoise(noisy.astype(np.float32), F, backend="numpy")
     assert r32.vertices.dtype == np.float32 and r32.vertices.shape == noisy.shape
-    r64 = wf.denoise(noisy, F)
+    r64 = wf.denoise(noisy, F, backend="numpy")
     np.testing.assert_allclose(r32.vertices, r64.vertices, atol=1e-5 * np.ptp(noisy))
     ri = wf.denoise(np.round(noisy * 1000).astype(np.int64), F)
     assert ri.vertices.dtype == np.float64
@@ -105,7 +106,7 @@ def test_divergence_is_an_error(small_noisy):
     # the paper's step τ = 1 diverges for λ = 11 (DESIGN §3): that must raise, never return a mesh
     paper_tau = dataclasses.replace(solver_mod.SCHEDULES["paper"], tau=1.0)
     with pytest.raises(wf.DivergenceError, match="no result"):
-        wf.denoise(noisy, F, lam=11.0, nu=2.0, schedule=paper_tau, max_outer=50)
+        wf.denoise(noisy, F, lam=11.0, nu=2.0, schedule=paper_tau, max_outer=50, backend="numpy")
 
 
 def test_denoise_field_shapes():

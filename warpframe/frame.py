@@ -62,7 +62,7 @@ class Frame:
     """
 
     def __init__(self, faces, n_vertices: int | None = None):
-        self.topology = build_topology(faces, n_vertices)
+        self.topology = build_topology(faces, n_vertices, allow_empty=n_vertices is not None)
 
     @classmethod
     def from_topology(cls, topo: Topology) -> "Frame":

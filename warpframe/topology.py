@@ -56,9 +56,14 @@ def validate_vertices(vertices, *, name: str = "vertices", ncols: int | None = 3
     return arr
 
 
-def validate_faces(faces, n_vertices: int) -> np.ndarray:
-    """Check a triangle index array against ``n_vertices`` and return it as int64 (m, 3)."""
+def validate_faces(faces, n_vertices: int, *, allow_empty: bool = False) -> np.ndarray:
+    """Check a triangle index array against ``n_vertices`` and return it as int64 (m, 3).
+
+    An empty face array is an error unless ``allow_empty`` (a point set: every vertex isolated).
+    """
     arr = np.asarray(faces)
+    if allow_empty and arr.size == 0 and int(n_vertices) > 0:
+        return np.zeros((0, 3), dtype=np.int64)
     if arr.dtype == object or arr.dtype == np.bool_ or not np.issubdtype(arr.dtype, np.integer):
         if np.issubdtype(arr.dtype, np.floating) and arr.size and np.all(np.isfinite(arr)) and np.all(arr == np.round(arr)):
             raise TypeError(
@@ -221,7 +226,7 @@ class Topology:
         return locality_permutation(self)
 
 
-def build_topology(faces, n_vertices: int | None = None) -> Topology:
+def build_topology(faces, n_vertices: int | None = None, *, allow_empty: bool = False) -> Topology:
     """Validate ``faces`` and build the :class:`Topology` of the mesh.
 
     Parameters
@@ -231,6 +236,8 @@ def build_topology(faces, n_vertices: int | None = None) -> Topology:
     n_vertices : int, optional
         Number of vertices (defaults to ``faces.max() + 1``); vertices referenced by no face
         are isolated.
+    allow_empty : bool
+        Accept an empty face array (needs ``n_vertices``): every vertex is then isolated.
     """
     if n_vertices is None:
         f0 = np.asarray(faces)
@@ -241,7 +248,7 @@ def build_topology(faces, n_vertices: int | None = None) -> Topology:
         else:
             n_vertices = 1
     n = int(n_vertices)
-    F = validate_faces(faces, n)
+    F = validate_faces(faces, n, allow_empty=allow_empty)
     m = F.shape[0]
 
     # Corners: corner (f, i) is vertex v = F[f, i] with the next two vertices b, c of the face.

@@ -17,6 +17,9 @@ from __future__ import annotations
 import importlib
 
 BACKENDS = ("numpy", "warp", "opencl")
+#: The CPU backend "auto" picks: Warp's single-threaded CPU kernels measured faster per APG
+#: iteration than PoCL on two cores (bench/results/throughput.md).
+AUTO_CPU = "warp"
 _MODULES = {"numpy": "numpy_ref", "warp": "warp", "opencl": "opencl"}
 
 
@@ -39,13 +42,11 @@ def resolve(backend: str = "auto", device=None) -> str:
 
     if wb.cuda_available():
         return "warp"
-    try:
+    if AUTO_CPU == "opencl":
         from . import opencl as ob
 
         if ob.available():
             return "opencl"
-    except ImportError:
-        pass
     return "warp"
 
 

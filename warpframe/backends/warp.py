@@ -287,6 +287,25 @@ class SolverState:
     def result(self) -> np.ndarray:
         return self.mesh.to_caller_order(from_lanes(self.X.numpy(), self.d).astype(np.float64))
 
+    # -- inspection (tests, warm starts): host arrays in the caller's vertex order
+    def set_dual(self, y1: np.ndarray, y2: np.ndarray) -> None:
+        self.y1.assign(to_lanes(self.mesh.to_device_order(y1), self.np_dtype))
+        self.y2.assign(to_lanes(self.mesh.to_device_order(y2), self.np_dtype))
+
+    def dual(self) -> tuple[np.ndarray, np.ndarray]:
+        m = self.mesh
+        return (m.to_caller_order(from_lanes(self.y1.numpy(), self.d)).astype(np.float64),
+                m.to_caller_order(from_lanes(self.y2.numpy(), self.d)).astype(np.float64))
+
+    def prox(self, sigma: float) -> np.ndarray:
+        """One prox_w launch at Ȳ = X: returns g2 = P_ν(y2 − σ W X), (n, 6, d)."""
+        wp, k, m = self.wp, self.k, self.mesh
+        self._set_params(sigma)
+        wp.copy(self.Yb, self.X)
+        wp.launch(k.prox_w, dim=self.n, device=self.device,
+                  inputs=[self.Yb, self.y2, m.offsets, m.nbrs, m.regular, self.params, self.group, self.g2])
+        return m.to_caller_order(from_lanes(self.g2.numpy(), self.d)).astype(np.float64)
+
     def device_bytes(self) -> int:
         arrays = (self.St, self.X, self.Yb, self.y1, self.y2, self.g2, self.res_v, self.energy_v, self.partial)
         return self.mesh.nbytes() + sum(a.capacity for a in arrays)

@@ -1,0 +1,307 @@
+/* OpenCL C port of warpframe's kernels (see warp_kernels.py for the same operations in Warp).
+ *
+ * Build options: -DREAL=float|double -DREAL_IS_DOUBLE=0|1. One work-item per vertex; every kernel takes the vertex
+ * count n and returns early past it, so the global size may be padded to the work-group size.
+ *
+ * Layout: a function with d columns is stored as q = ceil(d/3) lanes of 3 packed REALs,
+ * element (v, b, c) at ((v*q + b)*3 + c); coefficient arrays are (n, q, R, 3) with rows
+ * fastest, lane (v, b, r) at index (v*q + b)*R + r in units of 3 REALs (vload3/vstore3).
+ *
+ * MT is the (8, 7) filter table MT[j*7 + r] = M[r][j], with column 7 the ring-mean weight
+ * sum_{j=1..6} M[r][j]; the host builds it from the single filter bank definition.
+ * params = [sigma, tau, nu, lam, w1].
+ */
+
+#ifdef cl_khr_fp64
+#pragma OPENCL EXTENSION cl_khr_fp64 : enable
+typedef double ACC;
+#else
+typedef float ACC;
+#endif
+
+#define GROUP_NONE 0
+#define GROUP_COORDINATE 1
+#define GROUP_VERTEX 2
+
+#if REAL_IS_DOUBLE
+typedef double3 real3;
+#else
+typedef float3 real3;
+#endif
+
+#define LOAD(p, i) vload3((i), (p))
+#define STORE(x, p, i) vstore3((x), (i), (p))
+
+static inline ACC dot64(real3 x) {
+    return (ACC)x.x * (ACC)x.x + (ACC)x.y * (ACC)x.y + (ACC)x.z * (ACC)x.z;
+}
+
+static inline ACC abs_sum(real3 x) {
+    return (ACC)fabs(x.x) + (ACC)fabs(x.y) + (ACC)fabs(x.z);
+}
+
+static inline real3 lane_clamp(real3 x, REAL r) {
+    return clamp(x, (real3)(-r), (real3)(r));
+}
+
+static inline real3 ball_scale(real3 ss, REAL r) {
+    real3 nrm = sqrt(ss);
+    real3 f;
+    f.x = nrm.x > r ? r / nrm.x : (REAL)1;
+    f.y = nrm.y > r ? r / nrm.y : (REAL)1;
+    f.z = nrm.z > r ? r / nrm.z : (REAL)1;
+    return f;
+}
+
+/* The data column [S(v), S(P1..P6)] of vertex v, lane b. */
+static inline void ring_column(__global const REAL *S, int q, __global const int *offsets,
+                               __global const int *nbrs, __global const int *regular, int v, int b,
+                               real3 *col) {
+    real3 s0 = LOAD(S, v * q + b);
+    int start = offsets[v];
+    int deg = offsets[v + 1] - start;
+    col[0] = s0;
+    if (regular[v]) {
+        for (int j = 0; j < 6; ++j) col[j + 1] = LOAD(S, nbrs[start + j] * q + b);
+    } else {
+        real3 m = s0;
+        if (deg > 0) {
+            real3 acc = (real3)(0);
+            for (int p = start; p < start + deg; ++p) acc += LOAD(S, nbrs[p] * q + b);
+            m = acc / (REAL)deg;
+        }
+        for (int j = 0; j < 6; ++j) col[j + 1] = m;
+    }
+}
+
+static inline real3 frow(__constant const REAL *MT, int r, const real3 *col) {
+    real3 acc = MT[r] * col[0];
+    for (int j = 1; j < 7; ++j) acc += MT[j * 7 + r] * col[j];
+    return acc;
+}
+
+static inline void high_coeffs(__global const REAL *S, int q, __global const int *offsets,
+                               __global const int *nbrs, __global const int *regular,
+                               __constant const REAL *MT, int v, int b, real3 *h) {
+    real3 col[7];
+    ring_column(S, q, offsets, nbrs, regular, v, b, col);
+    for (int r = 0; r < 6; ++r) h[r] = frow(MT, r + 1, col);
+}
+
+/* (W^T alpha)[m, lane b] as a gather; alpha has R rows: filter rows 7-R .. 6. */
+static inline real3 adjoint_at(__global const REAL *alpha, int q, int R, __constant const REAL *MT,
+                               __global const int *offsets, __global const int *nbrs,
+                               __global const int *rev, __global const int *regular, int m, int b) {
+    int lo = 7 - R;
+    real3 acc = (real3)(0);
+    for (int r = 0; r < R; ++r) acc += MT[r + lo] * LOAD(alpha, (m * q + b) * R + r);
+    int start = offsets[m];
+    int end = offsets[m + 1];
+    if (end == start)
+        for (int r = 0; r < R; ++r) acc += MT[7 * 7 + r + lo] * LOAD(alpha, (m * q + b) * R + r);
+    for (int p = start; p < end; ++p) {
+        int k = nbrs[p];
+        int col = 7;
+        REAL f = (REAL)1;
+        if (regular[k])
+            col = rev[p] - offsets[k] + 1;
+        else
+            f = (REAL)1 / (REAL)(offsets[k + 1] - offsets[k]);
+        for (int r = 0; r < R; ++r) acc += (MT[col * 7 + r + lo] * f) * LOAD(alpha, (k * q + b) * R + r);
+    }
+    return acc;
+}
+
+/* ------------------------------------------------------------------ operator kernels */
+
+__kernel void analysis(int n, int q, __global const REAL *S, __global const int *offsets,
+                       __global const int *nbrs, __global const int *regular,
+                       __constant const REAL *MT, __global REAL *out) {
+    int v = get_global_id(0);
+    if (v >= n) return;
+    for (int b = 0; b < q; ++b) {
+        real3 col[7];
+        ring_column(S, q, offsets, nbrs, regular, v, b, col);
+        for (int r = 0; r < 7; ++r) STORE(frow(MT, r, col), out, (v * q + b) * 7 + r);
+    }
+}
+
+__kernel void adjoint(int n, int q, int R, __global const REAL *alpha, __constant const REAL *MT,
+                      __global const int *offsets, __global const int *nbrs, __global const int *rev,
+                      __global const int *regular, __global REAL *out) {
+    int m = get_global_id(0);
+    if (m >= n) return;
+    for (int b = 0; b < q; ++b)
+        STORE(adjoint_at(alpha, q, R, MT, offsets, nbrs, rev, regular, m, b), out, m * q + b);
+}
+
+__kernel void high_pass(int n, int q, __global const REAL *S, __global const int *offsets,
+                        __global const int *nbrs, __global const int *regular,
+                        __constant const REAL *MT, __global REAL *out) {
+    int v = get_global_id(0);
+    if (v >= n) return;
+    for (int b = 0; b < q; ++b) {
+        real3 h[6];
+        high_coeffs(S, q, offsets, nbrs, regular, MT, v, b, h);
+        for (int r = 0; r < 6; ++r) STORE(h[r], out, (v * q + b) * 6 + r);
+    }
+}
+
+/* ------------------------------------------------------------------ solver kernels */
+
+/* g2 = P_nu(y2 - sigma W Ybar) */
+__kernel void prox_w(int n, int q, __global const REAL *Yb, __global const REAL *y2,
+                     __global const int *offsets, __global const int *nbrs,
+                     __global const int *regular, __constant const REAL *MT,
+                     __global const REAL *params, int group, __global REAL *g2) {
+    int v = get_global_id(0);
+    if (v >= n) return;
+    REAL sigma = params[0], nu = params[2];
+    ACC total = 0;
+    for (int b = 0; b < q; ++b) {
+        real3 h[6];
+        high_coeffs(Yb, q, offsets, nbrs, regular, MT, v, b, h);
+        real3 ss = (real3)(0);
+        for (int r = 0; r < 6; ++r) {
+            h[r] = LOAD(y2, (v * q + b) * 6 + r) - sigma * h[r];
+            ss += h[r] * h[r];
+        }
+        if (group == GROUP_NONE) {
+            for (int r = 0; r < 6; ++r) h[r] = lane_clamp(h[r], nu);
+        } else if (group == GROUP_COORDINATE) {
+            real3 f = ball_scale(ss, nu);
+            for (int r = 0; r < 6; ++r) h[r] *= f;
+        } else {
+            for (int r = 0; r < 6; ++r) total += dot64(h[r]);
+        }
+        for (int r = 0; r < 6; ++r) STORE(h[r], g2, (v * q + b) * 6 + r);
+    }
+    if (group == GROUP_VERTEX) {
+        ACC nrm = sqrt(total);
+        if (nrm > (ACC)nu) {
+            REAL f = nu / (REAL)nrm;
+            for (int b = 0; b < q; ++b)
+                for (int r = 0; r < 6; ++r) {
+                    int i = (v * q + b) * 6 + r;
+                    STORE(f * LOAD(g2, i), g2, i);
+                }
+        }
+    }
+}
+
+/* S+ = Ybar - tau grad H(Ybar); Ybar+ = S+ + beta (S+ - S), fused and in place. */
+__kernel void apg_step(int n, int q, __global const REAL *g2, __constant const REAL *MT,
+                       __global const REAL *St, __global const REAL *y1,
+                       __global const int *offsets, __global const int *nbrs,
+                       __global const int *rev, __global const int *regular,
+                       __global const REAL *params, __global const REAL *momentum, int it,
+                       __global REAL *X, __global REAL *Yb) {
+    int v = get_global_id(0);
+    if (v >= n) return;
+    REAL sigma = params[0], tau = params[1], lam = params[3], w1 = params[4];
+    REAL beta = momentum[it];
+    for (int b = 0; b < q; ++b) {
+        int i = v * q + b;
+        real3 wt = adjoint_at(g2, q, 6, MT, offsets, nbrs, rev, regular, v, b);
+        real3 yb = LOAD(Yb, i);
+        real3 st = LOAD(St, i);
+        real3 g1 = w1 * lane_clamp(sigma * (st - yb) + LOAD(y1, i), (REAL)1);
+        real3 xn = yb - tau * (lam * (yb - st) - g1 - wt);
+        STORE(xn + beta * (xn - LOAD(X, i)), Yb, i);
+        STORE(xn, X, i);
+    }
+}
+
+/* y <- P_beta(sigma (C - A S) + y); per vertex sum (dy/sigma)^2 and the energy at v. */
+__kernel void dual_step(int n, int q, __global const REAL *X, __global const REAL *St,
+                        __global REAL *y1, __global REAL *y2, __global const int *offsets,
+                        __global const int *nbrs, __global const int *regular,
+                        __constant const REAL *MT, __global const REAL *params, int group,
+                        __global ACC *res_v, __global ACC *energy_v) {
+    int v = get_global_id(0);
+    if (v >= n) return;
+    REAL sigma = params[0], nu = params[2], lam = params[3], w1 = params[4];
+    ACC reg = 0, hsq = 0, esq = 0;
+    for (int b = 0; b < q; ++b) {
+        real3 h[6];
+        high_coeffs(X, q, offsets, nbrs, regular, MT, v, b, h);
+        real3 ss = (real3)(0);
+        for (int r = 0; r < 6; ++r) {
+            if (group == GROUP_NONE) reg += abs_sum(h[r]);
+            ss += h[r] * h[r];
+            hsq += dot64(h[r]);
+            esq += dot64(LOAD(y2, (v * q + b) * 6 + r) - sigma * h[r]);
+        }
+        if (group == GROUP_COORDINATE) {
+            real3 rn = sqrt(ss);
+            reg += (ACC)rn.x + (ACC)rn.y + (ACC)rn.z;
+        }
+    }
+    REAL fvert = (REAL)1;
+    if (group == GROUP_VERTEX) {
+        reg = sqrt(hsq);
+        ACC nrm = sqrt(esq);
+        if (nrm > (ACC)nu) fvert = nu / (REAL)nrm;
+    }
+    ACC res = 0, fid1 = 0, fid2 = 0;
+    for (int b = 0; b < q; ++b) {
+        int i = v * q + b;
+        real3 h[6];
+        high_coeffs(X, q, offsets, nbrs, regular, MT, v, b, h);
+        real3 o[6];
+        real3 ss = (real3)(0);
+        for (int r = 0; r < 6; ++r) {
+            o[r] = LOAD(y2, i * 6 + r);
+            h[r] = o[r] - sigma * h[r];
+            ss += h[r] * h[r];
+        }
+        if (group == GROUP_NONE) {
+            for (int r = 0; r < 6; ++r) h[r] = lane_clamp(h[r], nu);
+        } else if (group == GROUP_COORDINATE) {
+            real3 f = ball_scale(ss, nu);
+            for (int r = 0; r < 6; ++r) h[r] *= f;
+        } else {
+            for (int r = 0; r < 6; ++r) h[r] *= fvert;
+        }
+        for (int r = 0; r < 6; ++r) {
+            res += dot64(h[r] - o[r]);
+            STORE(h[r], y2, i * 6 + r);
+        }
+        real3 dr = LOAD(X, i) - LOAD(St, i);
+        fid1 += abs_sum(dr);
+        fid2 += dot64(dr);
+        real3 oy = LOAD(y1, i);
+        real3 ny = w1 * lane_clamp(oy - sigma * dr, (REAL)1);
+        res += dot64(ny - oy);
+        STORE(ny, y1, i);
+    }
+    ACC s = (ACC)sigma;
+    res_v[v] = res / (s * s);
+    energy_v[v] = (ACC)w1 * fid1 + (ACC)0.5 * (ACC)lam * fid2 + (ACC)nu * reg;
+}
+
+/* ------------------------------------------------------------------ helpers */
+
+__kernel void block_sum(int n, int block, __global const ACC *x, __global ACC *out, int nblocks) {
+    int b = get_global_id(0);
+    if (b >= nblocks) return;
+    int start = b * block;
+    int end = min(start + block, n);
+    ACC s = 0;
+    for (int i = start; i < end; ++i) s += x[i];
+    out[b] = s;
+}
+
+__kernel void sumsq_rows(int n, int q, __global const REAL *x, __global ACC *out) {
+    int v = get_global_id(0);
+    if (v >= n) return;
+    ACC s = 0;
+    for (int b = 0; b < q; ++b) s += dot64(LOAD(x, v * q + b));
+    out[v] = s;
+}
+
+__kernel void scale_rows(int n, int q, __global REAL *x, REAL f) {
+    int v = get_global_id(0);
+    if (v >= n) return;
+    for (int b = 0; b < q; ++b) STORE(f * LOAD(x, v * q + b), x, v * q + b);
+}

@@ -1,0 +1,201 @@
+"""The fast backends' kernels against the NumPy oracle, on every backend and device available:
+Warp on the CPU always (and CUDA when present), OpenCL on every device found (PoCL in CI)."""
+
+import numpy as np
+import pytest
+
+import warpframe as wf
+import warpframe.backends
+from warpframe.backends import numpy_ref as nr
+from warpframe.backends import warp as wb
+from warpframe.meshes import icosphere
+from warpframe.topology import build_topology
+
+from backends import fast_backends
+from conftest import RTOL
+
+BACKENDS = fast_backends()
+IDS = [f"{b}-{d}" for b, d in BACKENDS]
+DTYPES = [np.float32, np.float64]
+parametrize_backends = pytest.mark.parametrize("backend, device", BACKENDS, ids=IDS)
+
+
+def has_opencl():
+    return any(b == "opencl" for b, _ in BACKENDS)
+
+
+def rel(a, b):
+    return np.linalg.norm(a - b) / max(np.linalg.norm(b), 1e-300)
+
+
+def _skip_no_fp64(backend, device, dtype):
+    if backend == "opencl" and dtype == np.float64:
+        from warpframe.backends import opencl as ob
+
+        if not ob.supports_fp64(ob.list_devices()[device]):
+            pytest.skip("OpenCL device has no cl_khr_fp64")
+
+
+def test_opencl_runs_in_this_suite():
+    # CI installs PoCL through the test extra: the OpenCL tests must not silently vanish
+    assert has_opencl(), "no OpenCL device found: install pocl-binary-distribution"
+
+
+@parametrize_backends
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("d", [1, 3, 4])
+def test_analysis_and_adjoint_match_oracle(mixed, backend, device, dtype, d):
+    _skip_no_fp64(backend, device, dtype)
+    V, F = mixed
+    fr = wf.Frame(F, len(V))
+    rng = np.random.default_rng(d)
+    x = rng.standard_normal((len(V), d))
+    a = rng.standard_normal((len(V), 7, d))
+    assert rel(fr.analysis(x, backend=backend, device=device, dtype=dtype), fr.analysis(x)) < RTOL[dtype]
+    assert rel(fr.adjoint(a, backend=backend, device=device, dtype=dtype), fr.adjoint(a)) < RTOL[dtype]
+
+
+@parametrize_backends
+def test_adjoint_identity_float64(mixed, backend, device):
+    _skip_no_fp64(backend, device, np.float64)
+    V, F = mixed
+    fr = wf.Frame(F, len(V))
+    rng = np.random.default_rng(5)
+    x = rng.standard_normal((len(V), 3))
+    a = rng.standard_normal((len(V), 7, 3))
+    lhs = np.sum(fr.analysis(x, backend=backend, device=device, dtype=np.float64) * a)
+    rhs = np.sum(x * fr.adjoint(a, backend=backend, device=device, dtype=np.float64))
+    assert abs(lhs - rhs) <= 1e-12 * abs(lhs)
+
+
+def _projection_cases(n, d, nu, rng):
+    """Coefficients with zero groups, groups exactly at the threshold, and large ones."""
+    eta = rng.standard_normal((n, 6, d)) * 2 * nu
+    eta[0] = 0.0  # a zero vertex
+    eta[1, :, 0] = 0.0  # one zero coordinate group
+    g = rng.standard_normal(6)
+    eta[2, :, 0] = g * (nu / np.linalg.norm(g))  # a coordinate group exactly at the threshold
+    eta[3] *= nu / np.linalg.norm(eta[3])  # a vertex group exactly at the threshold
+    eta[4, 0, 0] = nu  # elementwise: exactly at the threshold
+    eta[4, 1, 0] = -nu
+    return eta
+
+
+@parametrize_backends
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("group", ["none", "coordinate", "vertex"])
+def test_group_projection_in_prox_and_dual(backend, device, dtype, group):
+    _skip_no_fp64(backend, device, dtype)
+    V, F = icosphere(1)
+    n, nu = len(V), 0.7
+    topo = build_topology(F, n)
+    eta = _projection_cases(n, 3, nu, np.random.default_rng(0))
+    expect = nr.project(eta, nu, group)
+    mod = warpframe.backends.get(backend)
+    st = mod.SolverState(topo, np.zeros((n, 3)), lam=1.0, nu=nu, w1=1.0, group=group, device=device, dtype=dtype)
+    st.set_dual(np.zeros((n, 3)), eta)
+    # prox at Ȳ = X = 0 gives g2 = P(y2)
+    got = st.prox(1.0)
+    np.testing.assert_allclose(got, expect, rtol=RTOL[dtype] * 10, atol=RTOL[dtype] * nu)
+    # the dual step at S = S̃ = 0 gives y2 ← P(y2), and the residual Σ(Δy)²
+    res, _ = st.dual_update(1.0)
+    np.testing.assert_allclose(st.dual()[1], expect, rtol=RTOL[dtype] * 10, atol=RTOL[dtype] * nu)
+    assert res == pytest.approx(np.sum((expect - eta) ** 2), rel=1e-5)
+
+
+@pytest.fixture(scope="module")
+def noisy_sphere():
+    V, F = icosphere(2)
+    V = V * (1 + 0.15 * np.sign(V[:, :1]))  # a crease at x = 0
+    noisy, _ = wf.add_mixed_noise(V, F, impulse_ratio=0.2, sigma=0.2, amplitude=1.0, seed=4)
+    return V, F, noisy
+
+
+@parametrize_backends
+@pytest.mark.parametrize(
+    "fidelity, group, nu",
+    [("l1+l2", "coordinate", 2.0), ("l1", "vertex", 2.0), ("l2", "none", 0.005), ("l1+l2", "vertex", 2.0)],
+)
+def test_denoise_matches_numpy_energy(noisy_sphere, backend, device, fidelity, group, nu):
+    V, F, noisy = noisy_sphere
+    ref = wf.denoise(noisy, F, fidelity=fidelity, group=group, nu=nu, tol=1e-6, backend="numpy")
+    got = wf.denoise(noisy, F, fidelity=fidelity, group=group, nu=nu, tol=1e-6, backend=backend, device=device)
+    assert got.converged and got.backend == backend
+    assert abs(got.energy[-1] - ref.energy[-1]) <= 1e-4 * ref.energy[-1]
+    assert np.max(np.abs(got.vertices - ref.vertices)) < 1e-3 * np.ptp(noisy)
+
+
+@parametrize_backends
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_bitwise_reproducible(noisy_sphere, backend, device, dtype):
+    _skip_no_fp64(backend, device, dtype)
+    V, F, noisy = noisy_sphere
+    a = wf.denoise(noisy, F, backend=backend, device=device, dtype=dtype, max_outer=15)
+    b = wf.denoise(noisy, F, backend=backend, device=device, dtype=dtype, max_outer=15)
+    assert np.array_equal(a.vertices, b.vertices)
+    assert a.energy == b.energy and a.residual == b.residual
+
+
+@parametrize_backends
+def test_permuted_input_gives_permuted_output(noisy_sphere, backend, device):
+    V, F, noisy = noisy_sphere
+    perm = np.random.default_rng(11).permutation(len(V))
+    inv = np.empty_like(perm)
+    inv[perm] = np.arange(len(perm))
+    a = wf.denoise(noisy, F, backend=backend, device=device, tol=1e-6)
+    b = wf.denoise(noisy[perm], inv[F], backend=backend, device=device, tol=1e-6)
+    np.testing.assert_allclose(b.vertices, a.vertices[perm], atol=2e-4 * np.ptp(noisy))
+    assert b.energy[-1] == pytest.approx(a.energy[-1], rel=1e-4)
+
+
+@parametrize_backends
+def test_odd_sizes(backend, device):
+    # n = 1: a lone (isolated) vertex through the operator
+    fr = wf.Frame(np.zeros((0, 3), dtype=int), 1)
+    x1 = np.array([[2.0, 1.0, 0.5]])
+    np.testing.assert_allclose(fr.analysis(x1, backend=backend, device=device)[0], fr.analysis(x1)[0], rtol=1e-6)
+    # a single triangle
+    V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    F = np.array([[0, 1, 2]])
+    r = wf.denoise(V + 0.01, F, backend=backend, device=device)
+    assert np.all(np.isfinite(r.vertices)) and r.vertices.shape == (3, 3)
+    # prime n (162 sphere vertices + one isolated = 163)
+    Vs, Fs = icosphere(2)
+    Vp = np.concatenate([Vs, [[5.0, 5.0, 5.0]]])
+    assert len(Vp) == 163
+    x = np.random.default_rng(0).standard_normal((163, 3))
+    frp = wf.Frame(Fs, 163)
+    assert rel(frp.analysis(x, backend=backend, device=device, dtype=np.float32), frp.analysis(x)) < 1e-5
+    rp = wf.denoise(Vp, Fs, backend=backend, device=device)
+    np.testing.assert_allclose(rp.vertices[-1], Vp[-1], rtol=1e-6)  # the isolated vertex stays put (float32)
+
+
+def test_warp_and_opencl_agree(mixed, noisy_sphere):
+    if not has_opencl():
+        pytest.skip("no OpenCL device")
+    V, F = mixed
+    fr = wf.Frame(F, len(V))
+    x = np.random.default_rng(9).standard_normal((len(V), 3))
+    a = np.random.default_rng(10).standard_normal((len(V), 7, 3))
+    for dt in DTYPES:
+        assert rel(fr.analysis(x, backend="warp", dtype=dt), fr.analysis(x, backend="opencl", dtype=dt)) < RTOL[dt]
+        assert rel(fr.adjoint(a, backend="warp", dtype=dt), fr.adjoint(a, backend="opencl", dtype=dt)) < RTOL[dt]
+    Vs, Fs, noisy = noisy_sphere
+    rw = wf.denoise(noisy, Fs, backend="warp", device="cpu", tol=1e-6)
+    ro = wf.denoise(noisy, Fs, backend="opencl", tol=1e-6)
+    assert ro.energy[-1] == pytest.approx(rw.energy[-1], rel=1e-5)
+    np.testing.assert_allclose(ro.vertices, rw.vertices, atol=1e-4 * np.ptp(noisy))
+
+
+def test_device_validation():
+    with pytest.raises(ValueError, match="device"):
+        wb.resolve_device("tpu")
+    with pytest.raises(ValueError, match="dtype"):
+        wb._float(np.float16, "cpu")
+    if has_opencl():
+        from warpframe.backends import opencl as ob
+
+        with pytest.raises(ValueError, match="out of range"):
+            ob._pick_device(99)
+        with pytest.raises(ValueError, match="No OpenCL device matches"):
+            ob._pick_device("no-such-device")
