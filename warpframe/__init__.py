@@ -2,6 +2,7 @@
 Gaussian and impulse noise, with a wavelet-frame ℓ1+ℓ2 model solved by ALM-APG on Warp
 (CPU/CUDA), OpenCL and a NumPy reference."""
 
+from .api import denoise_mesh
 from .frame import Frame
 from .metrics import normal_error, snr, vertex_error
 from .model import energy
@@ -22,6 +23,7 @@ __all__ = [
     "build_topology",
     "denoise",
     "denoise_field",
+    "denoise_mesh",
     "energy",
     "normal_error",
     "snr",

@@ -129,8 +129,8 @@ def sphere_function(V):
     return 1.0 + x**8 + np.exp(2 * y**3) + np.exp(2 * z**2) + 10 * x * y * z
 
 
-def omega1(subdivisions: int = 4, scale: float = 0.1):
-    """The paper's Ω1: the unit sphere offset along its normal by ``scale · S1``."""
+def omega1(subdivisions: int = 4, scale: float = 1.0):
+    """The paper's Ω1: the unit sphere offset along its normal by ``scale · S1`` (the paper: 1)."""
     V, F = icosphere(subdivisions)
     return V * (1.0 + scale * sphere_function(V))[:, None], F
 

@@ -1,0 +1,72 @@
+"""Helpers shared by the benchmarks: the shared mesh collection, the noise protocol, machine info."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "bench" / "results"
+MESHES = Path(os.environ.get("WARPFRAME_MESHES", ROOT.parent / "shared" / "meshes"))
+
+
+def load_mesh(rel: str):
+    """(vertices float64, faces int64) of a mesh under the shared collection."""
+    import trimesh
+
+    p = MESHES / rel
+    if not p.exists():
+        raise SystemExit(f"shared mesh {p} not found (set WARPFRAME_MESHES)")
+    m = trimesh.load(p, process=False, force="mesh")
+    return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
+
+
+def mixed_noise(V, F, impulse_ratio, *, sigma=0.2, amplitude=1.0, seed=0):
+    """The quality protocol: Gaussian σ (edge lengths) + impulses uniform in ±amplitude edges."""
+    import warpframe as wf
+
+    return wf.add_mixed_noise(V, F, impulse_ratio=impulse_ratio, sigma=sigma, amplitude=amplitude, scale="edge", seed=seed)[0]
+
+
+def machine() -> dict:
+    info = {"python": platform.python_version(), "machine": platform.machine(), "cores": os.cpu_count()}
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                info["cpu"] = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        out = subprocess.run(["nvidia-smi", "--query-gpu=name,memory.total", "--format=csv,noheader"],
+                             capture_output=True, text=True, timeout=10)
+        if out.returncode == 0 and out.stdout.strip():
+            info["gpu"] = out.stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        pass
+    info.setdefault("gpu", "none")
+    return info
+
+
+def machine_line() -> str:
+    m = machine()
+    return f"{m.get('cpu', '?')}, {m['cores']} cores, GPU: {m['gpu']}, Python {m['python']}"
+
+
+def write_json(name: str, data) -> Path:
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    p = RESULTS / name
+    p.write_text(json.dumps(data, indent=2, default=float))
+    return p
+
+
+def md_table(headers, rows) -> str:
+    out = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
+    for r in rows:
+        out.append("| " + " | ".join(str(x) for x in r) + " |")
+    return "\n".join(out)

@@ -1,0 +1,72 @@
+"""Choose the default (lam, nu) by measurement on the shared meshes (not from the paper).
+
+For each model and impulse ratio, add the quality protocol's mixed noise (Gaussian σ = 0.2 mean
+edge lengths, impulses uniform in ±1 edge along the normal), denoise on a (lam, nu) grid and
+record SNR and θ. The default is the grid point with the best mean SNR gain over all cells,
+among those that also lower θ on every cell. Writes bench/results/defaults.{md,json}.
+
+    python bench/defaults.py [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import time
+
+import numpy as np
+
+import warpframe as wf
+from common import load_mesh, machine_line, md_table, mixed_noise, write_json, RESULTS
+
+MODELS = ["pairs/fandisk/original.ply", "pairs/twelve/original.ply", "pairs/sharp_sphere/original.ply",
+          "clean/bunny_small_3k.ply", "pairs/nicolo/original.ply", "clean/rockerarm_10k.ply"]
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--fidelity", default="l1+l2")
+    args = ap.parse_args()
+    lams = [11.0, 100.0, 1000.0, 3000.0] if not args.quick else [11.0, 1000.0]
+    nus = [0.5, 1.0, 2.0, 4.0] if not args.quick else [1.0, 2.0]
+    ratios = [0.1, 0.2, 0.4] if not args.quick else [0.2]
+    models = MODELS if not args.quick else MODELS[:2]
+    rows = []
+    t0 = time.time()
+    for rel in models:
+        V, F = load_mesh(rel)
+        for r in ratios:
+            noisy = mixed_noise(V, F, r, seed=1)
+            s0, th0 = wf.snr(noisy, V), wf.normal_error(noisy, F, V)
+            for lam, nu in itertools.product(lams, nus):
+                res = wf.denoise(noisy, F, lam=lam, nu=nu, fidelity=args.fidelity, backend="warp", device="cpu")
+                rows.append({"model": rel, "ratio": r, "lam": lam, "nu": nu, "snr0": s0, "theta0": th0,
+                             "snr": wf.snr(res.vertices, V), "theta": wf.normal_error(res.vertices, F, V),
+                             "outer": res.outer_iterations, "seconds": res.seconds})
+            print(f"{rel} r={r}: done ({time.time() - t0:.0f}s)", flush=True)
+    # aggregate
+    table = []
+    best = None
+    for lam, nu in itertools.product(lams, nus):
+        sel = [x for x in rows if x["lam"] == lam and x["nu"] == nu]
+        gain = np.mean([x["snr"] - x["snr0"] for x in sel])
+        dth = np.mean([x["theta"] - x["theta0"] for x in sel])
+        worst_th = max(x["theta"] - x["theta0"] for x in sel)
+        table.append((lam, nu, f"{gain:+.2f}", f"{dth:+.2f}", f"{worst_th:+.2f}"))
+        if worst_th < 0 and (best is None or gain > best[2]):
+            best = (lam, nu, gain, dth)
+    md = [f"# Default parameters ({args.fidelity})", "", f"Machine: {machine_line()}", "",
+          f"Models: {', '.join(models)}; impulse ratios {ratios}; Gaussian σ = 0.2 edges, impulses ±1 edge; seed 1.", "",
+          md_table(["lam", "nu", "mean SNR gain (dB)", "mean Δθ (°)", "worst Δθ (°)"], table), ""]
+    if best:
+        md.append(f"Chosen: lam = {best[0]}, nu = {best[1]} (mean SNR gain {best[2]:+.2f} dB, mean Δθ {best[3]:+.2f}°).")
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    suffix = "" if args.fidelity == "l1+l2" else "_" + args.fidelity.replace("+", "")
+    (RESULTS / f"defaults{suffix}.md").write_text("\n".join(md) + "\n")
+    write_json(f"defaults{suffix}.json", rows)
+    print("\n".join(md))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,253 @@
+"""The ``warpframe`` command line.
+
+Every bad input is one line on stderr and exit status 2; an interrupt exits 130 and leaves no
+partial output; status 1 is kept for internal errors. Outputs are written atomically and never
+over an input, nor over an existing file without ``--force``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+EXIT_OK, EXIT_INTERNAL, EXIT_USAGE, EXIT_INTERRUPT = 0, 1, 2, 130
+
+
+class UsageError(Exception):
+    """A problem with the command line or its inputs (exit status 2)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2, no usage dump
+        raise UsageError(f"{self.prog}: {message}")
+
+
+def _positive_float(s: str) -> float:
+    try:
+        v = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid number: {s!r}") from None
+    return v
+
+
+def _device(s: str):
+    return int(s) if s.isdigit() else s
+
+
+def _add_solver_options(p):
+    g = p.add_argument_group("model and solver")
+    g.add_argument("--lam", type=_positive_float, default=None, help="quadratic fidelity weight λ (default: measured)")
+    g.add_argument("--nu", type=_positive_float, default=None, help="regulariser weight ν (default: measured, per fidelity)")
+    g.add_argument("--fidelity", default="l1+l2", choices=["l1+l2", "l1", "l2"])
+    g.add_argument("--group", default="coordinate", choices=["coordinate", "vertex", "none"])
+    g.add_argument("--backend", default="auto", choices=["auto", "warp", "opencl", "numpy"])
+    g.add_argument("--device", type=_device, default=None, help="'cpu', 'cuda:0', or an OpenCL device index/name")
+    g.add_argument("--dtype", default=None, choices=["float32", "float64"], help="working precision of the fast backends")
+    g.add_argument("--tol", type=_positive_float, default=None, help="RMS constraint residual to stop at")
+    g.add_argument("--max-outer", type=int, default=None, help="maximum outer (ALM) iterations")
+    g.add_argument("--inner-iters", type=int, default=None, help="APG iterations per outer iteration")
+    g.add_argument("--schedule", default="fast", choices=["fast", "paper"], help="σ schedule")
+
+
+def _solver_kwargs(args) -> dict:
+    kw = {"lam": args.lam, "nu": args.nu, "fidelity": args.fidelity, "group": args.group, "backend": args.backend,
+          "device": args.device, "schedule": args.schedule, "inner_iters": args.inner_iters}
+    if args.dtype:
+        kw["dtype"] = args.dtype
+    if args.tol is not None:
+        kw["tol"] = args.tol
+    if args.max_outer is not None:
+        kw["max_outer"] = args.max_outer
+    return kw
+
+
+def _notice(msg: str, args) -> None:
+    if not getattr(args, "quiet", False):
+        print(f"warpframe: note: {msg}", file=sys.stderr)
+
+
+# --------------------------------------------------------------------------- subcommands
+
+
+def cmd_denoise(args) -> int:
+    from .api import denoise_mesh
+    from .io import check_output, load_mesh, save_mesh
+
+    check_output(args.output, inputs=[args.input], force=args.force)
+    notices: list[str] = []
+    mesh = load_mesh(args.input, notices=notices)
+    for n in notices:
+        _notice(n, args)
+    progress = (not args.quiet) and sys.stderr.isatty()
+    out, res = denoise_mesh(mesh, progress=progress, return_result=True, **_solver_kwargs(args))
+    save_mesh(out, args.output, inputs=[args.input], force=args.force)
+    stats = {"input": str(args.input), "output": str(args.output), "vertices": len(mesh.vertices),
+             "faces": len(mesh.faces), **res.stats()}
+    if args.json:
+        print(json.dumps(stats, indent=2))
+    elif not args.quiet:
+        print(f"{args.output}: {stats['vertices']} vertices, {res.outer_iterations} outer iterations, "
+              f"{'converged' if res.converged else 'not converged'}, {res.seconds:.2f} s ({res.backend} on {res.device})")
+    return EXIT_OK
+
+
+def cmd_noise(args) -> int:
+    from .io import check_output, load_mesh, save_mesh
+    from .noise import add_mixed_noise
+
+    check_output(args.output, inputs=[args.input], force=args.force)
+    mesh = load_mesh(args.input)
+    noisy, mask = add_mixed_noise(mesh.vertices, mesh.faces, impulse_ratio=args.impulse_ratio, sigma=args.sigma,
+                                  mu=args.mu, amplitude=args.amplitude, scale=args.scale, seed=args.seed)
+    out = mesh.copy()
+    out.vertices = noisy
+    save_mesh(out, args.output, inputs=[args.input], force=args.force)
+    if not args.quiet:
+        print(f"{args.output}: {len(noisy)} vertices, {int(mask.sum())} impulses")
+    return EXIT_OK
+
+
+def cmd_evaluate(args) -> int:
+    import numpy as np
+
+    from .io import load_mesh
+    from .metrics import normal_error, snr, vertex_error
+
+    a = load_mesh(args.input)
+    t = load_mesh(args.truth)
+    if len(a.vertices) != len(t.vertices):
+        raise UsageError(f"{args.input} has {len(a.vertices)} vertices but {args.truth} has {len(t.vertices)}")
+    if a.faces.shape != t.faces.shape or not np.array_equal(a.faces, t.faces):
+        raise UsageError(f"{args.input} and {args.truth} do not have the same faces")
+    stats = {"snr_db": snr(a.vertices, t.vertices), "theta_deg": normal_error(a.vertices, a.faces, t.vertices),
+             "vertex_rms": vertex_error(a.vertices, t.vertices)}
+    if args.json:
+        print(json.dumps(stats, indent=2))
+    else:
+        print(f"SNR {stats['snr_db']:.3f} dB   θ {stats['theta_deg']:.3f}°   vertex RMS {stats['vertex_rms']:.3e} (of bbox diagonal)")
+    return EXIT_OK
+
+
+def cmd_render(args) -> int:
+    from .io import check_output, load_mesh
+    from .render import render_meshes
+
+    check_output(args.output, inputs=args.inputs, force=args.force)
+    if not str(args.output).lower().endswith(".png"):
+        raise UsageError(f"{args.output}: the output must be a .png file")
+    ms = [load_mesh(p) for p in args.inputs]
+    titles = args.titles.split(",") if args.titles else [os.path.basename(p) for p in args.inputs]
+    if len(titles) != len(ms):
+        raise UsageError(f"--titles has {len(titles)} entries for {len(ms)} meshes")
+    render_meshes([(m.vertices, m.faces) for m in ms], args.output, titles=titles, elev=args.elev, azim=args.azim)
+    if not args.quiet:
+        print(f"{args.output}: {len(ms)} mesh(es)")
+    return EXIT_OK
+
+
+def cmd_demo(args) -> int:
+    import time
+
+    from .demo import format_table, run_demo
+
+    t0 = time.perf_counter()
+    rows = run_demo(args.output, backend=args.backend, device=args.device, force=args.force)
+    if args.json:
+        print(json.dumps(rows, indent=2))
+    else:
+        print(format_table(rows))
+        print(f"\nwrote PLYs and demo.png to {args.output} in {time.perf_counter() - t0:.1f} s")
+    return EXIT_OK
+
+
+# --------------------------------------------------------------------------- parser
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="warpframe", description="Feature-preserving denoising of meshes under mixed Gaussian and impulse noise.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    d = sub.add_parser("denoise", help="denoise a mesh file", description="Denoise a mesh (PLY, OBJ, OFF, STL, GLB).")
+    d.add_argument("input")
+    d.add_argument("-o", "--output", required=True, help="output mesh; the format follows the extension")
+    _add_solver_options(d)
+    d.add_argument("--force", action="store_true", help="overwrite an existing output")
+    d.add_argument("--quiet", action="store_true")
+    d.add_argument("--json", action="store_true", help="print the result's statistics as JSON")
+    d.set_defaults(func=cmd_denoise)
+
+    n = sub.add_parser("noise", help="add the paper's mixed noise", description="Add mixed Gaussian and impulse noise along the normals.")
+    n.add_argument("input")
+    n.add_argument("-o", "--output", required=True)
+    n.add_argument("--impulse-ratio", type=float, default=0.2)
+    n.add_argument("--sigma", type=float, default=0.2, help="Gaussian σ, in units of --scale")
+    n.add_argument("--mu", type=float, default=0.0)
+    n.add_argument("--amplitude", type=float, default=1.0, help="impulses are uniform in ±amplitude")
+    n.add_argument("--scale", default="edge", choices=["edge", "bbox"])
+    n.add_argument("--seed", type=int, default=None)
+    n.add_argument("--force", action="store_true")
+    n.add_argument("--quiet", action="store_true")
+    n.set_defaults(func=cmd_noise)
+
+    e = sub.add_parser("evaluate", help="SNR, θ and vertex error against a ground truth")
+    e.add_argument("input")
+    e.add_argument("--truth", required=True)
+    e.add_argument("--json", action="store_true")
+    e.set_defaults(func=cmd_evaluate)
+
+    r = sub.add_parser("render", help="flat-shaded PNG of one or more meshes side by side")
+    r.add_argument("inputs", nargs="+")
+    r.add_argument("-o", "--output", required=True)
+    r.add_argument("--titles", default=None, help="comma-separated titles")
+    r.add_argument("--elev", type=float, default=20.0)
+    r.add_argument("--azim", type=float, default=-60.0)
+    r.add_argument("--force", action="store_true")
+    r.add_argument("--quiet", action="store_true")
+    r.set_defaults(func=cmd_render)
+
+    m = sub.add_parser("demo", help="run the built-in demo (no input files needed)")
+    m.add_argument("-o", "--output", default="warpframe_demo", help="output folder (default: warpframe_demo)")
+    m.add_argument("--backend", default="auto", choices=["auto", "warp", "opencl", "numpy"])
+    m.add_argument("--device", type=_device, default=None)
+    m.add_argument("--force", action="store_true", help="overwrite the demo's files in the folder")
+    m.add_argument("--json", action="store_true")
+    m.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv=None) -> int:
+    from .io import MeshFileError
+    from .solver import DivergenceError
+
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+        return int(args.func(args))
+    except KeyboardInterrupt:
+        print("warpframe: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPT
+    except UsageError as exc:
+        print(f"warpframe: error: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return EXIT_USAGE
+    except (MeshFileError, ValueError, TypeError, FileNotFoundError, ImportError) as exc:
+        print(f"warpframe: error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", file=sys.stderr)
+        return EXIT_USAGE
+    except DivergenceError as exc:
+        print(f"warpframe: error: {exc}", file=sys.stderr)
+        return EXIT_INTERNAL
+    except OSError as exc:
+        print(f"warpframe: error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except SystemExit:
+        raise
+    except Exception as exc:  # noqa: BLE001
+        if os.environ.get("WARPFRAME_DEBUG"):
+            raise
+        print(f"warpframe: internal error: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}", file=sys.stderr)
+        return EXIT_INTERNAL
+
+
+if __name__ == "__main__":
+    sys.exit(main())
