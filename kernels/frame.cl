@@ -74,6 +74,13 @@ static inline void ring_column(__global const REAL *S, int q, __global const int
     }
 }
 
+/* M(r, j): the filter bank as compile-time constants (-DWF_M_r_j=... from the host, built from
+ * the same FILTERS table), so that rows known at compile time fold into the arithmetic. */
+#define WF_CAT(r, j) WF_M_##r##_##j
+#define M(r, j) ((REAL)WF_CAT(r, j))
+#define FROW(r, col) (M(r, 0) * col[0] + M(r, 1) * col[1] + M(r, 2) * col[2] + M(r, 3) * col[3] + \
+                      M(r, 4) * col[4] + M(r, 5) * col[5] + M(r, 6) * col[6])
+
 static inline real3 frow(__constant const REAL *MT, int r, const real3 *col) {
     real3 acc = MT[r] * col[0];
     for (int j = 1; j < 7; ++j) acc += MT[j * 7 + r] * col[j];
@@ -85,13 +92,32 @@ static inline void high_coeffs(__global const REAL *S, int q, __global const int
                                __constant const REAL *MT, int v, int b, real3 *h) {
     real3 col[7];
     ring_column(S, q, offsets, nbrs, regular, v, b, col);
-    for (int r = 0; r < 6; ++r) h[r] = frow(MT, r + 1, col);
+    h[0] = FROW(1, col);
+    h[1] = FROW(2, col);
+    h[2] = FROW(3, col);
+    h[3] = FROW(4, col);
+    h[4] = FROW(5, col);
+    h[5] = FROW(6, col);
 }
 
-/* (W^T alpha)[m, lane b] as a gather; alpha has R rows: filter rows 7-R .. 6. */
+/* (W^T alpha)[m, lane b] as a gather; alpha has R rows: filter rows 7-R .. 6.
+ * rcode[p], for the entry p of m whose neighbour is k: the slot of m in k's ring (0..5) when k
+ * is regular, else -deg(k) (k's six slots hold the mean of its deg(k) neighbours). */
+static inline real3 neighbour_term(__global const REAL *alpha, int q, int R, __constant const REAL *MT,
+                                   int k, int code, int b) {
+    int lo = 7 - R;
+    int col = code >= 0 ? code + 1 : 7;
+    REAL f = code >= 0 ? (REAL)1 : (REAL)1 / (REAL)(-code);
+    __constant const REAL *w = MT + col * 7 + lo;
+    __global const REAL *a = alpha + (size_t)((k * q + b) * R) * 3;
+    real3 acc = (real3)(0);
+    for (int r = 0; r < R; ++r) acc += w[r] * vload3(r, a);
+    return f * acc;
+}
+
 static inline real3 adjoint_at(__global const REAL *alpha, int q, int R, __constant const REAL *MT,
                                __global const int *offsets, __global const int *nbrs,
-                               __global const int *rev, __global const int *regular, int m, int b) {
+                               __global const int *rcode, int m, int b) {
     int lo = 7 - R;
     real3 acc = (real3)(0);
     for (int r = 0; r < R; ++r) acc += MT[r + lo] * LOAD(alpha, (m * q + b) * R + r);
@@ -99,15 +125,10 @@ static inline real3 adjoint_at(__global const REAL *alpha, int q, int R, __const
     int end = offsets[m + 1];
     if (end == start)
         for (int r = 0; r < R; ++r) acc += MT[7 * 7 + r + lo] * LOAD(alpha, (m * q + b) * R + r);
-    for (int p = start; p < end; ++p) {
-        int k = nbrs[p];
-        int col = 7;
-        REAL f = (REAL)1;
-        if (regular[k])
-            col = rev[p] - offsets[k] + 1;
-        else
-            f = (REAL)1 / (REAL)(offsets[k + 1] - offsets[k]);
-        for (int r = 0; r < R; ++r) acc += (MT[col * 7 + r + lo] * f) * LOAD(alpha, (k * q + b) * R + r);
+    if (end - start == 6) {  /* the common case: a fixed trip count keeps work-items in step */
+        for (int p = start; p < start + 6; ++p) acc += neighbour_term(alpha, q, R, MT, nbrs[p], rcode[p], b);
+    } else {
+        for (int p = start; p < end; ++p) acc += neighbour_term(alpha, q, R, MT, nbrs[p], rcode[p], b);
     }
     return acc;
 }
@@ -127,12 +148,12 @@ __kernel void analysis(int n, int q, __global const REAL *S, __global const int 
 }
 
 __kernel void adjoint(int n, int q, int R, __global const REAL *alpha, __constant const REAL *MT,
-                      __global const int *offsets, __global const int *nbrs, __global const int *rev,
-                      __global const int *regular, __global REAL *out) {
+                      __global const int *offsets, __global const int *nbrs, __global const int *rcode,
+                      __global REAL *out) {
     int m = get_global_id(0);
     if (m >= n) return;
     for (int b = 0; b < q; ++b)
-        STORE(adjoint_at(alpha, q, R, MT, offsets, nbrs, rev, regular, m, b), out, m * q + b);
+        STORE(adjoint_at(alpha, q, R, MT, offsets, nbrs, rcode, m, b), out, m * q + b);
 }
 
 __kernel void high_pass(int n, int q, __global const REAL *S, __global const int *offsets,
@@ -193,7 +214,7 @@ __kernel void prox_w(int n, int q, __global const REAL *Yb, __global const REAL 
 __kernel void apg_step(int n, int q, __global const REAL *g2, __constant const REAL *MT,
                        __global const REAL *St, __global const REAL *y1,
                        __global const int *offsets, __global const int *nbrs,
-                       __global const int *rev, __global const int *regular,
+                       __global const int *rcode,
                        __global const REAL *params, __global const REAL *momentum, int it,
                        __global REAL *X, __global REAL *Yb) {
     int v = get_global_id(0);
@@ -202,7 +223,7 @@ __kernel void apg_step(int n, int q, __global const REAL *g2, __constant const R
     REAL beta = momentum[it];
     for (int b = 0; b < q; ++b) {
         int i = v * q + b;
-        real3 wt = adjoint_at(g2, q, 6, MT, offsets, nbrs, rev, regular, v, b);
+        real3 wt = adjoint_at(g2, q, 6, MT, offsets, nbrs, rcode, v, b);
         real3 yb = LOAD(Yb, i);
         real3 st = LOAD(St, i);
         real3 g1 = w1 * lane_clamp(sigma * (st - yb) + LOAD(y1, i), (REAL)1);

@@ -1,8 +1,9 @@
 """Warp kernels for the wavelet frame W, its adjoint, and the fused ALM-APG steps.
 
 One thread per vertex throughout. The mesh is given in CSR form (``offsets``, ``nbrs``) with
-``rev`` the reverse-slot table, so the adjoint is a gather: no atomics, and results are bitwise
-reproducible.
+``rcode`` the reverse-slot codes (m's slot in each neighbour's ring, see
+``warpframe.backends.warp.reverse_codes``), so the adjoint is a gather: no atomics, and results
+are bitwise reproducible.
 
 Data layout: a function with d columns is stored as ``q = ceil(d / 3)`` *lanes* of 3-vectors,
 ``S[v, b]`` holding columns ``3b .. 3b + 2`` (unused columns are zero and stay zero). Vertex
@@ -147,13 +148,45 @@ def high_coeffs(S: wp.array2d(dtype=Any), offsets: IntArray, nbrs: IntArray, reg
 
 
 @wp.func
+def column_weight(MT: wp.array2d(dtype=Any), code: int):
+    """(column, factor) for a neighbour: ``code`` is m's slot in k's ring when k is regular
+    (column slot + 1, factor 1), else ``-deg(k)`` (column 7, the ring-mean weight, / deg(k))."""
+    col = 7
+    f = MT.dtype(1.0)
+    if code >= 0:
+        col = code + 1
+    else:
+        f = MT.dtype(1.0) / MT.dtype(-code)
+    return col, f
+
+
+@wp.func
+def neighbour_term6(alpha: wp.array3d(dtype=Any), MT: wp.array2d(dtype=Any), k: int, code: int, b: int):
+    """Σ_{r=1..6} M[r, col] alpha[k, b, r-1]: the high-pass part of k's column involving m."""
+    col, f = column_weight(MT, code)
+    acc = alpha.dtype()
+    for r in range(6):
+        acc += MT[col, r + 1] * alpha[k, b, r]
+    return f * acc
+
+
+@wp.func
+def neighbour_term7(alpha: wp.array3d(dtype=Any), MT: wp.array2d(dtype=Any), k: int, code: int, b: int):
+    """Σ_{r=0..6} M[r, col] alpha[k, b, r]: all seven rows."""
+    col, f = column_weight(MT, code)
+    acc = alpha.dtype()
+    for r in range(7):
+        acc += MT[col, r] * alpha[k, b, r]
+    return f * acc
+
+
+@wp.func
 def adjoint_high_at(
     alpha: wp.array3d(dtype=Any),
     MT: wp.array2d(dtype=Any),
     offsets: IntArray,
     nbrs: IntArray,
-    rev: IntArray,
-    regular: IntArray,
+    rcode: IntArray,
     m: int,
     b: int,
 ):
@@ -167,15 +200,7 @@ def adjoint_high_at(
         for r in range(6):
             acc += type(acc[0])(MF[r + 1, 7]) * alpha[m, b, r]
     for p in range(start, end):
-        k = nbrs[p]
-        col = 7
-        f = MT.dtype(1.0)
-        if regular[k] != 0:
-            col = rev[p] - offsets[k] + 1
-        else:
-            f = MT.dtype(1.0) / MT.dtype(offsets[k + 1] - offsets[k])
-        for r in range(6):
-            acc += (MT[col, r + 1] * f) * alpha[k, b, r]
+        acc += neighbour_term6(alpha, MT, nbrs[p], rcode[p], b)
     return acc
 
 
@@ -204,8 +229,7 @@ def adjoint(
     MT: wp.array2d(dtype=Any),
     offsets: IntArray,
     nbrs: IntArray,
-    rev: IntArray,
-    regular: IntArray,
+    rcode: IntArray,
     out: wp.array2d(dtype=Any),
 ):
     """out = Wᵀ alpha for all seven rows; ``alpha`` is (n, q, 7)."""
@@ -220,15 +244,7 @@ def adjoint(
             for r in range(7):
                 acc += type(acc[0])(MF[r, 7]) * alpha[m, b, r]
         for p in range(start, end):
-            k = nbrs[p]
-            col = 7
-            f = MT.dtype(1.0)
-            if regular[k] != 0:
-                col = rev[p] - offsets[k] + 1
-            else:
-                f = MT.dtype(1.0) / MT.dtype(offsets[k + 1] - offsets[k])
-            for r in range(7):
-                acc += (MT[col, r] * f) * alpha[k, b, r]
+            acc += neighbour_term7(alpha, MT, nbrs[p], rcode[p], b)
         out[m, b] = acc
 
 
@@ -258,13 +274,12 @@ def high_pass_adjoint(
     MT: wp.array2d(dtype=Any),
     offsets: IntArray,
     nbrs: IntArray,
-    rev: IntArray,
-    regular: IntArray,
+    rcode: IntArray,
     out: wp.array2d(dtype=Any),
 ):
     m = wp.tid()
     for b in range(out.shape[1]):
-        out[m, b] = adjoint_high_at(alpha, MT, offsets, nbrs, rev, regular, m, b)
+        out[m, b] = adjoint_high_at(alpha, MT, offsets, nbrs, rcode, m, b)
 
 
 # ----------------------------------------------------------------------------- solver kernels
@@ -336,8 +351,7 @@ def apg_step(
     y1: wp.array2d(dtype=Any),
     offsets: IntArray,
     nbrs: IntArray,
-    rev: IntArray,
-    regular: IntArray,
+    rcode: IntArray,
     params: wp.array(dtype=Any),
     momentum: wp.array(dtype=Any),
     it: int,
@@ -353,7 +367,7 @@ def apg_step(
     beta = momentum[it]
     one = type(sigma)(1.0)
     for b in range(St.shape[1]):
-        wt = adjoint_high_at(g2, MT, offsets, nbrs, rev, regular, v, b)
+        wt = adjoint_high_at(g2, MT, offsets, nbrs, rcode, v, b)
         yb = Yb[v, b]
         st = St[v, b]
         g1 = w1 * lane_clamp(sigma * (st - yb) + y1[v, b], one)

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..kernels.filterbank import N_HIGH
+from ..kernels.filterbank import FILTERS, N_HIGH
 from ..topology import REGULAR, Topology, locality_permutation
-from .warp import from_lanes, lanes, momentum_coefficients, to_lanes
+from .warp import from_lanes, lanes, momentum_coefficients, reverse_codes, to_lanes
 
 name = "opencl"
 BLOCK = 1024
@@ -105,6 +105,7 @@ def _program(ctx, dev, np_dtype):
         src = resources.files("warpframe.kernels").joinpath("frame.cl").read_text()
         double = np.dtype(np_dtype) == np.float64
         opts = [f"-DREAL={'double' if double else 'float'}", f"-DREAL_IS_DOUBLE={int(double)}"]
+        opts += [f"-DWF_M_{r}_{j}={float(FILTERS[r, j])!r}" for r in range(7) for j in range(7)]
         _programs[key] = cl.Program(ctx, src).build(options=opts)
     return _programs[key]
 
@@ -147,7 +148,7 @@ class DeviceMesh:
 
         self.offsets = buf(topo.offsets.astype(np.int32))
         self.nbrs = buf(topo.neighbors.astype(np.int32))
-        self.rev = buf(topo.reverse.astype(np.int32))
+        self.rcode = buf(reverse_codes(topo))
         self.regular = buf((topo.kind == REGULAR).astype(np.int32))
         self.MT = buf(filter_table(np_dtype))
 
@@ -214,7 +215,7 @@ def adjoint(topo: Topology, alpha: np.ndarray, *, device=None, dtype=None) -> np
     ab = _rw(ctx, to_lanes(mesh.to_device_order(alpha), npt))
     out = _zeros(ctx, (n, q, 3), npt)
     k = cl.Kernel(prg, "adjoint")
-    k.set_args(np.int32(n), np.int32(q), np.int32(7), ab, mesh.MT, mesh.offsets, mesh.nbrs, mesh.rev, mesh.regular, out)
+    k.set_args(np.int32(n), np.int32(q), np.int32(7), ab, mesh.MT, mesh.offsets, mesh.nbrs, mesh.rcode, out)
     cl.enqueue_nd_range_kernel(queue, k, (_gsize(n),), (LOCAL,))
     return mesh.to_caller_order(from_lanes(_read(queue, out, (n, q, 3), npt), d)).astype(np.float64)
 
@@ -280,7 +281,7 @@ class SolverState:
         a = _zeros(self.ctx, (self.n, 1, N_HIGH, 3), T)
         N, one = np.int32(self.n), np.int32(1)
         K["high_pass"].set_args(N, one, x, m.offsets, m.nbrs, m.regular, m.MT, a)
-        K["adjoint"].set_args(N, one, np.int32(N_HIGH), a, m.MT, m.offsets, m.nbrs, m.rev, m.regular, x)
+        K["adjoint"].set_args(N, one, np.int32(N_HIGH), a, m.MT, m.offsets, m.nbrs, m.rcode, x)
         K["sumsq_rows"].set_args(N, one, x, self.res_v)
         val = 0.0
         for _ in range(iters):
@@ -300,13 +301,13 @@ class SolverState:
             self.momentum = _rw(self.ctx, momentum_coefficients(iters).astype(self.np_dtype))
             self._mom_len = iters
             K["apg_step"].set_args(np.int32(self.n), np.int32(self.q), self.g2, m.MT, self.St, self.y1, m.offsets,
-                                   m.nbrs, m.rev, m.regular, self.params, self.momentum, np.int32(0), self.X, self.Yb)
+                                   m.nbrs, m.rcode, self.params, self.momentum, np.int32(0), self.X, self.Yb)
         self._set_params(sigma, tau)
         cl.enqueue_copy(self.queue, self.Yb, self.X)
         step = K["apg_step"]
         for it in range(iters):
             self._run(K["prox_w"])
-            step.set_arg(12, np.int32(it))
+            step.set_arg(11, np.int32(it))
             self._run(step)
 
     def dual_update(self, sigma: float) -> tuple[float, float]:

@@ -90,6 +90,16 @@ def _float(dtype, device: str):
     raise ValueError(f"Unsupported dtype {dt}; expected float32 or float64.")
 
 
+def reverse_codes(topo: Topology) -> np.ndarray:
+    """(2E,) int32: for entry p of m with neighbour k, m's slot in k's ring if k is regular,
+    else ``-valence(k)``. One integer tells the adjoint gather which filter column to use."""
+    rows = topo.row_of_entries()
+    nb = topo.neighbors.astype(np.int64)
+    slot = topo.reverse.astype(np.int64) - topo.offsets[nb]
+    reg = topo.kind[nb] == REGULAR
+    return np.where(reg, slot, -topo.valence[nb].astype(np.int64)).astype(np.int32) if rows.size else np.zeros(0, np.int32)
+
+
 class DeviceMesh:
     """The CSR tables of a (renumbered) topology on one Warp device."""
 
@@ -106,7 +116,7 @@ class DeviceMesh:
         self.device = device
         self.offsets = wp.array(topo.offsets.astype(np.int32), dtype=wp.int32, device=device)
         self.nbrs = wp.array(topo.neighbors, dtype=wp.int32, device=device)
-        self.rev = wp.array(topo.reverse, dtype=wp.int32, device=device)
+        self.rcode = wp.array(reverse_codes(topo), dtype=wp.int32, device=device)
         self.regular = wp.array((topo.kind == REGULAR).astype(np.int32), dtype=wp.int32, device=device)
         self.MT = wp.array(_warp()[1].transposed_table(np_dtype), device=device)
 
@@ -121,7 +131,7 @@ class DeviceMesh:
         return out
 
     def nbytes(self) -> int:
-        return sum(x.capacity for x in (self.offsets, self.nbrs, self.rev, self.regular))
+        return sum(x.capacity for x in (self.offsets, self.nbrs, self.rcode, self.regular, self.MT))
 
 
 def lanes(d: int) -> int:
@@ -173,7 +183,7 @@ def adjoint(topo: Topology, alpha: np.ndarray, *, device=None, dtype=None) -> np
     d = alpha.shape[2]
     ad = wp.array(to_lanes(mesh.to_device_order(alpha), npt), dtype=_vec(npt), device=dev)
     out = wp.zeros((mesh.n, lanes(d)), dtype=_vec(npt), device=dev)
-    wp.launch(k.adjoint, dim=mesh.n, inputs=[ad, mesh.MT, mesh.offsets, mesh.nbrs, mesh.rev, mesh.regular, out], device=dev)
+    wp.launch(k.adjoint, dim=mesh.n, inputs=[ad, mesh.MT, mesh.offsets, mesh.nbrs, mesh.rcode, out], device=dev)
     return mesh.to_caller_order(from_lanes(out.numpy(), d)).astype(np.float64)
 
 
@@ -236,7 +246,7 @@ class SolverState:
             wp.launch(k.prox_w, dim=self.n, device=self.device,
                       inputs=[self.Yb, self.y2, m.offsets, m.nbrs, m.regular, self.params, self.group, self.g2])
             wp.launch(k.apg_step, dim=self.n, device=self.device,
-                      inputs=[self.g2, m.MT, self.St, self.y1, m.offsets, m.nbrs, m.rev, m.regular,
+                      inputs=[self.g2, m.MT, self.St, self.y1, m.offsets, m.nbrs, m.rcode,
                               self.params, self.momentum, it, self.X, self.Yb])
 
     # -- interface
@@ -250,7 +260,7 @@ class SolverState:
         val = 0.0
         for _ in range(iters):
             wp.launch(k.high_pass, dim=self.n, inputs=[x, m.offsets, m.nbrs, m.regular, a], device=self.device)
-            wp.launch(k.high_pass_adjoint, dim=self.n, inputs=[a, m.MT, m.offsets, m.nbrs, m.rev, m.regular, x], device=self.device)
+            wp.launch(k.high_pass_adjoint, dim=self.n, inputs=[a, m.MT, m.offsets, m.nbrs, m.rcode, x], device=self.device)
             wp.launch(k.sumsq_rows, dim=self.n, inputs=[x, self.res_v], device=self.device)
             val = float(np.sqrt(self._sum(self.res_v)))
             if val == 0.0:
