@@ -85,7 +85,7 @@ def test_paper_nu_is_a_no_op(small_noisy):
 def test_denoising_raises_snr(backend):
     V, F = omega1(3)
     noisy, _ = wf.add_mixed_noise(V, F, impulse_ratio=0.2, sigma=0.3, amplitude=2.0, seed=0)
-    res = wf.denoise(noisy, F, backend=backend)
+    res = wf.denoise(noisy, F, lam=100.0, nu=4.0, backend=backend)
     before, after = wf.snr(noisy, V), wf.snr(res.vertices, V)
     assert after >= before + 3.0, (before, after)
     assert wf.normal_error(res.vertices, F, V) < wf.normal_error(noisy, F, V)
