@@ -162,6 +162,16 @@ def cmd_demo(args) -> int:
     return EXIT_OK
 
 
+def cmd_bench(args) -> int:
+    from pathlib import Path
+
+    from .benchmark import run
+
+    meshes = args.meshes if args.meshes and Path(args.meshes).exists() else None
+    run(args.output, quick=args.quick, meshes_dir=meshes)
+    return EXIT_OK
+
+
 # --------------------------------------------------------------------------- parser
 
 
@@ -214,6 +224,13 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--force", action="store_true", help="overwrite the demo's files in the folder")
     m.add_argument("--json", action="store_true")
     m.set_defaults(func=cmd_demo)
+
+    b = sub.add_parser("bench", help="throughput benchmark of every available backend")
+    b.add_argument("-o", "--output", default="bench_results", help="folder for the JSON, Markdown and PNG results")
+    b.add_argument("--quick", action="store_true", help="small sizes only")
+    b.add_argument("--meshes", default=os.environ.get("WARPFRAME_MESHES", "../shared/meshes"),
+                   help="the shared mesh collection (optional)")
+    b.set_defaults(func=cmd_bench)
     return p
 
 

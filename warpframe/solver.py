@@ -37,7 +37,7 @@ from .topology import Topology, build_topology, validate_vertices
 #: Default parameters, chosen by measurement (bench/results/defaults.md).
 DEFAULT_LAM = 100.0
 DEFAULT_NU = {"l1+l2": 2.0, "l1": 2.0, "l2": 0.005}
-DEFAULT_TOL = 1e-5
+DEFAULT_TOL = 1e-6
 DEFAULT_MAX_OUTER = 200
 #: Safety factor on the power-iteration estimate of ‖W_high‖².
 LIPSCHITZ_SAFETY = 1.05
@@ -68,7 +68,7 @@ class Schedule:
 
 SCHEDULES = {
     "paper": Schedule("paper", sigma0=1.0, growth=1.0, step=1.0, inner_iters=25),
-    "fast": Schedule("fast", sigma0=1.0, growth=1.5, step=0.0, inner_iters=10, sigma_max=200.0),
+    "fast": Schedule("fast", sigma0=1.0, growth=1.3, step=0.0, inner_iters=5, sigma_max=1000.0),
 }
 DEFAULT_SCHEDULE = "fast"
 
