@@ -227,11 +227,16 @@ def solve(
     return result
 
 
+def _output_dtype(original) -> np.dtype:
+    """Floating inputs come back in their own dtype; integer inputs as float64."""
+    dt = np.asarray(original).dtype
+    return dt if np.issubdtype(dt, np.floating) else np.dtype(np.float64)
+
+
 def _run(S, topo, normalization, *, lam, nu, fidelity, group, backend, device, dtype, tol,
-         max_outer, inner_iters, schedule, normalize_input, progress, callback):
+         max_outer, inner_iters, schedule, normalize_input, progress, callback, out_dtype):
     lam, nu, tol, max_outer, sched = _check_params(lam, nu, fidelity, group, tol, max_outer, inner_iters, schedule)
     backends.check_name(backend)
-    out_dtype = S.dtype
     if normalize_input:
         centre, scale = normalization(S)
     else:
@@ -309,7 +314,7 @@ def denoise(
     return _run(V, topo, bbox_normalization, lam=lam, nu=nu, fidelity=fidelity, group=group,
                 backend=backend, device=device, dtype=dtype, tol=tol, max_outer=max_outer,
                 inner_iters=inner_iters, schedule=schedule, normalize_input=normalize,
-                progress=progress, callback=callback)
+                progress=progress, callback=callback, out_dtype=_output_dtype(vertices))
 
 
 def denoise_field(
@@ -346,7 +351,7 @@ def denoise_field(
     res = _run(F, topo, field_normalization, lam=lam, nu=nu, fidelity=fidelity, group=group,
                backend=backend, device=device, dtype=dtype, tol=tol, max_outer=max_outer,
                inner_iters=inner_iters, schedule=schedule, normalize_input=normalize,
-               progress=progress, callback=callback)
+               progress=progress, callback=callback, out_dtype=_output_dtype(arr))
     if squeeze:
         res.vertices = res.vertices[:, 0]
     return res

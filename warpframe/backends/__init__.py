@@ -17,9 +17,10 @@ from __future__ import annotations
 import importlib
 
 BACKENDS = ("numpy", "warp", "opencl")
-#: The CPU backend "auto" picks: Warp's single-threaded CPU kernels measured faster per APG
-#: iteration than PoCL on two cores (bench/results/throughput.md).
-AUTO_CPU = "warp"
+#: The CPU backend "auto" picks when an OpenCL platform is present: PoCL on two cores measured
+#: faster per APG iteration than Warp's single-threaded CPU kernels from 100k vertices up
+#: (bench/results/throughput_full.md); without OpenCL, "auto" uses Warp on the CPU.
+AUTO_CPU = "opencl"
 _MODULES = {"numpy": "numpy_ref", "warp": "warp", "opencl": "opencl"}
 
 

@@ -259,6 +259,11 @@ class SolverState:
                                 self.params, self.group, self.res_v, self.energy_v)
         self.gsize = (_gsize(n),)
 
+    def device_bytes(self) -> int:
+        bufs = [self.St, self.X, self.Yb, self.y1, self.y2, self.g2, self.res_v, self.energy_v, self.partial,
+                self.mesh.offsets, self.mesh.nbrs, self.mesh.rcode, self.mesh.regular, self.mesh.MT]
+        return int(sum(b.size for b in bufs))
+
     def _run(self, kernel, size=None):
         self.cl.enqueue_nd_range_kernel(self.queue, kernel, size or self.gsize, (LOCAL,))
 
