@@ -2,10 +2,13 @@
 
 For each model and impulse ratio, add the quality protocol's mixed noise (Gaussian σ = 0.2 mean
 edge lengths, impulses uniform in ±1 edge along the normal), denoise on a (lam, nu) grid and
-record SNR and θ. The default is the grid point with the best mean SNR gain over all cells,
-among those that also lower θ on every cell. Writes bench/results/defaults.{md,json}.
+record SNR and θ. The default is, among the grid points that lower θ on every cell and whose
+mean SNR gain is within 0.5 dB of the best such point, the one with the largest mean θ
+reduction: near-best SNR first, then the best-kept features. Writes
+bench/results/defaults.{md,json}.
 
     python bench/defaults.py [--quick]
+    python bench/defaults.py --report-only     # re-derive the table from defaults.json
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--fidelity", default="l1+l2")
+    ap.add_argument("--report-only", action="store_true", help="re-derive the report from the saved JSON")
     args = ap.parse_args()
     lams = [11.0, 100.0, 1000.0, 3000.0] if not args.quick else [11.0, 1000.0]
     nus = [0.5, 1.0, 2.0, 4.0] if not args.quick else [1.0, 2.0]
@@ -34,6 +38,17 @@ def main():
     models = MODELS if not args.quick else MODELS[:2]
     rows = []
     t0 = time.time()
+    suffix = "" if args.fidelity == "l1+l2" else "_" + args.fidelity.replace("+", "")
+    if args.report_only:
+        import json
+
+        rows = json.loads((RESULTS / f"defaults{suffix}.json").read_text())
+        models = sorted({x["model"] for x in rows}, key=MODELS.index)
+        ratios = sorted({x["ratio"] for x in rows})
+        lams = sorted({x["lam"] for x in rows})
+        nus = sorted({x["nu"] for x in rows})
+        report(rows, models, ratios, lams, nus, args.fidelity, suffix)
+        return
     for rel in models:
         V, F = load_mesh(rel)
         for r in ratios:
@@ -45,26 +60,33 @@ def main():
                              "snr": wf.snr(res.vertices, V), "theta": wf.normal_error(res.vertices, F, V),
                              "outer": res.outer_iterations, "seconds": res.seconds})
             print(f"{rel} r={r}: done ({time.time() - t0:.0f}s)", flush=True)
-    # aggregate
-    table = []
-    best = None
+    write_json(f"defaults{suffix}.json", rows)
+    report(rows, models, ratios, lams, nus, args.fidelity, suffix)
+
+
+def report(rows, models, ratios, lams, nus, fidelity, suffix):
+    table, stats = [], []
     for lam, nu in itertools.product(lams, nus):
         sel = [x for x in rows if x["lam"] == lam and x["nu"] == nu]
         gain = np.mean([x["snr"] - x["snr0"] for x in sel])
         dth = np.mean([x["theta"] - x["theta0"] for x in sel])
         worst_th = max(x["theta"] - x["theta0"] for x in sel)
         table.append((lam, nu, f"{gain:+.2f}", f"{dth:+.2f}", f"{worst_th:+.2f}"))
-        if worst_th < 0 and (best is None or gain > best[2]):
-            best = (lam, nu, gain, dth)
-    md = [f"# Default parameters ({args.fidelity})", "", f"Machine: {machine_line()}", "",
+        stats.append((lam, nu, gain, dth, worst_th))
+    ok = [x for x in stats if x[4] < 0]
+    top = max(x[2] for x in ok) if ok else None
+    near = [x for x in ok if x[2] >= top - 0.5] if ok else []
+    best = min(near, key=lambda x: x[3]) if near else None
+    args_fidelity = fidelity
+    md = [f"# Default parameters ({args_fidelity})", "", f"Machine: {machine_line()}", "",
           f"Models: {', '.join(models)}; impulse ratios {ratios}; Gaussian σ = 0.2 edges, impulses ±1 edge; seed 1.", "",
           md_table(["lam", "nu", "mean SNR gain (dB)", "mean Δθ (°)", "worst Δθ (°)"], table), ""]
+    md.append("Rule: among points that lower θ on every cell and whose mean SNR gain is within 0.5 dB of the best "
+              "such point, take the largest mean θ reduction.")
     if best:
         md.append(f"Chosen: lam = {best[0]}, nu = {best[1]} (mean SNR gain {best[2]:+.2f} dB, mean Δθ {best[3]:+.2f}°).")
     RESULTS.mkdir(parents=True, exist_ok=True)
-    suffix = "" if args.fidelity == "l1+l2" else "_" + args.fidelity.replace("+", "")
     (RESULTS / f"defaults{suffix}.md").write_text("\n".join(md) + "\n")
-    write_json(f"defaults{suffix}.json", rows)
     print("\n".join(md))
 
 

@@ -35,7 +35,7 @@ from .model import (
 from .topology import Topology, build_topology, validate_vertices
 
 #: Default parameters, chosen by measurement (bench/results/defaults.md).
-DEFAULT_LAM = 100.0
+DEFAULT_LAM = 11.0
 DEFAULT_NU = {"l1+l2": 2.0, "l1": 2.0, "l2": 0.005}
 DEFAULT_TOL = 1e-6
 DEFAULT_MAX_OUTER = 200
