@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import json
 import os
-import platform
-import subprocess
 from pathlib import Path
 
 import numpy as np
+
+from warpframe.benchmark import machine
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "bench" / "results"
@@ -31,26 +31,6 @@ def mixed_noise(V, F, impulse_ratio, *, sigma=0.2, amplitude=1.0, seed=0):
     import warpframe as wf
 
     return wf.add_mixed_noise(V, F, impulse_ratio=impulse_ratio, sigma=sigma, amplitude=amplitude, scale="edge", seed=seed)[0]
-
-
-def machine() -> dict:
-    info = {"python": platform.python_version(), "machine": platform.machine(), "cores": os.cpu_count()}
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                info["cpu"] = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    try:
-        out = subprocess.run(["nvidia-smi", "--query-gpu=name,memory.total", "--format=csv,noheader"],
-                             capture_output=True, text=True, timeout=10)
-        if out.returncode == 0 and out.stdout.strip():
-            info["gpu"] = out.stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        pass
-    info.setdefault("gpu", "none")
-    return info
 
 
 def machine_line() -> str:

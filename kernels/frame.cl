@@ -53,6 +53,17 @@ static inline real3 ball_scale(real3 ss, REAL r) {
     return f;
 }
 
+/* Project six coefficient lanes (ss = their lane-wise sum of squares) for the groups "none"
+ * (clamp) and "coordinate" (a ball per coordinate); the "vertex" group is scaled by the caller. */
+static inline void project_lanes(real3 *h, real3 ss, REAL nu, int group) {
+    if (group == GROUP_NONE) {
+        for (int r = 0; r < 6; ++r) h[r] = lane_clamp(h[r], nu);
+    } else if (group == GROUP_COORDINATE) {
+        real3 f = ball_scale(ss, nu);
+        for (int r = 0; r < 6; ++r) h[r] *= f;
+    }
+}
+
 /* The data column [S(v), S(P1..P6)] of vertex v, lane b. */
 static inline void ring_column(__global const REAL *S, int q, __global const int *offsets,
                                __global const int *nbrs, __global const int *regular, int v, int b,
@@ -187,14 +198,9 @@ __kernel void prox_w(int n, int q, __global const REAL *Yb, __global const REAL 
             h[r] = LOAD(y2, (v * q + b) * 6 + r) - sigma * h[r];
             ss += h[r] * h[r];
         }
-        if (group == GROUP_NONE) {
-            for (int r = 0; r < 6; ++r) h[r] = lane_clamp(h[r], nu);
-        } else if (group == GROUP_COORDINATE) {
-            real3 f = ball_scale(ss, nu);
-            for (int r = 0; r < 6; ++r) h[r] *= f;
-        } else {
+        if (group == GROUP_VERTEX)
             for (int r = 0; r < 6; ++r) total += dot64(h[r]);
-        }
+        project_lanes(h, ss, nu, group);
         for (int r = 0; r < 6; ++r) STORE(h[r], g2, (v * q + b) * 6 + r);
     }
     if (group == GROUP_VERTEX) {
@@ -276,14 +282,9 @@ __kernel void dual_step(int n, int q, __global const REAL *X, __global const REA
             h[r] = o[r] - sigma * h[r];
             ss += h[r] * h[r];
         }
-        if (group == GROUP_NONE) {
-            for (int r = 0; r < 6; ++r) h[r] = lane_clamp(h[r], nu);
-        } else if (group == GROUP_COORDINATE) {
-            real3 f = ball_scale(ss, nu);
-            for (int r = 0; r < 6; ++r) h[r] *= f;
-        } else {
+        project_lanes(h, ss, nu, group);
+        if (group == GROUP_VERTEX)
             for (int r = 0; r < 6; ++r) h[r] *= fvert;
-        }
         for (int r = 0; r < 6; ++r) {
             res += dot64(h[r] - o[r]);
             STORE(h[r], y2, i * 6 + r);

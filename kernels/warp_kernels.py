@@ -83,6 +83,20 @@ def lane_ball_scale(sumsq: Any, radius: Any):
 
 
 @wp.func
+def project_lanes(group: int, nu: Any, e1: Any, e2: Any, e3: Any, e4: Any, e5: Any, e6: Any):
+    """Project six coefficient lanes for the groups "none" (clamp) and "coordinate" (a ball per
+    coordinate); the "vertex" group needs the norm over all lanes and is scaled by the caller."""
+    if group == GROUP_NONE:
+        return (lane_clamp(e1, nu), lane_clamp(e2, nu), lane_clamp(e3, nu),
+                lane_clamp(e4, nu), lane_clamp(e5, nu), lane_clamp(e6, nu))
+    if group == GROUP_COORDINATE:
+        ss = wp.cw_mul(e1, e1) + wp.cw_mul(e2, e2) + wp.cw_mul(e3, e3) + wp.cw_mul(e4, e4) + wp.cw_mul(e5, e5) + wp.cw_mul(e6, e6)
+        f = lane_ball_scale(ss, nu)
+        return wp.cw_mul(e1, f), wp.cw_mul(e2, f), wp.cw_mul(e3, f), wp.cw_mul(e4, f), wp.cw_mul(e5, f), wp.cw_mul(e6, f)
+    return e1, e2, e3, e4, e5, e6
+
+
+@wp.func
 def dot64(x: Any):
     return wp.float64(x[0]) * wp.float64(x[0]) + wp.float64(x[1]) * wp.float64(x[1]) + wp.float64(x[2]) * wp.float64(x[2])
 
@@ -310,24 +324,9 @@ def prox_w(
         e4 = y2[v, b, 3] - sigma * h4
         e5 = y2[v, b, 4] - sigma * h5
         e6 = y2[v, b, 5] - sigma * h6
-        if group == GROUP_NONE:
-            e1 = lane_clamp(e1, nu)
-            e2 = lane_clamp(e2, nu)
-            e3 = lane_clamp(e3, nu)
-            e4 = lane_clamp(e4, nu)
-            e5 = lane_clamp(e5, nu)
-            e6 = lane_clamp(e6, nu)
-        elif group == GROUP_COORDINATE:
-            ss = wp.cw_mul(e1, e1) + wp.cw_mul(e2, e2) + wp.cw_mul(e3, e3) + wp.cw_mul(e4, e4) + wp.cw_mul(e5, e5) + wp.cw_mul(e6, e6)
-            f = lane_ball_scale(ss, nu)
-            e1 = wp.cw_mul(e1, f)
-            e2 = wp.cw_mul(e2, f)
-            e3 = wp.cw_mul(e3, f)
-            e4 = wp.cw_mul(e4, f)
-            e5 = wp.cw_mul(e5, f)
-            e6 = wp.cw_mul(e6, f)
-        else:
+        if group == GROUP_VERTEX:
             total += dot64(e1) + dot64(e2) + dot64(e3) + dot64(e4) + dot64(e5) + dot64(e6)
+        e1, e2, e3, e4, e5, e6 = project_lanes(group, nu, e1, e2, e3, e4, e5, e6)
         g2[v, b, 0] = e1
         g2[v, b, 1] = e2
         g2[v, b, 2] = e3
@@ -438,23 +437,8 @@ def dual_step(
         e4 = o4 - sigma * h4
         e5 = o5 - sigma * h5
         e6 = o6 - sigma * h6
-        if group == GROUP_NONE:
-            e1 = lane_clamp(e1, nu)
-            e2 = lane_clamp(e2, nu)
-            e3 = lane_clamp(e3, nu)
-            e4 = lane_clamp(e4, nu)
-            e5 = lane_clamp(e5, nu)
-            e6 = lane_clamp(e6, nu)
-        elif group == GROUP_COORDINATE:
-            ss = wp.cw_mul(e1, e1) + wp.cw_mul(e2, e2) + wp.cw_mul(e3, e3) + wp.cw_mul(e4, e4) + wp.cw_mul(e5, e5) + wp.cw_mul(e6, e6)
-            f = lane_ball_scale(ss, nu)
-            e1 = wp.cw_mul(e1, f)
-            e2 = wp.cw_mul(e2, f)
-            e3 = wp.cw_mul(e3, f)
-            e4 = wp.cw_mul(e4, f)
-            e5 = wp.cw_mul(e5, f)
-            e6 = wp.cw_mul(e6, f)
-        else:
+        e1, e2, e3, e4, e5, e6 = project_lanes(group, nu, e1, e2, e3, e4, e5, e6)
+        if group == GROUP_VERTEX:
             e1 = fvert * e1
             e2 = fvert * e2
             e3 = fvert * e3

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..kernels.filterbank import FILTERS, N_HIGH
 from ..topology import REGULAR, Topology, locality_permutation
-from .warp import from_lanes, lanes, momentum_coefficients, reverse_codes, to_lanes
+from .warp import Renumbered, from_lanes, lanes, momentum_coefficients, reverse_codes, to_lanes
 
 name = "opencl"
 BLOCK = 1024
@@ -127,7 +127,7 @@ def _gsize(n):
     return ((max(n, 1) + LOCAL - 1) // LOCAL) * LOCAL
 
 
-class DeviceMesh:
+class DeviceMesh(Renumbered):
     """CSR tables of a (renumbered) topology as OpenCL buffers."""
 
     def __init__(self, topo: Topology, ctx, np_dtype, *, reorder=True):
@@ -152,15 +152,6 @@ class DeviceMesh:
         self.regular = buf((topo.kind == REGULAR).astype(np.int32))
         self.MT = buf(filter_table(np_dtype))
 
-    def to_device_order(self, a):
-        return a if self.perm is None else a[self.perm]
-
-    def to_caller_order(self, a):
-        if self.perm is None:
-            return a
-        out = np.empty_like(a)
-        out[self.perm] = a
-        return out
 
 
 def filter_table(np_dtype) -> np.ndarray:

@@ -100,7 +100,23 @@ def reverse_codes(topo: Topology) -> np.ndarray:
     return np.where(reg, slot, -topo.valence[nb].astype(np.int64)).astype(np.int32) if rows.size else np.zeros(0, np.int32)
 
 
-class DeviceMesh:
+class Renumbered:
+    """A locality renumbering (``perm[new] = old``, or None) and the two ways across it."""
+
+    perm: np.ndarray | None = None
+
+    def to_device_order(self, a: np.ndarray) -> np.ndarray:
+        return a if self.perm is None else a[self.perm]
+
+    def to_caller_order(self, a: np.ndarray) -> np.ndarray:
+        if self.perm is None:
+            return a
+        out = np.empty_like(a)
+        out[self.perm] = a
+        return out
+
+
+class DeviceMesh(Renumbered):
     """The CSR tables of a (renumbered) topology on one Warp device."""
 
     def __init__(self, topo: Topology, device: str, np_dtype, *, reorder: bool = True):
@@ -119,16 +135,6 @@ class DeviceMesh:
         self.rcode = wp.array(reverse_codes(topo), dtype=wp.int32, device=device)
         self.regular = wp.array((topo.kind == REGULAR).astype(np.int32), dtype=wp.int32, device=device)
         self.MT = wp.array(_warp()[1].transposed_table(np_dtype), device=device)
-
-    def to_device_order(self, a: np.ndarray) -> np.ndarray:
-        return a if self.perm is None else a[self.perm]
-
-    def to_caller_order(self, a: np.ndarray) -> np.ndarray:
-        if self.perm is None:
-            return a
-        out = np.empty_like(a)
-        out[self.perm] = a
-        return out
 
     def nbytes(self) -> int:
         return sum(x.capacity for x in (self.offsets, self.nbrs, self.rcode, self.regular, self.MT))
