@@ -6,6 +6,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -16,9 +17,12 @@ import trimesh
 from warpframe.meshes import cad_part, icosphere
 
 PY = sys.executable
+# Subprocesses start outside the source tree, so that they import the installed package and not
+# the checkout (`python -m` / `-c` put the working directory first on sys.path).
+NEUTRAL = tempfile.gettempdir()
 
 
-def run(*args, cwd=None, timeout=300):
+def run(*args, cwd=NEUTRAL, timeout=300):
     return subprocess.run([PY, "-m", "warpframe.cli", *map(str, args)], capture_output=True, text=True, cwd=cwd, timeout=timeout)
 
 
@@ -171,7 +175,7 @@ def test_interrupted_write_leaves_old_or_new(tmp_path):
         f"with atomic_write({str(target)!r}) as fh:\n"
         "    fh.write(b'partial' * 1000); fh.flush(); print('writing', flush=True); time.sleep(60)\n"
     )
-    with subprocess.Popen([PY, "-c", code], stdout=subprocess.PIPE, text=True) as proc:
+    with subprocess.Popen([PY, "-c", code], stdout=subprocess.PIPE, text=True, cwd=tmp_path) as proc:
         assert proc.stdout.readline().strip() == "writing"
         proc.kill()
         proc.wait()
@@ -184,7 +188,7 @@ def test_ctrl_c_exits_130_without_partial_output(tmp_path):
     trimesh.Trimesh(V, F, process=False).export(src)
     out = tmp_path / "out.ply"
     proc = subprocess.Popen([PY, "-m", "warpframe.cli", "denoise", str(src), "-o", str(out), "--backend", "numpy",
-                             "--tol", "1e-12", "--max-outer", "100000"], stderr=subprocess.PIPE, text=True)
+                             "--tol", "1e-12", "--max-outer", "100000"], stderr=subprocess.PIPE, text=True, cwd=tmp_path)
     time.sleep(4.0)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)

@@ -191,7 +191,8 @@ _DET = (
 
 
 @pytest.mark.parametrize("backend", ["warp", "opencl"])
-def test_bitwise_identical_across_processes(backend):
-    outs = [subprocess.run([sys.executable, "-c", _DET, backend], capture_output=True, text=True, check=True).stdout.split()[-1]
-            for _ in range(2)]
+def test_bitwise_identical_across_processes(backend, tmp_path):
+    # run outside the checkout so that the subprocess imports the installed package
+    outs = [subprocess.run([sys.executable, "-c", _DET, backend], capture_output=True, text=True, check=True,
+                           cwd=tmp_path).stdout.split()[-1] for _ in range(2)]
     assert outs[0] == outs[1] and len(outs[0]) == 64

@@ -276,7 +276,7 @@ def compile_times() -> dict:
             env = dict(os.environ, **{var: os.path.join(d, key)})
             times = []
             for _ in range(2):
-                p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600)
+                p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600, cwd=d)
                 try:
                     times.append(float(p.stdout.strip().splitlines()[-1]))
                 except (ValueError, IndexError):

@@ -12,7 +12,7 @@ import json
 import os
 import sys
 
-EXIT_OK, EXIT_INTERNAL, EXIT_USAGE, EXIT_INTERRUPT = 0, 1, 2, 130
+EXIT_OK, EXIT_INTERNAL, EXIT_USAGE, EXIT_SOME_FAILED, EXIT_INTERRUPT = 0, 1, 2, 3, 130
 
 
 class UsageError(Exception):
@@ -162,6 +162,48 @@ def cmd_demo(args) -> int:
     return EXIT_OK
 
 
+def cmd_batch(args) -> int:
+    from pathlib import Path
+
+    from .batch import denoise_many, find_meshes
+
+    src = Path(args.input_dir)
+    if not src.is_dir():
+        raise UsageError(f"{src}: not a directory")
+    dst = Path(args.output_dir)
+    if dst.resolve() == src.resolve():
+        raise UsageError("the output folder must differ from the input folder")
+    paths = find_meshes(src, args.pattern)
+    if not paths:
+        raise UsageError(f"{src}: no files match {args.pattern!r}")
+    noise = None
+    if args.noise_impulse_ratio is not None:
+        noise = {"impulse_ratio": args.noise_impulse_ratio, "sigma": args.noise_sigma, "amplitude": args.noise_amplitude,
+                 "scale": "edge", "seed": args.noise_seed}
+    client = None
+    if args.scheduler:
+        from distributed import Client
+
+        client = Client(args.scheduler)
+    kw = _solver_kwargs(args)
+    try:
+        recs = denoise_many(paths, dst, client, input_root=src, workers=args.workers, noise=noise,
+                            progress=(not args.quiet) and sys.stderr.isatty(), **kw)
+    finally:
+        if client is not None:
+            client.close()
+    ok = sum(r["status"] == "ok" for r in recs)
+    skipped = sum(bool(r.get("skipped")) for r in recs)
+    failed = [r for r in recs if r["status"] != "ok"]
+    if args.json:
+        print(json.dumps(recs, indent=2, default=float))
+    elif not args.quiet:
+        print(f"{ok} ok ({skipped} up to date, skipped), {len(failed)} failed; manifest: {dst / 'manifest.json'}")
+        for r in failed:
+            print(f"  failed: {r['key']}: {r.get('error', '')}")
+    return EXIT_SOME_FAILED if failed else EXIT_OK
+
+
 def cmd_bench(args) -> int:
     from pathlib import Path
 
@@ -224,6 +266,25 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--force", action="store_true", help="overwrite the demo's files in the folder")
     m.add_argument("--json", action="store_true")
     m.set_defaults(func=cmd_demo)
+
+    t = sub.add_parser("batch", help="denoise a folder of meshes as Dask tasks",
+                       description="Denoise every mesh under INPUT_DIR into OUTPUT_DIR (same relative paths), as Dask "
+                                   "tasks on a LocalCluster or an existing cluster. Resumable through OUTPUT_DIR/manifest.json. "
+                                   "Exit status 3 when some meshes failed.")
+    t.add_argument("input_dir")
+    t.add_argument("output_dir")
+    t.add_argument("--pattern", default="*.ply", help="glob for the mesh files, searched recursively (default *.ply)")
+    g = t.add_mutually_exclusive_group()
+    g.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler")
+    g.add_argument("--workers", type=int, default=2, help="worker processes of the LocalCluster (default 2)")
+    _add_solver_options(t)
+    t.add_argument("--noise-impulse-ratio", type=float, default=None, help="synthetic study: add mixed noise first")
+    t.add_argument("--noise-sigma", type=float, default=0.2)
+    t.add_argument("--noise-amplitude", type=float, default=1.0)
+    t.add_argument("--noise-seed", type=int, default=0)
+    t.add_argument("--quiet", action="store_true")
+    t.add_argument("--json", action="store_true")
+    t.set_defaults(func=cmd_batch)
 
     b = sub.add_parser("bench", help="throughput benchmark of every available backend")
     b.add_argument("-o", "--output", default="bench_results", help="folder for the JSON, Markdown and PNG results")
