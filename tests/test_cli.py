@@ -72,6 +72,23 @@ def test_noise_denoise_evaluate_pipeline(work):
     assert sha(clean) == h and sha(noisy) == h_noisy
 
 
+def test_outputs_get_ordinary_permissions(tmp_path):
+    from warpframe.io import atomic_write
+
+    umask = os.umask(0o022)
+    try:
+        with atomic_write(tmp_path / "new.bin") as fh:
+            fh.write(b"x")
+        assert (tmp_path / "new.bin").stat().st_mode & 0o777 == 0o644
+        (tmp_path / "old.bin").write_bytes(b"old")
+        os.chmod(tmp_path / "old.bin", 0o640)
+        with atomic_write(tmp_path / "old.bin") as fh:
+            fh.write(b"new")
+        assert (tmp_path / "old.bin").stat().st_mode & 0o777 == 0o640
+    finally:
+        os.umask(umask)
+
+
 def test_render(work):
     png = work / "r.png"
     p = run("render", work / "clean.ply", work / "clean.ply", "-o", png, "--titles", "a,b")
