@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..kernels.filterbank import FILTERS, N_HIGH
-from ..topology import REGULAR, Topology, locality_permutation
+from ..topology import REGULAR, Topology
 from .warp import Renumbered, from_lanes, lanes, momentum_coefficients, reverse_codes, to_lanes
 
 name = "opencl"
@@ -133,11 +133,7 @@ class DeviceMesh(Renumbered):
     def __init__(self, topo: Topology, ctx, np_dtype, *, reorder=True):
         cl = _cl()
         mf = cl.mem_flags
-        if reorder:
-            self.perm, _ = locality_permutation(topo)
-            topo = topo.permuted(self.perm)
-        else:
-            self.perm = None
+        topo = self.renumber(topo, reorder)
         self.n = topo.n_vertices
 
         def buf(a):

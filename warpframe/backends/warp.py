@@ -105,6 +105,14 @@ class Renumbered:
 
     perm: np.ndarray | None = None
 
+    def renumber(self, topo: Topology, reorder: bool) -> Topology:
+        """Pick the locality order (reverse Cuthill–McKee) when ``reorder``; return the topology in it."""
+        if not reorder:
+            self.perm = None
+            return topo
+        self.perm, _ = locality_permutation(topo)
+        return topo.permuted(self.perm)
+
     def to_device_order(self, a: np.ndarray) -> np.ndarray:
         return a if self.perm is None else a[self.perm]
 
@@ -123,11 +131,7 @@ class DeviceMesh(Renumbered):
         wp, _ = _warp()
         if topo.n_entries >= 2**31 - 1:
             raise ValueError(f"mesh too large for 32-bit neighbour tables ({topo.n_entries} entries)")
-        if reorder:
-            self.perm, _ = locality_permutation(topo)
-            topo = topo.permuted(self.perm)
-        else:
-            self.perm = None
+        topo = self.renumber(topo, reorder)
         self.n = topo.n_vertices
         self.device = device
         self.offsets = wp.array(topo.offsets.astype(np.int32), dtype=wp.int32, device=device)
