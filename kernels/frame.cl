@@ -216,6 +216,90 @@ __kernel void prox_w(int n, int q, __global const REAL *Yb, __global const REAL 
     }
 }
 
+/* cb = per-vertex columns of W_high^T applied to g2 = P_nu(y2 - sigma W Ybar), ready to gather.
+ * Slot 0: v's own column. Regular v: slots 1-6 are the columns of its ring, so neighbour m at
+ * slot t reads slot t + 1. Non-regular v: slot 1 holds the ring total divided by the valence;
+ * an isolated vertex folds the ring into slot 0. The fused step then gathers one lane per
+ * neighbour instead of six. */
+__kernel void prox_cols(int n, int q, __global const REAL *Yb, __global const REAL *y2,
+                        __global const int *offsets, __global const int *nbrs,
+                        __global const int *regular, __constant const REAL *MT,
+                        __global const REAL *params, int group, __global REAL *cb) {
+    int v = get_global_id(0);
+    if (v >= n) return;
+    REAL sigma = params[0], nu = params[2];
+    int deg = offsets[v + 1] - offsets[v];
+    int reg = regular[v];
+    ACC total = 0;
+    for (int b = 0; b < q; ++b) {
+        real3 h[6];
+        high_coeffs(Yb, q, offsets, nbrs, regular, MT, v, b, h);
+        real3 ss = (real3)(0);
+        for (int r = 0; r < 6; ++r) {
+            h[r] = LOAD(y2, (v * q + b) * 6 + r) - sigma * h[r];
+            ss += h[r] * h[r];
+        }
+        if (group == GROUP_VERTEX)
+            for (int r = 0; r < 6; ++r) total += dot64(h[r]);
+        project_lanes(h, ss, nu, group);
+        real3 c[8];
+#define FCOL(j) (M(1, j) * h[0] + M(2, j) * h[1] + M(3, j) * h[2] + M(4, j) * h[3] + M(5, j) * h[4] + M(6, j) * h[5])
+        c[0] = FCOL(0);
+        int base = (v * q + b) * 7;
+        if (reg) {
+            c[1] = FCOL(1); c[2] = FCOL(2); c[3] = FCOL(3); c[4] = FCOL(4); c[5] = FCOL(5); c[6] = FCOL(6);
+            for (int j = 0; j < 7; ++j) STORE(c[j], cb, base + j);
+        } else {
+            real3 ring = FCOL(1) + FCOL(2) + FCOL(3) + FCOL(4) + FCOL(5) + FCOL(6);
+            if (deg == 0) {
+                STORE(c[0] + ring, cb, base);
+            } else {
+                STORE(c[0], cb, base);
+                STORE(ring / (REAL)deg, cb, base + 1);
+            }
+        }
+#undef FCOL
+    }
+    if (group == GROUP_VERTEX) {
+        ACC nrm = sqrt(total);
+        if (nrm > (ACC)nu) {
+            REAL f = nu / (REAL)nrm;
+            for (int b = 0; b < q; ++b)
+                for (int j = 0; j < 7; ++j) {
+                    int i = (v * q + b) * 7 + j;
+                    STORE(f * LOAD(cb, i), cb, i);
+                }
+        }
+    }
+}
+
+/* The fused APG step, gathering W_high^T g2 from prox_cols: one lane per neighbour. */
+__kernel void apg_step_cols(int n, int q, __global const REAL *cb, __global const REAL *St,
+                            __global const REAL *y1, __global const int *offsets,
+                            __global const int *nbrs, __global const int *rcode,
+                            __global const REAL *params, __global const REAL *momentum, int it,
+                            __global REAL *X, __global REAL *Yb) {
+    int v = get_global_id(0);
+    if (v >= n) return;
+    REAL sigma = params[0], tau = params[1], lam = params[3], w1 = params[4];
+    REAL beta = momentum[it];
+    int start = offsets[v], end = offsets[v + 1];
+    for (int b = 0; b < q; ++b) {
+        int i = v * q + b;
+        real3 wt = LOAD(cb, i * 7);
+        for (int p = start; p < end; ++p) {
+            int code = rcode[p];
+            wt += LOAD(cb, (nbrs[p] * q + b) * 7 + (code >= 0 ? code + 1 : 1));
+        }
+        real3 yb = LOAD(Yb, i);
+        real3 st = LOAD(St, i);
+        real3 g1 = w1 * lane_clamp(sigma * (st - yb) + LOAD(y1, i), (REAL)1);
+        real3 xn = yb - tau * (lam * (yb - st) - g1 - wt);
+        STORE(xn + beta * (xn - LOAD(X, i)), Yb, i);
+        STORE(xn, X, i);
+    }
+}
+
 /* S+ = Ybar - tau grad H(Ybar); Ybar+ = S+ + beta (S+ - S), fused and in place. */
 __kernel void apg_step(int n, int q, __global const REAL *g2, __constant const REAL *MT,
                        __global const REAL *St, __global const REAL *y1,

@@ -162,6 +162,15 @@ def high_coeffs(S: wp.array2d(dtype=Any), offsets: IntArray, nbrs: IntArray, reg
 
 
 @wp.func
+def fcol(j: int, e1: Any, e2: Any, e3: Any, e4: Any, e5: Any, e6: Any):
+    """Σ_{r=1..6} M[r, j] e_r: data-column j of the high-pass adjoint at one vertex."""
+    return (
+        type(e1[0])(MF[1, j]) * e1 + type(e1[0])(MF[2, j]) * e2 + type(e1[0])(MF[3, j]) * e3
+        + type(e1[0])(MF[4, j]) * e4 + type(e1[0])(MF[5, j]) * e5 + type(e1[0])(MF[6, j]) * e6
+    )
+
+
+@wp.func
 def column_weight(MT: wp.array2d(dtype=Any), code: int):
     """(column, factor) for a neighbour: ``code`` is m's slot in k's ring when k is regular
     (column slot + 1, factor 1), else ``-deg(k)`` (column 7, the ring-mean weight, / deg(k))."""
@@ -343,6 +352,107 @@ def prox_w(
 
 
 @wp.kernel
+def prox_cols(
+    Yb: wp.array2d(dtype=Any),
+    y2: wp.array3d(dtype=Any),
+    offsets: IntArray,
+    nbrs: IntArray,
+    regular: IntArray,
+    params: wp.array(dtype=Any),
+    group: int,
+    cb: wp.array3d(dtype=Any),
+):
+    """cb = per-vertex columns of W_highᵀ applied to g2 = P_ν(y2 − σ W Ȳ), ready to gather.
+
+    Slot 0 is v's own column. For a regular v, slots 1-6 are the columns of its ring P1..P6,
+    so a neighbour m at slot t reads slot t + 1. For a non-regular v, slot 1 holds the ring
+    total divided by the valence (every ring slot carries the mean); an isolated vertex folds
+    the ring into slot 0. The fused step then gathers one lane per neighbour instead of six.
+    """
+    v = wp.tid()
+    sigma = params[0]
+    nu = params[2]
+    start = offsets[v]
+    deg = offsets[v + 1] - start
+    reg = regular[v]
+    total = wp.float64(0.0)
+    for b in range(Yb.shape[1]):
+        h1, h2, h3, h4, h5, h6 = high_coeffs(Yb, offsets, nbrs, regular, v, b)
+        e1 = y2[v, b, 0] - sigma * h1
+        e2 = y2[v, b, 1] - sigma * h2
+        e3 = y2[v, b, 2] - sigma * h3
+        e4 = y2[v, b, 3] - sigma * h4
+        e5 = y2[v, b, 4] - sigma * h5
+        e6 = y2[v, b, 5] - sigma * h6
+        if group == GROUP_VERTEX:
+            total += dot64(e1) + dot64(e2) + dot64(e3) + dot64(e4) + dot64(e5) + dot64(e6)
+        e1, e2, e3, e4, e5, e6 = project_lanes(group, nu, e1, e2, e3, e4, e5, e6)
+        c0 = fcol(0, e1, e2, e3, e4, e5, e6)
+        if reg != 0:
+            cb[v, b, 0] = c0
+            cb[v, b, 1] = fcol(1, e1, e2, e3, e4, e5, e6)
+            cb[v, b, 2] = fcol(2, e1, e2, e3, e4, e5, e6)
+            cb[v, b, 3] = fcol(3, e1, e2, e3, e4, e5, e6)
+            cb[v, b, 4] = fcol(4, e1, e2, e3, e4, e5, e6)
+            cb[v, b, 5] = fcol(5, e1, e2, e3, e4, e5, e6)
+            cb[v, b, 6] = fcol(6, e1, e2, e3, e4, e5, e6)
+        else:
+            ring = fcol(7, e1, e2, e3, e4, e5, e6)
+            if deg == 0:
+                cb[v, b, 0] = c0 + ring
+            else:
+                cb[v, b, 0] = c0
+                cb[v, b, 1] = ring / type(ring[0])(deg)
+    if group == GROUP_VERTEX:
+        nrm = wp.sqrt(total)
+        if nrm > wp.float64(nu):
+            fv = nu / type(nu)(nrm)
+            for b in range(Yb.shape[1]):
+                for j in range(7):
+                    cb[v, b, j] = fv * cb[v, b, j]
+
+
+@wp.kernel
+def apg_step_cols(
+    cb: wp.array3d(dtype=Any),
+    St: wp.array2d(dtype=Any),
+    y1: wp.array2d(dtype=Any),
+    offsets: IntArray,
+    nbrs: IntArray,
+    rcode: IntArray,
+    params: wp.array(dtype=Any),
+    momentum: wp.array(dtype=Any),
+    it: int,
+    X: wp.array2d(dtype=Any),
+    Yb: wp.array2d(dtype=Any),
+):
+    """The fused APG step of :func:`apg_step`, gathering W_highᵀ g2 from :func:`prox_cols`."""
+    v = wp.tid()
+    sigma = params[0]
+    tau = params[1]
+    lam = params[3]
+    w1 = params[4]
+    beta = momentum[it]
+    one = type(sigma)(1.0)
+    start = offsets[v]
+    end = offsets[v + 1]
+    for b in range(St.shape[1]):
+        wt = cb[v, b, 0]
+        for p in range(start, end):
+            code = rcode[p]
+            slot = 1
+            if code >= 0:
+                slot = code + 1
+            wt += cb[nbrs[p], b, slot]
+        yb = Yb[v, b]
+        st = St[v, b]
+        g1 = w1 * lane_clamp(sigma * (st - yb) + y1[v, b], one)
+        xn = yb - tau * (lam * (yb - st) - g1 - wt)
+        Yb[v, b] = xn + beta * (xn - X[v, b])
+        X[v, b] = xn
+
+
+@wp.kernel
 def apg_step(
     g2: wp.array3d(dtype=Any),
     MT: wp.array2d(dtype=Any),
@@ -505,6 +615,8 @@ def _declare_overloads():
         wp.overload(prox_w, {"Yb": v2, "y2": v3, "params": a1, "g2": v3})
         wp.overload(apg_step, {"g2": v3, "MT": t2, "St": v2, "y1": v2, "params": a1, "momentum": a1, "X": v2, "Yb": v2})
         wp.overload(dual_step, {"X": v2, "St": v2, "y1": v2, "y2": v3, "params": a1})
+        wp.overload(prox_cols, {"Yb": v2, "y2": v3, "params": a1, "cb": v3})
+        wp.overload(apg_step_cols, {"cb": v3, "St": v2, "y1": v2, "params": a1, "momentum": a1, "X": v2, "Yb": v2})
         wp.overload(sumsq_rows, {"x": v2})
         wp.overload(scale_rows, {"x": v2, "f": T})
 

@@ -9,10 +9,11 @@ records memory, kernel compile/load times, random against locality-ordered numbe
 number of APG iterations each σ schedule needs to reach an energy gap of 1e-3.
 
 Bytes-moved model per vertex and APG iteration (one lane of 3 values, element size s):
-prox reads Ȳ (3s), y2 (18s), writes g2 (18s) and reads offsets, 6 neighbour indices and the
-regular flag (32 B); the fused step reads g2 (18s), S̃, y1, Ȳ, X (12s), writes Ȳ, X (6s) and
-reads offsets, neighbours and reverse codes (52 B). Neighbour values are assumed to come from
-cache (vertices are locality-ordered), so this is the compulsory traffic: 75·s + 84 bytes.
+prox reads Ȳ (3s), y2 (18s), writes the 7 adjoint columns (21s) and reads offsets, 6
+neighbour indices and the regular flag (32 B); the fused step reads its share of the columns
+(21s), S̃, y1, Ȳ, X (12s), writes Ȳ, X (6s) and reads offsets, neighbours and reverse codes
+(52 B). Neighbour values are assumed to come from cache (vertices are locality-ordered), so
+this is the compulsory traffic: 81·s + 84 bytes.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ from .topology import build_topology
 
 
 def bytes_per_vertex_iteration(itemsize: int) -> int:
-    return 75 * itemsize + 84
+    return 81 * itemsize + 84
 
 
 def _median_time(fn, repeats: int) -> float:
@@ -234,20 +235,24 @@ def _operator_timers(backend, st):
         return {"analysis_ms": lambda: ops.high(X), "adjoint_ms": lambda: ops.high_adjoint(a)}
     if backend == "warp":
         wp, k, m = st.wp, st.k, st.mesh
+        scratch = wp.zeros(st.y2.shape, dtype=st.y2.dtype, device=st.device)
 
         def ana():
-            wp.launch(k.high_pass, dim=st.n, inputs=[st.X, m.offsets, m.nbrs, m.regular, st.g2], device=st.device)
+            wp.launch(k.high_pass, dim=st.n, inputs=[st.X, m.offsets, m.nbrs, m.regular, scratch], device=st.device)
             wp.synchronize_device(st.device)
 
         def adj():
-            wp.launch(k.high_pass_adjoint, dim=st.n, inputs=[st.g2, m.MT, m.offsets, m.nbrs, m.rcode, st.Yb], device=st.device)
+            wp.launch(k.high_pass_adjoint, dim=st.n, inputs=[scratch, m.MT, m.offsets, m.nbrs, m.rcode, st.Yb], device=st.device)
             wp.synchronize_device(st.device)
 
         return {"analysis_ms": ana, "adjoint_ms": adj}
+    from .backends.opencl import _zeros
+
     K, m = st.K, st.mesh
     N, Q = np.int32(st.n), np.int32(st.q)
-    K["high_pass"].set_args(N, Q, st.X, m.offsets, m.nbrs, m.regular, m.MT, st.g2)
-    K["adjoint"].set_args(N, Q, np.int32(6), st.g2, m.MT, m.offsets, m.nbrs, m.rcode, st.Yb)
+    scratch = _zeros(st.ctx, (st.n, st.q, 6, 3), st.np_dtype)
+    K["high_pass"].set_args(N, Q, st.X, m.offsets, m.nbrs, m.regular, m.MT, scratch)
+    K["adjoint"].set_args(N, Q, np.int32(6), scratch, m.MT, m.offsets, m.nbrs, m.rcode, st.Yb)
 
     def ana():
         st._run(K["high_pass"])
@@ -420,7 +425,7 @@ def write_reports(result: dict, out_dir: Path) -> None:
              + (f", OpenCL triad (all threads) {tri['opencl_all_threads']:.2f} GB/s" if tri.get("opencl_all_threads") else "")
              + "".join(f", {k} {v:.1f} GB/s" for k, v in tri.items() if k.startswith("copy_")) + ".",
              "", "Times are medians; float32 for the fast backends, float64 for NumPy. GB/s uses the bytes-moved model in "
-             "`warpframe/benchmark.py` (compulsory traffic, 384 B per vertex and APG iteration in float32).", ""]
+             "`warpframe/benchmark.py` (compulsory traffic, 408 B per vertex and APG iteration in float32).", ""]
     ref = {}
     for r in result["records"]:
         if r["backend"] == "numpy":

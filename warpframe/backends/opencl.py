@@ -228,7 +228,8 @@ class SolverState:
         self.Yb = _zeros(ctx, St.shape, T)
         self.y1 = _zeros(ctx, St.shape, T)
         self.y2 = _zeros(ctx, (n, q, N_HIGH, 3), T)
-        self.g2 = _zeros(ctx, (n, q, N_HIGH, 3), T)
+        self.cb = _zeros(ctx, (n, q, 7, 3), T)  # per-vertex adjoint columns (prox_cols)
+        self.g2 = None  # g2 itself, allocated only for inspection (prox())
         self.res_v = _zeros(ctx, n, self.acc)
         self.energy_v = _zeros(ctx, n, self.acc)
         self.nblocks = (n + BLOCK - 1) // BLOCK
@@ -239,15 +240,16 @@ class SolverState:
         self.momentum = None
         self.bytes_per_lane = St.nbytes // max(n * q, 1)
         N, Q = np.int32(n), np.int32(q)
-        K = {name: cl.Kernel(prg, name) for name in ("prox_w", "apg_step", "dual_step", "block_sum", "high_pass", "adjoint", "sumsq_rows", "scale_rows")}
+        K = {name: cl.Kernel(prg, name) for name in ("prox_w", "prox_cols", "apg_step_cols", "dual_step", "block_sum",
+                                                     "high_pass", "adjoint", "sumsq_rows", "scale_rows")}
         self.K = K
-        K["prox_w"].set_args(N, Q, self.Yb, self.y2, m.offsets, m.nbrs, m.regular, m.MT, self.params, self.group, self.g2)
+        K["prox_cols"].set_args(N, Q, self.Yb, self.y2, m.offsets, m.nbrs, m.regular, m.MT, self.params, self.group, self.cb)
         K["dual_step"].set_args(N, Q, self.X, self.St, self.y1, self.y2, m.offsets, m.nbrs, m.regular, m.MT,
                                 self.params, self.group, self.res_v, self.energy_v)
         self.gsize = (_gsize(n),)
 
     def device_bytes(self) -> int:
-        bufs = [self.St, self.X, self.Yb, self.y1, self.y2, self.g2, self.res_v, self.energy_v, self.partial,
+        bufs = [self.St, self.X, self.Yb, self.y1, self.y2, self.cb, self.res_v, self.energy_v, self.partial,
                 self.mesh.offsets, self.mesh.nbrs, self.mesh.rcode, self.mesh.regular, self.mesh.MT]
         return int(sum(b.size for b in bufs))
 
@@ -292,14 +294,14 @@ class SolverState:
         if self.momentum is None or self._mom_len < iters:
             self.momentum = _rw(self.ctx, momentum_coefficients(iters).astype(self.np_dtype))
             self._mom_len = iters
-            K["apg_step"].set_args(np.int32(self.n), np.int32(self.q), self.g2, m.MT, self.St, self.y1, m.offsets,
-                                   m.nbrs, m.rcode, self.params, self.momentum, np.int32(0), self.X, self.Yb)
+            K["apg_step_cols"].set_args(np.int32(self.n), np.int32(self.q), self.cb, self.St, self.y1, m.offsets,
+                                        m.nbrs, m.rcode, self.params, self.momentum, np.int32(0), self.X, self.Yb)
         self._set_params(sigma, tau)
         cl.enqueue_copy(self.queue, self.Yb, self.X)
-        step = K["apg_step"]
+        step = K["apg_step_cols"]
         for it in range(iters):
-            self._run(K["prox_w"])
-            step.set_arg(11, np.int32(it))
+            self._run(K["prox_cols"])
+            step.set_arg(10, np.int32(it))
             self._run(step)
 
     def dual_update(self, sigma: float) -> tuple[float, float]:
@@ -328,6 +330,11 @@ class SolverState:
         """One prox_w launch at Ȳ = X: returns g2 = P_ν(y2 − σ W X), (n, 6, d)."""
         self._set_params(sigma)
         self.cl.enqueue_copy(self.queue, self.Yb, self.X)
+        if self.g2 is None:
+            self.g2 = _zeros(self.ctx, (self.n, self.q, N_HIGH, 3), self.np_dtype)
+        m = self.mesh
+        self.K["prox_w"].set_args(np.int32(self.n), np.int32(self.q), self.Yb, self.y2, m.offsets, m.nbrs, m.regular,
+                                  m.MT, self.params, self.group, self.g2)
         self._run(self.K["prox_w"])
         g2 = _read(self.queue, self.g2, (self.n, self.q, N_HIGH, 3), self.np_dtype)
         return self.mesh.to_caller_order(from_lanes(g2, self.d)).astype(np.float64)

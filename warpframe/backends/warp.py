@@ -226,7 +226,8 @@ class SolverState:
         self.Yb = wp.zeros((n, q), dtype=V, device=dev)
         self.y1 = wp.zeros((n, q), dtype=V, device=dev)
         self.y2 = wp.zeros((n, q, N_HIGH), dtype=V, device=dev)
-        self.g2 = wp.zeros((n, q, N_HIGH), dtype=V, device=dev)
+        self.cb = wp.zeros((n, q, 7), dtype=V, device=dev)  # per-vertex adjoint columns (prox_cols)
+        self._g2 = None  # g2 itself, only for inspection (prox())
         self.res_v = wp.zeros(n, dtype=wp.float64, device=dev)
         self.energy_v = wp.zeros(n, dtype=wp.float64, device=dev)
         self.partial = wp.zeros((n + BLOCK - 1) // BLOCK, dtype=wp.float64, device=dev)
@@ -253,10 +254,10 @@ class SolverState:
     def _inner_launches(self, iters: int):
         wp, k, m = self.wp, self.k, self.mesh
         for it in range(iters):
-            wp.launch(k.prox_w, dim=self.n, device=self.device,
-                      inputs=[self.Yb, self.y2, m.offsets, m.nbrs, m.regular, self.params, self.group, self.g2])
-            wp.launch(k.apg_step, dim=self.n, device=self.device,
-                      inputs=[self.g2, m.MT, self.St, self.y1, m.offsets, m.nbrs, m.rcode,
+            wp.launch(k.prox_cols, dim=self.n, device=self.device,
+                      inputs=[self.Yb, self.y2, m.offsets, m.nbrs, m.regular, self.params, self.group, self.cb])
+            wp.launch(k.apg_step_cols, dim=self.n, device=self.device,
+                      inputs=[self.cb, self.St, self.y1, m.offsets, m.nbrs, m.rcode,
                               self.params, self.momentum, it, self.X, self.Yb])
 
     # -- interface
@@ -322,12 +323,23 @@ class SolverState:
         wp, k, m = self.wp, self.k, self.mesh
         self._set_params(sigma)
         wp.copy(self.Yb, self.X)
+        if self._g2 is None:
+            self._g2 = wp.zeros(self.y2.shape, dtype=self.y2.dtype, device=self.device)
         wp.launch(k.prox_w, dim=self.n, device=self.device,
-                  inputs=[self.Yb, self.y2, m.offsets, m.nbrs, m.regular, self.params, self.group, self.g2])
-        return m.to_caller_order(from_lanes(self.g2.numpy(), self.d)).astype(np.float64)
+                  inputs=[self.Yb, self.y2, m.offsets, m.nbrs, m.regular, self.params, self.group, self._g2])
+        return m.to_caller_order(from_lanes(self._g2.numpy(), self.d)).astype(np.float64)
+
+    def prox_columns(self, sigma: float) -> np.ndarray:
+        """One prox_cols launch at Ȳ = X: the (n, 7, d) per-vertex adjoint columns, device order."""
+        wp, k, m = self.wp, self.k, self.mesh
+        self._set_params(sigma)
+        wp.copy(self.Yb, self.X)
+        wp.launch(k.prox_cols, dim=self.n, device=self.device,
+                  inputs=[self.Yb, self.y2, m.offsets, m.nbrs, m.regular, self.params, self.group, self.cb])
+        return from_lanes(self.cb.numpy(), self.d).astype(np.float64)
 
     def device_bytes(self) -> int:
-        arrays = (self.St, self.X, self.Yb, self.y1, self.y2, self.g2, self.res_v, self.energy_v, self.partial)
+        arrays = (self.St, self.X, self.Yb, self.y1, self.y2, self.cb, self.res_v, self.energy_v, self.partial)
         return self.mesh.nbytes() + sum(a.capacity for a in arrays)
 
 
