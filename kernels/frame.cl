@@ -273,7 +273,8 @@ __kernel void prox_cols(int n, int q, __global const REAL *Yb, __global const RE
     }
 }
 
-/* The fused APG step, gathering W_high^T g2 from prox_cols: one lane per neighbour. */
+/* S+ = Ybar - tau grad H(Ybar); Ybar+ = S+ + beta (S+ - S), fused and in place. W_high^T g2 is
+ * gathered from prox_cols: one lane per neighbour. */
 __kernel void apg_step_cols(int n, int q, __global const REAL *cb, __global const REAL *St,
                             __global const REAL *y1, __global const int *offsets,
                             __global const int *nbrs, __global const int *rcode,
@@ -291,29 +292,6 @@ __kernel void apg_step_cols(int n, int q, __global const REAL *cb, __global cons
             int code = rcode[p];
             wt += LOAD(cb, (nbrs[p] * q + b) * 7 + (code >= 0 ? code + 1 : 1));
         }
-        real3 yb = LOAD(Yb, i);
-        real3 st = LOAD(St, i);
-        real3 g1 = w1 * lane_clamp(sigma * (st - yb) + LOAD(y1, i), (REAL)1);
-        real3 xn = yb - tau * (lam * (yb - st) - g1 - wt);
-        STORE(xn + beta * (xn - LOAD(X, i)), Yb, i);
-        STORE(xn, X, i);
-    }
-}
-
-/* S+ = Ybar - tau grad H(Ybar); Ybar+ = S+ + beta (S+ - S), fused and in place. */
-__kernel void apg_step(int n, int q, __global const REAL *g2, __constant const REAL *MT,
-                       __global const REAL *St, __global const REAL *y1,
-                       __global const int *offsets, __global const int *nbrs,
-                       __global const int *rcode,
-                       __global const REAL *params, __global const REAL *momentum, int it,
-                       __global REAL *X, __global REAL *Yb) {
-    int v = get_global_id(0);
-    if (v >= n) return;
-    REAL sigma = params[0], tau = params[1], lam = params[3], w1 = params[4];
-    REAL beta = momentum[it];
-    for (int b = 0; b < q; ++b) {
-        int i = v * q + b;
-        real3 wt = adjoint_at(g2, q, 6, MT, offsets, nbrs, rcode, v, b);
         real3 yb = LOAD(Yb, i);
         real3 st = LOAD(St, i);
         real3 g1 = w1 * lane_clamp(sigma * (st - yb) + LOAD(y1, i), (REAL)1);

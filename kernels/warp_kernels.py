@@ -426,7 +426,10 @@ def apg_step_cols(
     X: wp.array2d(dtype=Any),
     Yb: wp.array2d(dtype=Any),
 ):
-    """The fused APG step of :func:`apg_step`, gathering W_highᵀ g2 from :func:`prox_cols`."""
+    """S⁺ = Ȳ − τ∇H(Ȳ), then Ȳ⁺ = S⁺ + β(S⁺ − S), fused; X and Yb are updated in place.
+
+    W_highᵀ g2 is gathered from :func:`prox_cols`: one lane per neighbour.
+    """
     v = wp.tid()
     sigma = params[0]
     tau = params[1]
@@ -444,39 +447,6 @@ def apg_step_cols(
             if code >= 0:
                 slot = code + 1
             wt += cb[nbrs[p], b, slot]
-        yb = Yb[v, b]
-        st = St[v, b]
-        g1 = w1 * lane_clamp(sigma * (st - yb) + y1[v, b], one)
-        xn = yb - tau * (lam * (yb - st) - g1 - wt)
-        Yb[v, b] = xn + beta * (xn - X[v, b])
-        X[v, b] = xn
-
-
-@wp.kernel
-def apg_step(
-    g2: wp.array3d(dtype=Any),
-    MT: wp.array2d(dtype=Any),
-    St: wp.array2d(dtype=Any),
-    y1: wp.array2d(dtype=Any),
-    offsets: IntArray,
-    nbrs: IntArray,
-    rcode: IntArray,
-    params: wp.array(dtype=Any),
-    momentum: wp.array(dtype=Any),
-    it: int,
-    X: wp.array2d(dtype=Any),
-    Yb: wp.array2d(dtype=Any),
-):
-    """S⁺ = Ȳ − τ∇H(Ȳ), then Ȳ⁺ = S⁺ + β(S⁺ − S), fused; X and Yb are updated in place."""
-    v = wp.tid()
-    sigma = params[0]
-    tau = params[1]
-    lam = params[3]
-    w1 = params[4]
-    beta = momentum[it]
-    one = type(sigma)(1.0)
-    for b in range(St.shape[1]):
-        wt = adjoint_high_at(g2, MT, offsets, nbrs, rcode, v, b)
         yb = Yb[v, b]
         st = St[v, b]
         g1 = w1 * lane_clamp(sigma * (st - yb) + y1[v, b], one)
@@ -613,7 +583,6 @@ def _declare_overloads():
         wp.overload(high_pass, {"S": v2, "out": v3})
         wp.overload(high_pass_adjoint, {"alpha": v3, "MT": t2, "out": v2})
         wp.overload(prox_w, {"Yb": v2, "y2": v3, "params": a1, "g2": v3})
-        wp.overload(apg_step, {"g2": v3, "MT": t2, "St": v2, "y1": v2, "params": a1, "momentum": a1, "X": v2, "Yb": v2})
         wp.overload(dual_step, {"X": v2, "St": v2, "y1": v2, "y2": v3, "params": a1})
         wp.overload(prox_cols, {"Yb": v2, "y2": v3, "params": a1, "cb": v3})
         wp.overload(apg_step_cols, {"cb": v3, "St": v2, "y1": v2, "params": a1, "momentum": a1, "X": v2, "Yb": v2})

@@ -251,6 +251,7 @@ def _operator_timers(backend, st):
     K, m = st.K, st.mesh
     N, Q = np.int32(st.n), np.int32(st.q)
     scratch = _zeros(st.ctx, (st.n, st.q, 6, 3), st.np_dtype)
+    st.bench_scratch = scratch  # set_args keeps no reference: the buffer must outlive the launches
     K["high_pass"].set_args(N, Q, st.X, m.offsets, m.nbrs, m.regular, m.MT, scratch)
     K["adjoint"].set_args(N, Q, np.int32(6), scratch, m.MT, m.offsets, m.nbrs, m.rcode, st.Yb)
 
