@@ -33,6 +33,13 @@ N_ROWS = 7
 N_HIGH = 6
 
 
-def irregular_weights() -> np.ndarray:
-    """(7, 2) float64: for a non-regular vertex, alpha[r] = w[r,0] * S(v) + w[r,1] * mean(ring)."""
-    return np.stack([FILTERS[:, 0], FILTERS[:, 1:].sum(axis=1)], axis=1)
+def extended_table() -> np.ndarray:
+    """(7, 8): columns 0-6 are FILTERS; column 7 is Σ_{j=1..6} FILTERS[r, j], the weight of the
+    ring mean that fills all six slots of a non-regular vertex."""
+    return np.concatenate([FILTERS, FILTERS[:, 1:].sum(axis=1, keepdims=True)], axis=1)
+
+
+def transposed_table(np_dtype) -> np.ndarray:
+    """(8, 7) array ``MT[j, r] = extended_table()[r, j]``: what the adjoint gathers read when the
+    column is only known at run time (the slot of a vertex in its neighbour's ring)."""
+    return np.ascontiguousarray(extended_table().T, dtype=np_dtype)

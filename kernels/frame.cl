@@ -111,6 +111,25 @@ static inline void high_coeffs(__global const REAL *S, int q, __global const int
     h[5] = FROW(6, col);
 }
 
+/* h = eta = y2 - sigma W_high S at vertex v, lane b, projected for the "none" and "coordinate"
+ * groups; returns sum |eta|^2 for the "vertex" group (else 0), which scales all lanes after. */
+static inline ACC projected_eta(__global const REAL *S, int q, __global const REAL *y2,
+                                __global const int *offsets, __global const int *nbrs,
+                                __global const int *regular, __constant const REAL *MT, REAL sigma,
+                                REAL nu, int group, int v, int b, real3 *h) {
+    high_coeffs(S, q, offsets, nbrs, regular, MT, v, b, h);
+    real3 ss = (real3)(0);
+    ACC sq = 0;
+    for (int r = 0; r < 6; ++r) {
+        h[r] = LOAD(y2, (v * q + b) * 6 + r) - sigma * h[r];
+        ss += h[r] * h[r];
+    }
+    if (group == GROUP_VERTEX)
+        for (int r = 0; r < 6; ++r) sq += dot64(h[r]);
+    project_lanes(h, ss, nu, group);
+    return sq;
+}
+
 /* (W^T alpha)[m, lane b] as a gather; alpha has R rows: filter rows 7-R .. 6.
  * rcode[p], for the entry p of m whose neighbour is k: the slot of m in k's ring (0..5) when k
  * is regular, else -deg(k) (k's six slots hold the mean of its deg(k) neighbours). */
@@ -192,15 +211,7 @@ __kernel void prox_w(int n, int q, __global const REAL *Yb, __global const REAL 
     ACC total = 0;
     for (int b = 0; b < q; ++b) {
         real3 h[6];
-        high_coeffs(Yb, q, offsets, nbrs, regular, MT, v, b, h);
-        real3 ss = (real3)(0);
-        for (int r = 0; r < 6; ++r) {
-            h[r] = LOAD(y2, (v * q + b) * 6 + r) - sigma * h[r];
-            ss += h[r] * h[r];
-        }
-        if (group == GROUP_VERTEX)
-            for (int r = 0; r < 6; ++r) total += dot64(h[r]);
-        project_lanes(h, ss, nu, group);
+        total += projected_eta(Yb, q, y2, offsets, nbrs, regular, MT, sigma, nu, group, v, b, h);
         for (int r = 0; r < 6; ++r) STORE(h[r], g2, (v * q + b) * 6 + r);
     }
     if (group == GROUP_VERTEX) {
@@ -233,15 +244,7 @@ __kernel void prox_cols(int n, int q, __global const REAL *Yb, __global const RE
     ACC total = 0;
     for (int b = 0; b < q; ++b) {
         real3 h[6];
-        high_coeffs(Yb, q, offsets, nbrs, regular, MT, v, b, h);
-        real3 ss = (real3)(0);
-        for (int r = 0; r < 6; ++r) {
-            h[r] = LOAD(y2, (v * q + b) * 6 + r) - sigma * h[r];
-            ss += h[r] * h[r];
-        }
-        if (group == GROUP_VERTEX)
-            for (int r = 0; r < 6; ++r) total += dot64(h[r]);
-        project_lanes(h, ss, nu, group);
+        total += projected_eta(Yb, q, y2, offsets, nbrs, regular, MT, sigma, nu, group, v, b, h);
         real3 c[8];
 #define FCOL(j) (M(1, j) * h[0] + M(2, j) * h[1] + M(3, j) * h[2] + M(4, j) * h[3] + M(5, j) * h[4] + M(6, j) * h[5])
         c[0] = FCOL(0);
@@ -335,16 +338,10 @@ __kernel void dual_step(int n, int q, __global const REAL *X, __global const REA
     ACC res = 0, fid1 = 0, fid2 = 0;
     for (int b = 0; b < q; ++b) {
         int i = v * q + b;
-        real3 h[6];
-        high_coeffs(X, q, offsets, nbrs, regular, MT, v, b, h);
         real3 o[6];
-        real3 ss = (real3)(0);
-        for (int r = 0; r < 6; ++r) {
-            o[r] = LOAD(y2, i * 6 + r);
-            h[r] = o[r] - sigma * h[r];
-            ss += h[r] * h[r];
-        }
-        project_lanes(h, ss, nu, group);
+        for (int r = 0; r < 6; ++r) o[r] = LOAD(y2, i * 6 + r);
+        real3 h[6];
+        projected_eta(X, q, y2, offsets, nbrs, regular, MT, sigma, nu, group, v, b, h);
         if (group == GROUP_VERTEX)
             for (int r = 0; r < 6; ++r) h[r] *= fvert;
         for (int r = 0; r < 6; ++r) {

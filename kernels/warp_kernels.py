@@ -14,7 +14,7 @@ made the adjoint gather about six times faster on the CPU than a loop over coord
 The filter bank is a compile-time constant built from ``filterbank.FILTERS``: rows whose index
 is known at compile time fold into the arithmetic. Where the adjoint needs a column picked at
 run time (the slot of a vertex in its neighbour's ring) it reads the same table from a small
-array ``MT`` (see :func:`transposed_table`).
+array ``MT`` (see ``filterbank.transposed_table``).
 
 Every kernel is generic over the float type and overloaded for float32 and float64 below, so
 the module compiles once. Reductions write per-vertex float64 partials, summed in fixed blocks.
@@ -22,10 +22,9 @@ the module compiles once. Reductions write per-vertex float64 partials, summed i
 
 from typing import Any
 
-import numpy as np
 import warp as wp
 
-from .filterbank import FILTERS
+from .filterbank import extended_table
 
 wp.set_module_options({"enable_backward": False})
 
@@ -35,14 +34,8 @@ GROUP_VERTEX = 2
 
 IntArray = wp.array(dtype=wp.int32)
 
-_FULL = np.concatenate([FILTERS, FILTERS[:, 1:].sum(axis=1, keepdims=True)], axis=1)  # (7, 8)
 # Columns 0-6 are M; column 7 is Σ_{j=1..6} M[r, j], the weight of a non-regular vertex's ring mean.
-MF = wp.constant(wp.types.matrix(shape=(7, 8), dtype=wp.float64)(*[float(x) for x in _FULL.ravel()]))
-
-
-def transposed_table(np_dtype) -> np.ndarray:
-    """(8, 7) array with ``MT[j, r] = MF[r, j]``, for columns chosen at run time."""
-    return np.ascontiguousarray(_FULL.T, dtype=np_dtype)
+MF = wp.constant(wp.types.matrix(shape=(7, 8), dtype=wp.float64)(*[float(x) for x in extended_table().ravel()]))
 
 
 # ----------------------------------------------------------------------------- lane helpers
@@ -159,6 +152,36 @@ def high_coeffs(S: wp.array2d(dtype=Any), offsets: IntArray, nbrs: IntArray, reg
         frow(5, s0, p1, p2, p3, p4, p5, p6),
         frow(6, s0, p1, p2, p3, p4, p5, p6),
     )
+
+
+@wp.func
+def projected_eta(
+    S: wp.array2d(dtype=Any),
+    y2: wp.array3d(dtype=Any),
+    offsets: IntArray,
+    nbrs: IntArray,
+    regular: IntArray,
+    sigma: Any,
+    nu: Any,
+    group: int,
+    v: int,
+    b: int,
+):
+    """η = y2 − σ W_high S at vertex v, lane b, projected for the "none" and "coordinate"
+    groups, and (for the "vertex" group only, else 0) Σ‖η‖² in float64, which that group needs
+    to scale all lanes afterwards."""
+    h1, h2, h3, h4, h5, h6 = high_coeffs(S, offsets, nbrs, regular, v, b)
+    e1 = y2[v, b, 0] - sigma * h1
+    e2 = y2[v, b, 1] - sigma * h2
+    e3 = y2[v, b, 2] - sigma * h3
+    e4 = y2[v, b, 3] - sigma * h4
+    e5 = y2[v, b, 4] - sigma * h5
+    e6 = y2[v, b, 5] - sigma * h6
+    sq = wp.float64(0.0)
+    if group == GROUP_VERTEX:
+        sq = dot64(e1) + dot64(e2) + dot64(e3) + dot64(e4) + dot64(e5) + dot64(e6)
+    e1, e2, e3, e4, e5, e6 = project_lanes(group, nu, e1, e2, e3, e4, e5, e6)
+    return e1, e2, e3, e4, e5, e6, sq
 
 
 @wp.func
@@ -326,16 +349,8 @@ def prox_w(
     nu = params[2]
     total = wp.float64(0.0)
     for b in range(Yb.shape[1]):
-        h1, h2, h3, h4, h5, h6 = high_coeffs(Yb, offsets, nbrs, regular, v, b)
-        e1 = y2[v, b, 0] - sigma * h1
-        e2 = y2[v, b, 1] - sigma * h2
-        e3 = y2[v, b, 2] - sigma * h3
-        e4 = y2[v, b, 3] - sigma * h4
-        e5 = y2[v, b, 4] - sigma * h5
-        e6 = y2[v, b, 5] - sigma * h6
-        if group == GROUP_VERTEX:
-            total += dot64(e1) + dot64(e2) + dot64(e3) + dot64(e4) + dot64(e5) + dot64(e6)
-        e1, e2, e3, e4, e5, e6 = project_lanes(group, nu, e1, e2, e3, e4, e5, e6)
+        e1, e2, e3, e4, e5, e6, sq = projected_eta(Yb, y2, offsets, nbrs, regular, sigma, nu, group, v, b)
+        total += sq
         g2[v, b, 0] = e1
         g2[v, b, 1] = e2
         g2[v, b, 2] = e3
@@ -377,16 +392,8 @@ def prox_cols(
     reg = regular[v]
     total = wp.float64(0.0)
     for b in range(Yb.shape[1]):
-        h1, h2, h3, h4, h5, h6 = high_coeffs(Yb, offsets, nbrs, regular, v, b)
-        e1 = y2[v, b, 0] - sigma * h1
-        e2 = y2[v, b, 1] - sigma * h2
-        e3 = y2[v, b, 2] - sigma * h3
-        e4 = y2[v, b, 3] - sigma * h4
-        e5 = y2[v, b, 4] - sigma * h5
-        e6 = y2[v, b, 5] - sigma * h6
-        if group == GROUP_VERTEX:
-            total += dot64(e1) + dot64(e2) + dot64(e3) + dot64(e4) + dot64(e5) + dot64(e6)
-        e1, e2, e3, e4, e5, e6 = project_lanes(group, nu, e1, e2, e3, e4, e5, e6)
+        e1, e2, e3, e4, e5, e6, sq = projected_eta(Yb, y2, offsets, nbrs, regular, sigma, nu, group, v, b)
+        total += sq
         c0 = fcol(0, e1, e2, e3, e4, e5, e6)
         if reg != 0:
             cb[v, b, 0] = c0
@@ -504,20 +511,13 @@ def dual_step(
     fid1 = wp.float64(0.0)
     fid2 = wp.float64(0.0)
     for b in range(q):
-        h1, h2, h3, h4, h5, h6 = high_coeffs(X, offsets, nbrs, regular, v, b)
         o1 = y2[v, b, 0]
         o2 = y2[v, b, 1]
         o3 = y2[v, b, 2]
         o4 = y2[v, b, 3]
         o5 = y2[v, b, 4]
         o6 = y2[v, b, 5]
-        e1 = o1 - sigma * h1
-        e2 = o2 - sigma * h2
-        e3 = o3 - sigma * h3
-        e4 = o4 - sigma * h4
-        e5 = o5 - sigma * h5
-        e6 = o6 - sigma * h6
-        e1, e2, e3, e4, e5, e6 = project_lanes(group, nu, e1, e2, e3, e4, e5, e6)
+        e1, e2, e3, e4, e5, e6, sq = projected_eta(X, y2, offsets, nbrs, regular, sigma, nu, group, v, b)
         if group == GROUP_VERTEX:
             e1 = fvert * e1
             e2 = fvert * e2

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..kernels.filterbank import FILTERS, N_HIGH
+from ..kernels.filterbank import FILTERS, N_HIGH, transposed_table
 from ..topology import REGULAR, Topology
 from .warp import Renumbered, from_lanes, lanes, momentum_coefficients, reverse_codes, to_lanes
 
@@ -146,16 +146,8 @@ class DeviceMesh(Renumbered):
         self.nbrs = buf(topo.neighbors.astype(np.int32))
         self.rcode = buf(reverse_codes(topo))
         self.regular = buf((topo.kind == REGULAR).astype(np.int32))
-        self.MT = buf(filter_table(np_dtype))
+        self.MT = buf(transposed_table(np_dtype))
 
-
-
-def filter_table(np_dtype) -> np.ndarray:
-    """(8, 7) table MT[j, r] = M[r, j] with the ring-mean weight in row 7 (see frame.cl)."""
-    from ..kernels.filterbank import FILTERS
-
-    full = np.concatenate([FILTERS, FILTERS[:, 1:].sum(axis=1, keepdims=True)], axis=1)
-    return np.ascontiguousarray(full.T, dtype=np_dtype)
 
 
 def _rw(ctx, a):

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..kernels.filterbank import N_HIGH
+from ..kernels.filterbank import N_HIGH, transposed_table
 from ..topology import REGULAR, Topology, locality_permutation
 
 name = "warp"
@@ -93,11 +93,10 @@ def _float(dtype, device: str):
 def reverse_codes(topo: Topology) -> np.ndarray:
     """(2E,) int32: for entry p of m with neighbour k, m's slot in k's ring if k is regular,
     else ``-valence(k)``. One integer tells the adjoint gather which filter column to use."""
-    rows = topo.row_of_entries()
     nb = topo.neighbors.astype(np.int64)
     slot = topo.reverse.astype(np.int64) - topo.offsets[nb]
     reg = topo.kind[nb] == REGULAR
-    return np.where(reg, slot, -topo.valence[nb].astype(np.int64)).astype(np.int32) if rows.size else np.zeros(0, np.int32)
+    return np.where(reg, slot, -topo.valence[nb].astype(np.int64)).astype(np.int32)
 
 
 class Renumbered:
@@ -138,7 +137,7 @@ class DeviceMesh(Renumbered):
         self.nbrs = wp.array(topo.neighbors, dtype=wp.int32, device=device)
         self.rcode = wp.array(reverse_codes(topo), dtype=wp.int32, device=device)
         self.regular = wp.array((topo.kind == REGULAR).astype(np.int32), dtype=wp.int32, device=device)
-        self.MT = wp.array(_warp()[1].transposed_table(np_dtype), device=device)
+        self.MT = wp.array(transposed_table(np_dtype), device=device)
 
     def nbytes(self) -> int:
         return sum(x.capacity for x in (self.offsets, self.nbrs, self.rcode, self.regular, self.MT))
