@@ -164,8 +164,6 @@ def denoise_many(paths, out_dir, client=None, *, input_root=None, workers: int =
                     bar.update(1)
             if bar is not None:
                 bar.close()
-        for rec in results.values():
-            rec.setdefault("key", next(k for k, v in results.items() if v is rec))
         write_manifest(out, {**known, **results})
     finally:
         if own is not None:

@@ -24,7 +24,8 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"{self.prog}: {message}")
 
 
-def _positive_float(s: str) -> float:
+def _number(s: str) -> float:
+    """A float from the command line; its range is checked by the API, which names the parameter."""
     try:
         v = float(s)
     except ValueError:
@@ -38,14 +39,14 @@ def _device(s: str):
 
 def _add_solver_options(p):
     g = p.add_argument_group("model and solver")
-    g.add_argument("--lam", type=_positive_float, default=None, help="quadratic fidelity weight λ (default: measured)")
-    g.add_argument("--nu", type=_positive_float, default=None, help="regulariser weight ν (default: measured, per fidelity)")
+    g.add_argument("--lam", type=_number, default=None, help="quadratic fidelity weight λ (default: measured)")
+    g.add_argument("--nu", type=_number, default=None, help="regulariser weight ν (default: measured, per fidelity)")
     g.add_argument("--fidelity", default="l1+l2", choices=["l1+l2", "l1", "l2"])
     g.add_argument("--group", default="coordinate", choices=["coordinate", "vertex", "none"])
     g.add_argument("--backend", default="auto", choices=["auto", "warp", "opencl", "numpy"])
     g.add_argument("--device", type=_device, default=None, help="'cpu', 'cuda:0', or an OpenCL device index/name")
     g.add_argument("--dtype", default=None, choices=["float32", "float64"], help="working precision of the fast backends")
-    g.add_argument("--tol", type=_positive_float, default=None, help="RMS constraint residual to stop at")
+    g.add_argument("--tol", type=_number, default=None, help="RMS constraint residual to stop at")
     g.add_argument("--max-outer", type=int, default=None, help="maximum outer (ALM) iterations")
     g.add_argument("--inner-iters", type=int, default=None, help="APG iterations per outer iteration")
     g.add_argument("--schedule", default="fast", choices=["fast", "paper"], help="σ schedule")

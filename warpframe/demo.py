@@ -20,7 +20,7 @@ def demo_meshes():
     return [("omega1", V1, F1), ("cad_part", V2, F2)]
 
 
-def run_demo(out_dir, *, backend: str = "auto", device=None, force: bool = False, seed: int = 0, echo=print) -> list[dict]:
+def run_demo(out_dir, *, backend: str = "auto", device=None, force: bool = False, seed: int = 0) -> list[dict]:
     """Run the demo, write PLYs and ``demo.png`` into ``out_dir``, and return the table rows."""
     import trimesh
 

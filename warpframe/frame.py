@@ -17,29 +17,19 @@ import numpy as np
 
 from . import backends
 from .kernels.filterbank import FILTERS, N_HIGH, N_ROWS, RECONSTRUCT
-from .topology import Topology, build_topology
+from .topology import Topology, build_topology, validate_vertices
 
 __all__ = ["Frame", "FILTERS", "RECONSTRUCT"]
 
 
 def _as_2d(S, n: int, name: str = "S") -> tuple[np.ndarray, bool]:
-    arr = np.asarray(S)
-    if arr.dtype == object or arr.dtype == np.bool_ or not (
-        np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)
-    ):
-        raise TypeError(f"Expected a real numeric array for '{name}', but got dtype {arr.dtype}.")
-    if arr.ndim == 1:
-        arr, squeeze = arr[:, None], True
-    elif arr.ndim == 2:
-        squeeze = False
-    else:
-        raise ValueError(f"Expected an (n,) or (n, d) array for '{name}', but got shape {arr.shape}.")
+    """Validate ``S`` as (n,) or (n, d) finite real values; return it as (n, d) and whether it was 1-D."""
+    arr = validate_vertices(S, name=name, ncols=None)
+    squeeze = arr.ndim == 1
+    if squeeze:
+        arr = arr[:, None]
     if arr.shape[0] != n:
         raise ValueError(f"'{name}' has {arr.shape[0]} rows, but the mesh has {n} vertices.")
-    if arr.shape[1] == 0:
-        raise ValueError(f"'{name}' has no columns.")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"'{name}' contains NaN or Inf values.")
     return arr, squeeze
 
 
