@@ -9,7 +9,8 @@
  *
  * MT is the (8, 7) filter table MT[j*7 + r] = M[r][j], with column 7 the ring-mean weight
  * sum_{j=1..6} M[r][j]; the host builds it from the single filter bank definition.
- * params = [sigma, tau, nu, lam, w1].
+ * params = [sigma, tau, nu, lam, w1, wodd]. The solver's regulariser uses D W_high with
+ * D = diag(1, 1, 1, wodd, wodd, wodd): wodd weights the odd (antisymmetric) rows 5-7.
  */
 
 #ifdef cl_khr_fp64
@@ -111,17 +112,17 @@ static inline void high_coeffs(__global const REAL *S, int q, __global const int
     h[5] = FROW(6, col);
 }
 
-/* h = eta = y2 - sigma W_high S at vertex v, lane b, projected for the "none" and "coordinate"
+/* h = eta = y2 - sigma D W_high S at vertex v, lane b, projected for the "none" and "coordinate"
  * groups; returns sum |eta|^2 for the "vertex" group (else 0), which scales all lanes after. */
 static inline ACC projected_eta(__global const REAL *S, int q, __global const REAL *y2,
                                 __global const int *offsets, __global const int *nbrs,
                                 __global const int *regular, __constant const REAL *MT, REAL sigma,
-                                REAL nu, int group, int v, int b, real3 *h) {
+                                REAL nu, REAL wodd, int group, int v, int b, real3 *h) {
     high_coeffs(S, q, offsets, nbrs, regular, MT, v, b, h);
     real3 ss = (real3)(0);
     ACC sq = 0;
     for (int r = 0; r < 6; ++r) {
-        h[r] = LOAD(y2, (v * q + b) * 6 + r) - sigma * h[r];
+        h[r] = LOAD(y2, (v * q + b) * 6 + r) - (r < 3 ? sigma : sigma * wodd) * h[r];
         ss += h[r] * h[r];
     }
     if (group == GROUP_VERTEX)
@@ -200,18 +201,18 @@ __kernel void high_pass(int n, int q, __global const REAL *S, __global const int
 
 /* ------------------------------------------------------------------ solver kernels */
 
-/* g2 = P_nu(y2 - sigma W Ybar) */
+/* g2 = P_nu(y2 - sigma D W Ybar) */
 __kernel void prox_w(int n, int q, __global const REAL *Yb, __global const REAL *y2,
                      __global const int *offsets, __global const int *nbrs,
                      __global const int *regular, __constant const REAL *MT,
                      __global const REAL *params, int group, __global REAL *g2) {
     int v = get_global_id(0);
     if (v >= n) return;
-    REAL sigma = params[0], nu = params[2];
+    REAL sigma = params[0], nu = params[2], wodd = params[5];
     ACC total = 0;
     for (int b = 0; b < q; ++b) {
         real3 h[6];
-        total += projected_eta(Yb, q, y2, offsets, nbrs, regular, MT, sigma, nu, group, v, b, h);
+        total += projected_eta(Yb, q, y2, offsets, nbrs, regular, MT, sigma, nu, wodd, group, v, b, h);
         for (int r = 0; r < 6; ++r) STORE(h[r], g2, (v * q + b) * 6 + r);
     }
     if (group == GROUP_VERTEX) {
@@ -227,7 +228,7 @@ __kernel void prox_w(int n, int q, __global const REAL *Yb, __global const REAL 
     }
 }
 
-/* cb = per-vertex columns of W_high^T applied to g2 = P_nu(y2 - sigma W Ybar), ready to gather.
+/* cb = per-vertex columns of (D W_high)^T applied to g2 = P_nu(y2 - sigma D W Ybar), ready to gather.
  * Slot 0: v's own column. Regular v: slots 1-6 are the columns of its ring, so neighbour m at
  * slot t reads slot t + 1. Non-regular v: slot 1 holds the ring total divided by the valence;
  * an isolated vertex folds the ring into slot 0. The fused step then gathers one lane per
@@ -238,13 +239,14 @@ __kernel void prox_cols(int n, int q, __global const REAL *Yb, __global const RE
                         __global const REAL *params, int group, __global REAL *cb) {
     int v = get_global_id(0);
     if (v >= n) return;
-    REAL sigma = params[0], nu = params[2];
+    REAL sigma = params[0], nu = params[2], wodd = params[5];
     int deg = offsets[v + 1] - offsets[v];
     int reg = regular[v];
     ACC total = 0;
     for (int b = 0; b < q; ++b) {
         real3 h[6];
-        total += projected_eta(Yb, q, y2, offsets, nbrs, regular, MT, sigma, nu, group, v, b, h);
+        total += projected_eta(Yb, q, y2, offsets, nbrs, regular, MT, sigma, nu, wodd, group, v, b, h);
+        for (int r = 3; r < 6; ++r) h[r] *= wodd; /* the adjoint of D W_high */
         real3 c[8];
 #define FCOL(j) (M(1, j) * h[0] + M(2, j) * h[1] + M(3, j) * h[2] + M(4, j) * h[3] + M(5, j) * h[4] + M(6, j) * h[5])
         c[0] = FCOL(0);
@@ -312,11 +314,12 @@ __kernel void dual_step(int n, int q, __global const REAL *X, __global const REA
                         __global ACC *res_v, __global ACC *energy_v) {
     int v = get_global_id(0);
     if (v >= n) return;
-    REAL sigma = params[0], nu = params[2], lam = params[3], w1 = params[4];
+    REAL sigma = params[0], nu = params[2], lam = params[3], w1 = params[4], wodd = params[5];
     ACC reg = 0, hsq = 0, esq = 0;
     for (int b = 0; b < q; ++b) {
         real3 h[6];
         high_coeffs(X, q, offsets, nbrs, regular, MT, v, b, h);
+        for (int r = 3; r < 6; ++r) h[r] *= wodd;
         real3 ss = (real3)(0);
         for (int r = 0; r < 6; ++r) {
             if (group == GROUP_NONE) reg += abs_sum(h[r]);
@@ -341,7 +344,7 @@ __kernel void dual_step(int n, int q, __global const REAL *X, __global const REA
         real3 o[6];
         for (int r = 0; r < 6; ++r) o[r] = LOAD(y2, i * 6 + r);
         real3 h[6];
-        projected_eta(X, q, y2, offsets, nbrs, regular, MT, sigma, nu, group, v, b, h);
+        projected_eta(X, q, y2, offsets, nbrs, regular, MT, sigma, nu, wodd, group, v, b, h);
         if (group == GROUP_VERTEX)
             for (int r = 0; r < 6; ++r) h[r] *= fvert;
         for (int r = 0; r < 6; ++r) {

@@ -163,20 +163,22 @@ def projected_eta(
     regular: IntArray,
     sigma: Any,
     nu: Any,
+    wodd: Any,
     group: int,
     v: int,
     b: int,
 ):
-    """η = y2 − σ W_high S at vertex v, lane b, projected for the "none" and "coordinate"
+    """η = y2 − σ D W_high S at vertex v, lane b, projected for the "none" and "coordinate"
     groups, and (for the "vertex" group only, else 0) Σ‖η‖² in float64, which that group needs
-    to scale all lanes afterwards."""
+    to scale all lanes afterwards. D = diag(1, 1, 1, wodd, wodd, wodd) weights the odd rows."""
     h1, h2, h3, h4, h5, h6 = high_coeffs(S, offsets, nbrs, regular, v, b)
+    so = sigma * wodd
     e1 = y2[v, b, 0] - sigma * h1
     e2 = y2[v, b, 1] - sigma * h2
     e3 = y2[v, b, 2] - sigma * h3
-    e4 = y2[v, b, 3] - sigma * h4
-    e5 = y2[v, b, 4] - sigma * h5
-    e6 = y2[v, b, 5] - sigma * h6
+    e4 = y2[v, b, 3] - so * h4
+    e5 = y2[v, b, 4] - so * h5
+    e6 = y2[v, b, 5] - so * h6
     sq = wp.float64(0.0)
     if group == GROUP_VERTEX:
         sq = dot64(e1) + dot64(e2) + dot64(e3) + dot64(e4) + dot64(e5) + dot64(e6)
@@ -329,7 +331,8 @@ def high_pass_adjoint(
 
 
 # ----------------------------------------------------------------------------- solver kernels
-# params = [sigma, tau, nu, lam, w1]
+# params = [sigma, tau, nu, lam, w1, wodd]; the regulariser's operator is D W_high with
+# D = diag(1, 1, 1, wodd, wodd, wodd): wodd weights the odd (antisymmetric) rows 5-7
 
 
 @wp.kernel
@@ -343,13 +346,14 @@ def prox_w(
     group: int,
     g2: wp.array3d(dtype=Any),
 ):
-    """g2 = P_ν(y2 − σ W Ȳ): the W block of η − T_β(η) at the extrapolated point."""
+    """g2 = P_ν(y2 − σ D W Ȳ): the W block of η − T_β(η) at the extrapolated point."""
     v = wp.tid()
     sigma = params[0]
     nu = params[2]
+    wodd = params[5]
     total = wp.float64(0.0)
     for b in range(Yb.shape[1]):
-        e1, e2, e3, e4, e5, e6, sq = projected_eta(Yb, y2, offsets, nbrs, regular, sigma, nu, group, v, b)
+        e1, e2, e3, e4, e5, e6, sq = projected_eta(Yb, y2, offsets, nbrs, regular, sigma, nu, wodd, group, v, b)
         total += sq
         g2[v, b, 0] = e1
         g2[v, b, 1] = e2
@@ -387,13 +391,18 @@ def prox_cols(
     v = wp.tid()
     sigma = params[0]
     nu = params[2]
+    wodd = params[5]
     start = offsets[v]
     deg = offsets[v + 1] - start
     reg = regular[v]
     total = wp.float64(0.0)
     for b in range(Yb.shape[1]):
-        e1, e2, e3, e4, e5, e6, sq = projected_eta(Yb, y2, offsets, nbrs, regular, sigma, nu, group, v, b)
+        e1, e2, e3, e4, e5, e6, sq = projected_eta(Yb, y2, offsets, nbrs, regular, sigma, nu, wodd, group, v, b)
         total += sq
+        # the adjoint of D W_high: the odd rows carry the weight once more
+        e4 = wodd * e4
+        e5 = wodd * e5
+        e6 = wodd * e6
         c0 = fcol(0, e1, e2, e3, e4, e5, e6)
         if reg != 0:
             cb[v, b, 0] = c0
@@ -482,6 +491,7 @@ def dual_step(
     nu = params[2]
     lam = params[3]
     w1 = params[4]
+    wodd = params[5]
     one = type(sigma)(1.0)
     q = St.shape[1]
     reg = wp.float64(0.0)
@@ -490,6 +500,9 @@ def dual_step(
     # first pass: the regulariser's value and, for the vertex group, the norm of η
     for b in range(q):
         h1, h2, h3, h4, h5, h6 = high_coeffs(X, offsets, nbrs, regular, v, b)
+        h4 = wodd * h4
+        h5 = wodd * h5
+        h6 = wodd * h6
         if group == GROUP_NONE:
             reg += lane_abs_sum(h1) + lane_abs_sum(h2) + lane_abs_sum(h3) + lane_abs_sum(h4) + lane_abs_sum(h5) + lane_abs_sum(h6)
         elif group == GROUP_COORDINATE:
@@ -517,7 +530,7 @@ def dual_step(
         o4 = y2[v, b, 3]
         o5 = y2[v, b, 4]
         o6 = y2[v, b, 5]
-        e1, e2, e3, e4, e5, e6, sq = projected_eta(X, y2, offsets, nbrs, regular, sigma, nu, group, v, b)
+        e1, e2, e3, e4, e5, e6, sq = projected_eta(X, y2, offsets, nbrs, regular, sigma, nu, wodd, group, v, b)
         if group == GROUP_VERTEX:
             e1 = fvert * e1
             e2 = fvert * e2

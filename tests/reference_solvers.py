@@ -20,10 +20,13 @@ def high_pass_matrix(topo) -> sp.csr_matrix:
     return sp.hstack(cols).tocsr()  # (6n, n), rows ordered (vertex, row)
 
 
-def chambolle_pock(topo, S_noisy, *, lam, nu, fidelity, group, iters=40000):
-    """min_S h(S) + w1‖S − S̃‖₁ + ν Σ_g ‖(W S)_g‖, returning S (n, d)."""
+def chambolle_pock(topo, S_noisy, *, lam, nu, fidelity, group, odd_weight=1.0, iters=40000):
+    """min_S h(S) + w1‖S − S̃‖₁ + ν Σ_g ‖(D W S)_g‖, returning S (n, d); D weights the odd
+    rows 5-7 (rows 3, 4, 5 of each vertex's six) by ``odd_weight``."""
     w1, lam_eff = fidelity_weights(fidelity, lam)
     Wm = high_pass_matrix(topo)
+    row_w = np.where(np.arange(Wm.shape[0]) % 6 < 3, 1.0, odd_weight)
+    Wm = (sp.diags(row_w) @ Wm).tocsr()
     n, d = S_noisy.shape
     St = S_noisy.astype(np.float64)
     L2 = sp.linalg.svds(Wm, k=1, return_singular_vectors=False)[0] ** 2 + w1

@@ -113,13 +113,15 @@ def noisy_sphere():
 
 @parametrize_backends
 @pytest.mark.parametrize(
-    "fidelity, group, nu",
-    [("l1+l2", "coordinate", 2.0), ("l1", "vertex", 2.0), ("l2", "none", 0.005), ("l1+l2", "vertex", 2.0)],
+    "fidelity, group, nu, odd",
+    [("l1+l2", "coordinate", 2.0, 1.0), ("l1", "vertex", 2.0, 1.0), ("l2", "none", 0.005, 1.0), ("l1+l2", "vertex", 2.0, 1.0),
+     ("l1+l2", "coordinate", 3.0, 0.0), ("l1+l2", "vertex", 4.0, 0.0), ("l1+l2", "none", 2.0, 0.4)],
 )
-def test_denoise_matches_numpy_energy(noisy_sphere, backend, device, fidelity, group, nu):
+def test_denoise_matches_numpy_energy(noisy_sphere, backend, device, fidelity, group, nu, odd):
     V, F, noisy = noisy_sphere
-    ref = wf.denoise(noisy, F, fidelity=fidelity, group=group, nu=nu, tol=1e-6, backend="numpy")
-    got = wf.denoise(noisy, F, fidelity=fidelity, group=group, nu=nu, tol=1e-6, backend=backend, device=device)
+    kw = dict(fidelity=fidelity, group=group, nu=nu, odd_weight=odd, tol=1e-6)
+    ref = wf.denoise(noisy, F, backend="numpy", **kw)
+    got = wf.denoise(noisy, F, backend=backend, device=device, **kw)
     assert got.converged and got.backend == backend
     assert abs(got.energy[-1] - ref.energy[-1]) <= 1e-4 * ref.energy[-1]
     assert np.max(np.abs(got.vertices - ref.vertices)) < 1e-3 * np.ptp(noisy)

@@ -147,6 +147,7 @@ def test_bad_inputs_exit_2_with_one_line(work, name, tmp_path):
         (["--fidelity", "l3"], "invalid choice"),
         (["--backend", "torch"], "invalid choice"),
         (["--max-outer", "0"], "max_outer"),
+        (["--odd-weight", "1.5"], "odd_weight"),
     ],
 )
 def test_bad_parameters_exit_2(work, tmp_path, args, match):

@@ -47,6 +47,27 @@ def test_reaches_the_minimum(small_noisy, fidelity, group, nu):
     assert np.max(np.abs(res.vertices - noisy)) > 1e-3 * s
 
 
+@pytest.mark.parametrize("odd_weight, group, nu", [(0.0, "coordinate", 3.0), (0.0, "vertex", 4.0), (0.5, "coordinate", 2.0)])
+def test_reaches_the_minimum_with_weighted_odd_rows(small_noisy, odd_weight, group, nu):
+    # The reference weights the rows of its explicit W_high itself, so a kernel that forgot the
+    # weight in the prox, the adjoint or the energy would miss this minimum.
+    V, F, noisy = small_noisy
+    c, s = bbox_normalization(noisy)
+    Sn = normalize(noisy, c, s)
+    topo = build_topology(F, len(V))
+    kw = dict(lam=11.0, nu=nu, fidelity="l1+l2", group=group)
+    x = chambolle_pock(topo, Sn, odd_weight=odd_weight, iters=20000, **kw)
+    e_ref = energy_terms(x, Sn, topo, odd_weight=odd_weight, **kw)["total"]
+    res = wf.denoise(noisy, F, odd_weight=odd_weight, tol=1e-6, max_outer=500, backend="numpy", **kw)
+    assert res.converged and res.params["odd_weight"] == odd_weight
+    e = energy_terms(normalize(res.vertices, c, s), Sn, topo, odd_weight=odd_weight, **kw)["total"]
+    assert e == pytest.approx(res.energy[-1], rel=1e-9)
+    assert abs(e - e_ref) <= 1e-4 * e_ref
+    # and it is a different minimum from the paper's model (ω = 1)
+    paper = wf.denoise(noisy, F, odd_weight=1.0, tol=1e-6, max_outer=500, backend="numpy", **kw)
+    assert np.max(np.abs(paper.vertices - res.vertices)) > 1e-3 * s
+
+
 def test_default_tolerance_is_within_gap(small_noisy):
     V, F, noisy = small_noisy
     c, s = bbox_normalization(noisy)
@@ -136,6 +157,9 @@ def test_denoise_field_shapes():
         ({"schedule": "slow"}, ValueError, "schedule"),
         ({"max_outer": 0}, ValueError, "max_outer"),
         ({"inner_iters": 0}, ValueError, "inner_iters"),
+        ({"odd_weight": -0.1}, ValueError, "odd_weight"),
+        ({"odd_weight": 1.5}, ValueError, "odd_weight"),
+        ({"odd_weight": "even"}, TypeError, "odd_weight"),
     ],
 )
 def test_parameter_validation(small_noisy, kw, exc, match):

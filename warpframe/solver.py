@@ -22,10 +22,12 @@ import numpy as np
 
 from . import backends
 from .model import (
+    DEFAULT_ODD_WEIGHT,
     FIDELITIES,
     GROUPS,
     bbox_normalization,
     check_choice,
+    check_odd_weight,
     check_positive,
     denormalize,
     field_normalization,
@@ -158,6 +160,7 @@ def solve(
     tol: float,
     max_outer: int,
     schedule: Schedule,
+    odd_weight: float = DEFAULT_ODD_WEIGHT,
     progress: bool = False,
     callback=None,
 ) -> DenoiseResult:
@@ -165,12 +168,15 @@ def solve(
     t0 = time.perf_counter()
     w1, lam_eff = fidelity_weights(fidelity, lam)
     mod = backends.get(backend, device)
-    state = mod.make_solver(topo, S_noisy, lam=lam_eff, nu=nu, w1=w1, group=group, device=device, dtype=dtype)
+    state = mod.make_solver(topo, S_noisy, lam=lam_eff, nu=nu, w1=w1, group=group, odd_weight=odd_weight,
+                            device=device, dtype=dtype)
+    # ‖D W_high‖ ≤ ‖W_high‖ for ω ≤ 1, so the full operator's norm is a safe Lipschitz bound
+    # (for ω = 0 it is 1-30 % above the exact one on fandisk, rockerarm and twelve).
     Lw = state.op_norm_sq(POWER_ITERS, 0) * LIPSCHITZ_SAFETY
     n_entries = S_noisy.size * (6 + (1 if w1 > 0 else 0))
-    from .backends.numpy_ref import FrameOps, group_norm_sum
+    from .backends.numpy_ref import FrameOps, group_norm_sum, odd_weights
 
-    E0 = nu * group_norm_sum(FrameOps(topo).high(S_noisy), group)
+    E0 = nu * group_norm_sum(odd_weights(odd_weight) * FrameOps(topo).high(S_noisy), group)
     # Any sane iterate has an energy of the order of E(S̃) or E(0); far above that is a blow-up.
     blowup = 1e3 * (E0 + w1 * float(np.abs(S_noisy).sum()) + 0.5 * lam_eff * float(np.square(S_noisy).sum()) + 1.0)
     result = DenoiseResult(
@@ -179,7 +185,7 @@ def solve(
         lipschitz_w=Lw,
         backend=mod.name,
         device=str(getattr(state, "device_name", "cpu")),
-        params={"lam": lam, "nu": nu, "fidelity": fidelity, "group": group, "tol": tol,
+        params={"lam": lam, "nu": nu, "fidelity": fidelity, "group": group, "odd_weight": odd_weight, "tol": tol,
                 "max_outer": max_outer, "schedule": schedule.name, "inner_iters": schedule.inner_iters},
     )
     bar = None
@@ -233,16 +239,17 @@ def _output_dtype(original) -> np.dtype:
     return dt if np.issubdtype(dt, np.floating) else np.dtype(np.float64)
 
 
-def _run(S, topo, normalization, *, lam, nu, fidelity, group, backend, device, dtype, tol,
+def _run(S, topo, normalization, *, lam, nu, fidelity, group, odd_weight, backend, device, dtype, tol,
          max_outer, inner_iters, schedule, normalize_input, progress, callback, out_dtype):
     lam, nu, tol, max_outer, sched = _check_params(lam, nu, fidelity, group, tol, max_outer, inner_iters, schedule)
+    odd_weight = check_odd_weight(odd_weight)
     backends.check_name(backend)
     if normalize_input:
         centre, scale = normalization(S)
     else:
         centre, scale = np.zeros(S.shape[1]), 1.0
     Sn = normalize(S, centre, scale)
-    res = solve(topo, Sn, lam=lam, nu=nu, fidelity=fidelity, group=group, backend=backend,
+    res = solve(topo, Sn, lam=lam, nu=nu, fidelity=fidelity, group=group, odd_weight=odd_weight, backend=backend,
                 device=device, dtype=dtype, tol=tol, max_outer=max_outer, schedule=sched,
                 progress=progress, callback=callback)
     res.vertices = denormalize(res.vertices, centre, scale).astype(out_dtype, copy=False)
@@ -257,6 +264,7 @@ def denoise(
     nu: float | None = None,
     fidelity: str = "l1+l2",
     group: str = "coordinate",
+    odd_weight: float = DEFAULT_ODD_WEIGHT,
     backend: str = "auto",
     device=None,
     dtype=None,
@@ -273,7 +281,7 @@ def denoise(
     .. math::
 
         \\min_S \\; \\|S - \\tilde S\\|_1 + \\frac{\\lambda}{2}\\|S - \\tilde S\\|_2^2
-              + \\nu \\sum_g \\|(W S)_g\\|_2
+              + \\nu \\sum_g \\|(D W S)_g\\|_2
 
     Parameters
     ----------
@@ -287,6 +295,9 @@ def denoise(
         Regulariser weight ν (normalised frame). Defaults depend on ``fidelity``.
     fidelity : {"l1+l2", "l1", "l2"}
     group : {"coordinate", "vertex", "none"}
+    odd_weight : float in [0, 1]
+        Weight ω of the odd (first-difference) high-pass rows 5-7 in the regulariser; the
+        paper's model is 1. See :mod:`warpframe.model`.
     backend : {"numpy", "warp", "opencl", "auto"}
     device : str or int, optional
         ``"cpu"``/``"cuda:0"`` for Warp, an index or name for OpenCL.
@@ -311,7 +322,7 @@ def denoise(
     """
     V = validate_vertices(vertices)
     topo = build_topology(faces, V.shape[0])
-    return _run(V, topo, bbox_normalization, lam=lam, nu=nu, fidelity=fidelity, group=group,
+    return _run(V, topo, bbox_normalization, lam=lam, nu=nu, fidelity=fidelity, group=group, odd_weight=odd_weight,
                 backend=backend, device=device, dtype=dtype, tol=tol, max_outer=max_outer,
                 inner_iters=inner_iters, schedule=schedule, normalize_input=normalize,
                 progress=progress, callback=callback, out_dtype=_output_dtype(vertices))
@@ -325,6 +336,7 @@ def denoise_field(
     nu: float | None = None,
     fidelity: str = "l1+l2",
     group: str = "coordinate",
+    odd_weight: float = DEFAULT_ODD_WEIGHT,
     backend: str = "auto",
     device=None,
     dtype=None,
@@ -348,7 +360,7 @@ def denoise_field(
     if squeeze:
         F = F[:, None]
     topo = build_topology(faces, F.shape[0])
-    res = _run(F, topo, field_normalization, lam=lam, nu=nu, fidelity=fidelity, group=group,
+    res = _run(F, topo, field_normalization, lam=lam, nu=nu, fidelity=fidelity, group=group, odd_weight=odd_weight,
                backend=backend, device=device, dtype=dtype, tol=tol, max_outer=max_outer,
                inner_iters=inner_iters, schedule=schedule, normalize_input=normalize,
                progress=progress, callback=callback, out_dtype=_output_dtype(arr))

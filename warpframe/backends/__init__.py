@@ -5,7 +5,7 @@ A backend module provides
 - ``name``: its name;
 - ``analysis(topo, S, *, device, dtype) -> (n, 7, d)`` and
   ``adjoint(topo, alpha, *, device, dtype) -> (n, d)``, as NumPy arrays;
-- ``make_solver(topo, S_noisy, *, lam, nu, w1, group, device, dtype)``, returning a state with
+- ``make_solver(topo, S_noisy, *, lam, nu, w1, group, odd_weight, device, dtype)``, returning a state with
   ``op_norm_sq(iters, seed)``, ``apg(sigma, tau, iters)``, ``dual_update(sigma) ->
   (residual_sumsq, energy)`` and ``result() -> (n, d)``.
 

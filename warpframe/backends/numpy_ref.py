@@ -70,6 +70,12 @@ class FrameOps:
         return self.adjoint(full)
 
 
+def odd_weights(odd_weight: float) -> np.ndarray:
+    """(6, 1) row weights D of the regulariser's operator D W_high: 1 for the even rows 2-4,
+    ``odd_weight`` for the odd (antisymmetric, first-difference) rows 5-7."""
+    return np.array([1.0, 1.0, 1.0, odd_weight, odd_weight, odd_weight])[:, None]
+
+
 def project(eta: np.ndarray, radius: float, group: str) -> np.ndarray:
     """Projection of (n, 6, d) coefficients onto the dual ball of the group norm."""
     if group == "none":
@@ -108,8 +114,10 @@ def huber_grad(x: np.ndarray, beta: float) -> np.ndarray:
 class SolverState:
     """ALM-APG state for one solve (DESIGN §3), all in float64 NumPy."""
 
-    def __init__(self, topo: Topology, S_noisy: np.ndarray, *, lam: float, nu: float, w1: float, group: str):
+    def __init__(self, topo: Topology, S_noisy: np.ndarray, *, lam: float, nu: float, w1: float, group: str,
+                 odd_weight: float = 1.0):
         self.ops = FrameOps(topo)
+        self.D = odd_weights(odd_weight)
         self.St = np.array(S_noisy, dtype=FLOAT)
         self.X = self.St.copy()
         self.y1 = np.zeros_like(self.St)
@@ -132,8 +140,8 @@ class SolverState:
     def grad(self, Yb: np.ndarray, sigma: float) -> np.ndarray:
         """∇H(Yb) = -Aᵀ(η - T_β(η)) + λ(Yb - S̃)."""
         g1 = self.w1 * huber_grad(sigma * (self.St - Yb) + self.y1, 1.0)
-        g2 = project(self.y2 - sigma * self.ops.high(Yb), self.nu, self.group)
-        return -(g1 + self.ops.high_adjoint(g2)) + self.lam * (Yb - self.St)
+        g2 = project(self.y2 - sigma * self.D * self.ops.high(Yb), self.nu, self.group)
+        return -(g1 + self.ops.high_adjoint(self.D * g2)) + self.lam * (Yb - self.St)
 
     def apg(self, sigma: float, tau: float, iters: int) -> None:
         X_prev = self.X
@@ -147,7 +155,7 @@ class SolverState:
 
     def dual_update(self, sigma: float) -> tuple[float, float]:
         """y ← y + σ(C − AS − Z) = P_β(η). Returns (Σ residual², energy of S)."""
-        high = self.ops.high(self.X)
+        high = self.D * self.ops.high(self.X)
         y1 = self.w1 * huber_grad(sigma * (self.St - self.X) + self.y1, 1.0)
         y2 = project(self.y2 - sigma * high, self.nu, self.group)
         res = (float(np.sum((y1 - self.y1) ** 2)) + float(np.sum((y2 - self.y2) ** 2))) / sigma**2
@@ -169,5 +177,5 @@ def adjoint(topo: Topology, alpha: np.ndarray, *, device=None, dtype=None) -> np
     return FrameOps(topo).adjoint(np.asarray(alpha, dtype=FLOAT))
 
 
-def make_solver(topo: Topology, S_noisy: np.ndarray, *, lam, nu, w1, group, device=None, dtype=None) -> SolverState:
-    return SolverState(topo, S_noisy, lam=lam, nu=nu, w1=w1, group=group)
+def make_solver(topo: Topology, S_noisy: np.ndarray, *, lam, nu, w1, group, odd_weight=1.0, device=None, dtype=None) -> SolverState:
+    return SolverState(topo, S_noisy, lam=lam, nu=nu, w1=w1, group=group, odd_weight=odd_weight)

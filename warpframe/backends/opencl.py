@@ -202,7 +202,7 @@ def adjoint(topo: Topology, alpha: np.ndarray, *, device=None, dtype=None) -> np
 class SolverState:
     """ALM-APG state in OpenCL buffers (see :mod:`warpframe.backends` for the interface)."""
 
-    def __init__(self, topo: Topology, S_noisy: np.ndarray, *, lam, nu, w1, group, device=None, dtype=None, reorder=True):
+    def __init__(self, topo: Topology, S_noisy: np.ndarray, *, lam, nu, w1, group, odd_weight=1.0, device=None, dtype=None, reorder=True):
         cl = self.cl = _cl()
         self.ctx, self.queue, self.dev = _context(device)
         self.device_name = f"opencl:{self.dev.name.strip()}"
@@ -226,7 +226,7 @@ class SolverState:
         self.energy_v = _zeros(ctx, n, self.acc)
         self.nblocks = (n + BLOCK - 1) // BLOCK
         self.partial = _zeros(ctx, self.nblocks, self.acc)
-        self.params_host = np.array([1.0, 1.0, nu, lam, w1], dtype=T)
+        self.params_host = np.array([1.0, 1.0, nu, lam, w1, odd_weight], dtype=T)
         self.params = _rw(ctx, self.params_host)
         self.group = np.int32(_GROUP_CODES[group])
         self.momentum = None
@@ -332,5 +332,5 @@ class SolverState:
         return self.mesh.to_caller_order(from_lanes(g2, self.d)).astype(np.float64)
 
 
-def make_solver(topo: Topology, S_noisy: np.ndarray, *, lam, nu, w1, group, device=None, dtype=None) -> SolverState:
-    return SolverState(topo, S_noisy, lam=lam, nu=nu, w1=w1, group=group, device=device, dtype=dtype)
+def make_solver(topo: Topology, S_noisy: np.ndarray, *, lam, nu, w1, group, odd_weight=1.0, device=None, dtype=None) -> SolverState:
+    return SolverState(topo, S_noisy, lam=lam, nu=nu, w1=w1, group=group, odd_weight=odd_weight, device=device, dtype=dtype)

@@ -208,7 +208,7 @@ def momentum_coefficients(iters: int) -> np.ndarray:
 class SolverState:
     """ALM-APG state on a Warp device (see :mod:`warpframe.backends` for the interface)."""
 
-    def __init__(self, topo: Topology, S_noisy: np.ndarray, *, lam, nu, w1, group, device=None, dtype=None, reorder=True, use_graph=None):
+    def __init__(self, topo: Topology, S_noisy: np.ndarray, *, lam, nu, w1, group, odd_weight=1.0, device=None, dtype=None, reorder=True, use_graph=None):
         wp, self.k = _warp()
         self.wp = wp
         self.device = resolve_device(device)
@@ -230,7 +230,7 @@ class SolverState:
         self.res_v = wp.zeros(n, dtype=wp.float64, device=dev)
         self.energy_v = wp.zeros(n, dtype=wp.float64, device=dev)
         self.partial = wp.zeros((n + BLOCK - 1) // BLOCK, dtype=wp.float64, device=dev)
-        self.params_host = np.array([1.0, 1.0, nu, lam, w1], dtype=self.np_dtype)
+        self.params_host = np.array([1.0, 1.0, nu, lam, w1, odd_weight], dtype=self.np_dtype)
         self.params = wp.array(self.params_host, dtype=T, device=dev)
         self.group = _GROUP_CODES[group]
         self.n, self.d = n, d
@@ -342,5 +342,5 @@ class SolverState:
         return self.mesh.nbytes() + sum(a.capacity for a in arrays)
 
 
-def make_solver(topo: Topology, S_noisy: np.ndarray, *, lam, nu, w1, group, device=None, dtype=None) -> SolverState:
-    return SolverState(topo, S_noisy, lam=lam, nu=nu, w1=w1, group=group, device=device, dtype=dtype)
+def make_solver(topo: Topology, S_noisy: np.ndarray, *, lam, nu, w1, group, odd_weight=1.0, device=None, dtype=None) -> SolverState:
+    return SolverState(topo, S_noisy, lam=lam, nu=nu, w1=w1, group=group, odd_weight=odd_weight, device=device, dtype=dtype)
