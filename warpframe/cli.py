@@ -46,6 +46,10 @@ def _add_solver_options(p):
     g.add_argument("--odd-weight", type=_number, default=None,
                    help="weight in [0, 1] of the first-difference (odd) high-pass rows; 1 is the paper's model "
                         "(default: measured)")
+    g.add_argument("--polish", type=int, default=None, help="Taubin iterations after the solve (surfaces; default: measured)")
+    g.add_argument("--displacement", default=None, choices=["normal", "free"],
+                   help="'normal': vertices move only along the denoised normals, keeping the input's sampling "
+                        "(surfaces; default: normal)")
     g.add_argument("--backend", default="auto", choices=["auto", "warp", "opencl", "numpy"])
     g.add_argument("--device", type=_device, default=None, help="'cpu', 'cuda:0', or an OpenCL device index/name")
     g.add_argument("--dtype", default=None, choices=["float32", "float64"], help="working precision of the fast backends")
@@ -58,8 +62,9 @@ def _add_solver_options(p):
 def _solver_kwargs(args) -> dict:
     kw = {"lam": args.lam, "nu": args.nu, "fidelity": args.fidelity, "group": args.group, "backend": args.backend,
           "device": args.device, "schedule": args.schedule, "inner_iters": args.inner_iters}
-    if args.odd_weight is not None:
-        kw["odd_weight"] = args.odd_weight
+    for name in ("odd_weight", "polish", "displacement"):
+        if getattr(args, name) is not None:
+            kw[name] = getattr(args, name)
     if args.dtype:
         kw["dtype"] = args.dtype
     if args.tol is not None:

@@ -34,6 +34,7 @@ from .model import (
     fidelity_weights,
     normalize,
 )
+from .refine import DISPLACEMENTS, normal_displacement, taubin
 from .topology import Topology, build_topology, validate_vertices
 
 #: Default parameters, chosen by measurement (bench/results/defaults.md).
@@ -41,6 +42,10 @@ DEFAULT_LAM = 11.0
 DEFAULT_NU = {"l1+l2": 2.0, "l1": 2.0, "l2": 0.005}
 DEFAULT_TOL = 1e-6
 DEFAULT_MAX_OUTER = 200
+#: Surfaces only (see :mod:`warpframe.refine`): Taubin polish iterations and the displacement.
+DEFAULT_ODD_WEIGHT_SURFACE = 1.0
+DEFAULT_POLISH = 0
+DEFAULT_DISPLACEMENT = "free"
 #: Safety factor on the power-iteration estimate of ‖W_high‖².
 LIPSCHITZ_SAFETY = 1.05
 POWER_ITERS = 30
@@ -264,7 +269,9 @@ def denoise(
     nu: float | None = None,
     fidelity: str = "l1+l2",
     group: str = "coordinate",
-    odd_weight: float = DEFAULT_ODD_WEIGHT,
+    odd_weight: float = DEFAULT_ODD_WEIGHT_SURFACE,
+    polish: int = DEFAULT_POLISH,
+    displacement: str = DEFAULT_DISPLACEMENT,
     backend: str = "auto",
     device=None,
     dtype=None,
@@ -297,7 +304,13 @@ def denoise(
     group : {"coordinate", "vertex", "none"}
     odd_weight : float in [0, 1]
         Weight ω of the odd (first-difference) high-pass rows 5-7 in the regulariser; the
-        paper's model is 1. See :mod:`warpframe.model`.
+        paper's model is 1. See :mod:`warpframe.model`. Default measured
+        (bench/results/defaults.md).
+    polish : int
+        Taubin λ|μ iterations after the solve (0: none). See :mod:`warpframe.refine`.
+    displacement : {"normal", "free"}
+        ``"normal"`` keeps only each vertex's motion along the normal of the denoised surface
+        (the input's sampling is kept); ``"free"`` returns the minimiser as it is.
     backend : {"numpy", "warp", "opencl", "auto"}
     device : str or int, optional
         ``"cpu"``/``"cuda:0"`` for Warp, an index or name for OpenCL.
@@ -322,10 +335,26 @@ def denoise(
     """
     V = validate_vertices(vertices)
     topo = build_topology(faces, V.shape[0])
-    return _run(V, topo, bbox_normalization, lam=lam, nu=nu, fidelity=fidelity, group=group, odd_weight=odd_weight,
-                backend=backend, device=device, dtype=dtype, tol=tol, max_outer=max_outer,
-                inner_iters=inner_iters, schedule=schedule, normalize_input=normalize,
-                progress=progress, callback=callback, out_dtype=_output_dtype(vertices))
+    polish = _check_polish(polish)
+    check_choice(displacement, DISPLACEMENTS, "displacement")
+    res = _run(V, topo, bbox_normalization, lam=lam, nu=nu, fidelity=fidelity, group=group, odd_weight=odd_weight,
+               backend=backend, device=device, dtype=dtype, tol=tol, max_outer=max_outer,
+               inner_iters=inner_iters, schedule=schedule, normalize_input=normalize,
+               progress=progress, callback=callback, out_dtype=np.float64)
+    t0 = time.perf_counter()
+    out = taubin(res.vertices, topo, polish)
+    if displacement == "normal":
+        out = normal_displacement(V, out, topo.faces)
+    res.vertices = out.astype(_output_dtype(vertices), copy=False)
+    res.seconds += time.perf_counter() - t0
+    res.params.update(polish=polish, displacement=displacement)
+    return res
+
+
+def _check_polish(polish) -> int:
+    if isinstance(polish, bool) or not isinstance(polish, (int, np.integer)) or polish < 0:
+        raise ValueError(f"'polish' must be a non-negative integer, got {polish!r}.")
+    return int(polish)
 
 
 def denoise_field(

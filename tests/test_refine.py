@@ -1,0 +1,109 @@
+"""The stages after the solve: Taubin polish and the normal-only displacement (warpframe.refine)."""
+
+import numpy as np
+import pytest
+
+import warpframe as wf
+from warpframe.meshes import icosphere, torus, tri_grid
+from warpframe.metrics import vertex_normals
+from warpframe.refine import normal_displacement, taubin, umbrella
+from warpframe.topology import build_topology
+
+
+def test_umbrella_is_the_mean_of_the_neighbours():
+    V, F = torus(12, 8)
+    topo = build_topology(F, len(V))
+    P = umbrella(topo)
+    x = np.random.default_rng(0).standard_normal(len(V))
+    for v in (0, 5, 40):
+        assert (P @ x)[v] == pytest.approx(np.mean(x[topo.ring(v)]))
+
+
+def test_taubin_keeps_linear_functions_inside_a_regular_grid_and_isolated_vertices():
+    V, F = tri_grid(30, 30)
+    n = len(V)
+    topo = build_topology(F, n + 1)  # one isolated vertex at the end
+    S = np.vstack([V[:, :2] @ np.array([[0.3, -1.0], [2.0, 0.5]]), [[7.0, 7.0]]])
+    out = taubin(S, topo, 5)
+    interior = np.flatnonzero(topo.regular)
+    assert len(interior) > 20
+    # the umbrella mean is exact for linear functions at regular vertices; boundary effects
+    # reach inwards one ring per half-step, so the vertices over 10 rings away stay exact
+    far = [j * 31 + i for i in range(12, 19) for j in range(12, 19)]  # vertex (i, j) of the lattice
+    assert set(far) <= set(interior)
+    np.testing.assert_allclose(out[far], S[far], atol=1e-12)
+    np.testing.assert_array_equal(out[n], S[n])
+    np.testing.assert_array_equal(taubin(S, topo, 0), S)
+
+
+def test_taubin_smooths_without_shrinking_a_sphere():
+    V, F = icosphere(3)
+    topo = build_topology(F, len(V))
+    noisy = V + 0.02 * np.random.default_rng(1).standard_normal(V.shape)
+    out = taubin(noisy, topo, 10)
+    r = np.linalg.norm(out, axis=1)
+    assert np.std(r) < 0.5 * np.std(np.linalg.norm(noisy, axis=1))
+    assert abs(np.mean(r) - 1.0) < 0.01  # plain Laplacian smoothing would shrink it
+    lap = noisy.copy()
+    P = umbrella(topo)
+    for _ in range(20):
+        lap = lap + 0.5 * (P @ lap - lap)
+    assert np.mean(np.linalg.norm(lap, axis=1)) < np.mean(r) - 0.005
+
+
+def test_normal_displacement_keeps_the_tangential_position():
+    V, F = icosphere(2)
+    rng = np.random.default_rng(2)
+    S = V * (1 + 0.05 * rng.standard_normal((len(V), 1)))  # "denoised": radial moves...
+    S = S + 0.01 * np.cross(V, rng.standard_normal(V.shape))  # ...plus a tangential drift
+    out = normal_displacement(V, S, F)
+    N = vertex_normals(S, F)
+    d = out - V
+    # the displacement is along the normal of S, with the normal component of S − S̃
+    np.testing.assert_allclose(d, N * np.sum(N * (S - V), axis=1, keepdims=True), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(np.cross(d, N), axis=1), 0.0, atol=1e-12)
+
+
+def test_normal_displacement_keeps_a_vertex_without_normal():
+    V, F = icosphere(1)
+    V2 = np.vstack([V, [[3.0, 0.0, 0.0]]])
+    S = V2 + 0.01
+    out = normal_displacement(V2, S, F)
+    np.testing.assert_array_equal(out[-1], S[-1])
+
+
+@pytest.fixture(scope="module")
+def noisy_torus():
+    V, F = torus(80, 40)
+    noisy, _ = wf.add_mixed_noise(V, F, impulse_ratio=0.2, sigma=0.2, amplitude=1.0, seed=3)
+    return V, F, noisy
+
+
+def test_normal_displacement_beats_the_free_minimiser(noisy_torus):
+    V, F, noisy = noisy_torus
+    free = wf.denoise(noisy, F, displacement="free", polish=0)
+    normal = wf.denoise(noisy, F, displacement="normal", polish=0)
+    assert normal.params["displacement"] == "normal" and free.params["displacement"] == "free"
+    assert wf.snr(normal.vertices, V) > wf.snr(free.vertices, V) + 0.5  # measured: +1.25 dB
+    np.testing.assert_allclose(normal.vertices, normal_displacement(noisy, free.vertices, F), atol=1e-12)
+
+
+def test_polish_lowers_the_normal_error_on_a_fine_smooth_surface():
+    # measured: 5.3° -> 3.6°. (On coarse, anisotropic grids such as a 80 x 40 torus the uniform
+    # umbrella shrinks thin tubes and polish loses; bench/results/defaults.md has the numbers.)
+    V, F = icosphere(4)
+    noisy, _ = wf.add_mixed_noise(V, F, impulse_ratio=0.2, sigma=0.2, amplitude=1.0, seed=3)
+    plain = wf.denoise(noisy, F, polish=0)
+    polished = wf.denoise(noisy, F, polish=5)
+    assert polished.params["polish"] == 5
+    assert wf.normal_error(polished.vertices, F, V) < wf.normal_error(plain.vertices, F, V) - 1.0
+
+
+@pytest.mark.parametrize("kw, exc, match", [({"polish": -1}, ValueError, "polish"), ({"polish": 1.5}, ValueError, "polish"),
+                                            ({"polish": True}, ValueError, "polish"),
+                                            ({"displacement": "tangent"}, ValueError, "displacement"),
+                                            ({"displacement": 1}, TypeError, "displacement")])
+def test_refine_parameter_validation(noisy_torus, kw, exc, match):
+    V, F, noisy = noisy_torus
+    with pytest.raises(exc, match=match):
+        wf.denoise(noisy, F, **kw)
