@@ -1,8 +1,8 @@
-"""Choose the default (odd_weight, lam, nu) by measurement on the shared meshes (not from the paper).
+"""Choose the default (odd_weight, lam, nu, polish, displacement) by measurement on the shared meshes (not from the paper).
 
 For each model and impulse ratio, add the quality protocol's mixed noise (Gaussian σ = 0.2 mean
-edge lengths, impulses uniform in ±1 edge along the normal), denoise on an (ω, lam, nu) grid and
-record SNR and θ. The default is, among the grid points that lower θ on every cell and whose
+edge lengths, impulses uniform in ±1 edge along the normal), denoise on an (ω, lam, nu) grid, apply
+the refine stages (Taubin polish, normal-only displacement) to each minimiser, and record SNR and θ. The default is, among the grid points that lower θ on every cell and whose
 mean SNR gain is within 0.5 dB of the best such point, the one with the largest mean θ
 reduction: near-best SNR first, then the best-kept features. Writes
 bench/results/defaults.{md,json}.
@@ -20,6 +20,8 @@ import time
 import numpy as np
 
 import warpframe as wf
+from warpframe.refine import normal_displacement, taubin
+from warpframe.topology import build_topology
 from common import load_mesh, machine_line, md_table, mixed_noise, write_json, RESULTS
 
 MODELS = ["pairs/fandisk/original.ply", "pairs/twelve/original.ply", "pairs/sharp_sphere/original.ply",
@@ -34,7 +36,8 @@ def main():
     args = ap.parse_args()
     lams = [11.0, 30.0, 100.0] if not args.quick else [11.0, 100.0]
     nus = [1.0, 2.0, 3.0, 4.0, 6.0] if not args.quick else [2.0, 4.0]
-    odds = [0.0, 0.25, 0.5, 1.0] if not args.quick else [0.0, 1.0]
+    odds = [0.0, 0.5, 1.0] if not args.quick else [0.0, 1.0]
+    polishes = [0, 2, 4, 8]
     ratios = [0.1, 0.2, 0.4] if not args.quick else [0.2]
     models = MODELS if not args.quick else MODELS[:2]
     rows = []
@@ -49,45 +52,67 @@ def main():
         lams = sorted({x["lam"] for x in rows})
         nus = sorted({x["nu"] for x in rows})
         odds = sorted({x["odd_weight"] for x in rows})
-        report(rows, models, ratios, odds, lams, nus, args.fidelity, suffix)
+        polishes = sorted({x["polish"] for x in rows})
+        report(rows, models, ratios, odds, lams, nus, polishes, args.fidelity, suffix)
         return
     for rel in models:
         V, F = load_mesh(rel)
+        topo = build_topology(F, len(V))
         for r in ratios:
             noisy = mixed_noise(V, F, r, seed=1)
             s0, th0 = wf.snr(noisy, V), wf.normal_error(noisy, F, V)
             for w, lam, nu in itertools.product(odds, lams, nus):
-                res = wf.denoise(noisy, F, lam=lam, nu=nu, odd_weight=w, fidelity=args.fidelity)
-                rows.append({"model": rel, "ratio": r, "odd_weight": w, "lam": lam, "nu": nu, "snr0": s0, "theta0": th0,
-                             "snr": wf.snr(res.vertices, V), "theta": wf.normal_error(res.vertices, F, V),
-                             "outer": res.outer_iterations, "seconds": res.seconds})
+                res = wf.denoise(noisy, F, lam=lam, nu=nu, odd_weight=w, fidelity=args.fidelity, polish=0,
+                                 displacement="free")
+                for p in polishes:
+                    X = taubin(res.vertices, topo, p)
+                    for disp, out in (("free", X), ("normal", normal_displacement(noisy, X, F))):
+                        rows.append({"model": rel, "ratio": r, "odd_weight": w, "lam": lam, "nu": nu, "polish": p,
+                                     "displacement": disp, "snr0": s0, "theta0": th0,
+                                     "snr": wf.snr(out, V), "theta": wf.normal_error(out, F, V),
+                                     "outer": res.outer_iterations, "seconds": res.seconds})
             print(f"{rel} r={r}: done ({time.time() - t0:.0f}s)", flush=True)
     write_json(f"defaults{suffix}.json", rows)
-    report(rows, models, ratios, odds, lams, nus, args.fidelity, suffix)
+    report(rows, models, ratios, odds, lams, nus, polishes, args.fidelity, suffix)
 
 
-def report(rows, models, ratios, odds, lams, nus, fidelity, suffix):
+def report(rows, models, ratios, odds, lams, nus, polishes, fidelity, suffix):
     table, stats = [], []
-    for w, lam, nu in itertools.product(odds, lams, nus):
-        sel = [x for x in rows if x.get("odd_weight", 1.0) == w and x["lam"] == lam and x["nu"] == nu]
+    for w, lam, nu, p, disp in itertools.product(odds, lams, nus, polishes, ("free", "normal")):
+        sel = [x for x in rows if x["odd_weight"] == w and x["lam"] == lam and x["nu"] == nu and x["polish"] == p
+               and x["displacement"] == disp]
         gain = np.mean([x["snr"] - x["snr0"] for x in sel])
         dth = np.mean([x["theta"] - x["theta0"] for x in sel])
         worst_th = max(x["theta"] - x["theta0"] for x in sel)
-        table.append((w, lam, nu, f"{gain:+.2f}", f"{dth:+.2f}", f"{worst_th:+.2f}"))
-        stats.append((w, lam, nu, gain, dth, worst_th))
-    ok = [x for x in stats if x[5] < 0]
-    top = max(x[3] for x in ok) if ok else None
-    near = [x for x in ok if x[3] >= top - 0.5] if ok else []
-    best = min(near, key=lambda x: x[4]) if near else None
+        worst_snr = min(x["snr"] - x["snr0"] for x in sel)
+        stats.append((w, lam, nu, p, disp, gain, dth, worst_th, worst_snr))
+    ok = [x for x in stats if x[7] < 0]
+    top = max(x[5] for x in ok) if ok else None
+    near = [x for x in ok if x[5] >= top - 0.5] if ok else []
+    best = min(near, key=lambda x: x[6]) if near else None
+    # the table: the 25 points of best mean SNR gain, each ω's best, and the paper's setting
+    shown = sorted(stats, key=lambda x: -x[5])[:25]
+    for w in odds:
+        shown.append(max((x for x in stats if x[0] == w), key=lambda x: x[5]))
+    shown += [x for x in stats if x[:5] == (1.0, 11.0, 2.0, 0, "free")]
+    seen = set()
+    for x in shown:
+        if x[:5] not in seen:
+            seen.add(x[:5])
+            mark = " **(chosen)**" if best and x[:5] == best[:5] else ""
+            table.append((x[0], x[1], x[2], x[3], x[4] + mark, f"{x[5]:+.2f}", f"{x[6]:+.2f}", f"{x[7]:+.2f}", f"{x[8]:+.2f}"))
     args_fidelity = fidelity
     md = [f"# Default parameters ({args_fidelity})", "", f"Machine: {machine_line()}", "",
           f"Models: {', '.join(models)}; impulse ratios {ratios}; Gaussian σ = 0.2 edges, impulses ±1 edge; seed 1.", "",
-          md_table(["odd_weight", "lam", "nu", "mean SNR gain (dB)", "mean Δθ (°)", "worst Δθ (°)"], table), ""]
+          f"Grid: odd_weight {odds}, lam {lams}, nu {nus}, polish {polishes}, displacement free/normal "
+          f"({len(stats)} points; all of them in defaults{suffix}.json).", "",
+          md_table(["odd_weight", "lam", "nu", "polish", "displacement", "mean SNR gain (dB)", "mean Δθ (°)",
+                    "worst Δθ (°)", "worst SNR gain (dB)"], table), ""]
     md.append("Rule: among points that lower θ on every cell and whose mean SNR gain is within 0.5 dB of the best "
               "such point, take the largest mean θ reduction.")
     if best:
-        md.append(f"Chosen: odd_weight = {best[0]}, lam = {best[1]}, nu = {best[2]} (mean SNR gain {best[3]:+.2f} dB, "
-                  f"mean Δθ {best[4]:+.2f}°).")
+        md.append(f"Chosen: odd_weight = {best[0]}, lam = {best[1]}, nu = {best[2]}, polish = {best[3]}, "
+                  f"displacement = {best[4]} (mean SNR gain {best[5]:+.2f} dB, mean Δθ {best[6]:+.2f}°).")
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / f"defaults{suffix}.md").write_text("\n".join(md) + "\n")
     print("\n".join(md))

@@ -89,14 +89,14 @@ def test_normal_displacement_beats_the_free_minimiser(noisy_torus):
 
 
 def test_polish_lowers_the_normal_error_on_a_fine_smooth_surface():
-    # measured: 5.3° -> 3.6°. (On coarse, anisotropic grids such as a 80 x 40 torus the uniform
+    # measured with the defaults: 3.2° -> 2.4°. (On coarse, anisotropic grids such as a 80 x 40 torus the uniform
     # umbrella shrinks thin tubes and polish loses; bench/results/defaults.md has the numbers.)
     V, F = icosphere(4)
     noisy, _ = wf.add_mixed_noise(V, F, impulse_ratio=0.2, sigma=0.2, amplitude=1.0, seed=3)
     plain = wf.denoise(noisy, F, polish=0)
     polished = wf.denoise(noisy, F, polish=5)
     assert polished.params["polish"] == 5
-    assert wf.normal_error(polished.vertices, F, V) < wf.normal_error(plain.vertices, F, V) - 1.0
+    assert wf.normal_error(polished.vertices, F, V) < wf.normal_error(plain.vertices, F, V) - 0.4
 
 
 @pytest.mark.parametrize("kw, exc, match", [({"polish": -1}, ValueError, "polish"), ({"polish": 1.5}, ValueError, "polish"),

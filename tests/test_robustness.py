@@ -161,7 +161,7 @@ def test_partly_flipped_orientation():
 def test_extreme_parameters_work_or_raise(lam, nu, backend):
     V, F = noisy_grid()
     try:
-        r = wf.denoise(V, F, lam=lam, nu=nu, backend=backend, max_outer=60)
+        r = wf.denoise(V, F, lam=lam, nu=nu, backend=backend, max_outer=60, polish=0)
     except wf.DivergenceError as exc:
         assert "no result" in str(exc)
         return

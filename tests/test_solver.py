@@ -40,7 +40,7 @@ def test_reaches_the_minimum(small_noisy, fidelity, group, nu):
     topo = build_topology(F, len(V))
     x = chambolle_pock(topo, Sn, lam=11.0, nu=nu, fidelity=fidelity, group=group, iters=20000)
     e_ref = energy_terms(x, Sn, topo, lam=11.0, nu=nu, fidelity=fidelity, group=group)["total"]
-    res = wf.denoise(noisy, F, odd_weight=1.0, displacement="free", lam=11.0, nu=nu, fidelity=fidelity, group=group, tol=1e-6, max_outer=500, backend="numpy")
+    res = wf.denoise(noisy, F, odd_weight=1.0, displacement="free", polish=0, lam=11.0, nu=nu, fidelity=fidelity, group=group, tol=1e-6, max_outer=500, backend="numpy")
     assert res.converged
     e = energy_terms(normalize(res.vertices, c, s), Sn, topo, lam=11.0, nu=nu, fidelity=fidelity, group=group)["total"]
     assert e == pytest.approx(res.energy[-1], rel=1e-9)
@@ -60,13 +60,13 @@ def test_reaches_the_minimum_with_weighted_odd_rows(small_noisy, odd_weight, gro
     kw = dict(lam=11.0, nu=nu, fidelity="l1+l2", group=group)
     x = chambolle_pock(topo, Sn, odd_weight=odd_weight, iters=20000, **kw)
     e_ref = energy_terms(x, Sn, topo, odd_weight=odd_weight, **kw)["total"]
-    res = wf.denoise(noisy, F, displacement="free", odd_weight=odd_weight, tol=1e-6, max_outer=500, backend="numpy", **kw)
+    res = wf.denoise(noisy, F, displacement="free", polish=0, odd_weight=odd_weight, tol=1e-6, max_outer=500, backend="numpy", **kw)
     assert res.converged and res.params["odd_weight"] == odd_weight
     e = energy_terms(normalize(res.vertices, c, s), Sn, topo, odd_weight=odd_weight, **kw)["total"]
     assert e == pytest.approx(res.energy[-1], rel=1e-9)
     assert abs(e - e_ref) <= 1e-4 * e_ref
     # and it is a different minimum from the paper's model (ω = 1)
-    paper = wf.denoise(noisy, F, displacement="free", odd_weight=1.0, tol=1e-6, max_outer=500, backend="numpy", **kw)
+    paper = wf.denoise(noisy, F, displacement="free", polish=0, odd_weight=1.0, tol=1e-6, max_outer=500, backend="numpy", **kw)
     assert np.max(np.abs(paper.vertices - res.vertices)) > 1e-3 * s
 
 
@@ -77,14 +77,14 @@ def test_default_tolerance_is_within_gap(small_noisy):
     topo = build_topology(F, len(V))
     x = chambolle_pock(topo, Sn, lam=11.0, nu=2.0, fidelity="l1+l2", group="coordinate", iters=20000)
     e_ref = energy_terms(x, Sn, topo, lam=11.0, nu=2.0)["total"]
-    res = wf.denoise(noisy, F, odd_weight=1.0, displacement="free", lam=11.0, nu=2.0, backend="numpy")
+    res = wf.denoise(noisy, F, odd_weight=1.0, displacement="free", polish=0, lam=11.0, nu=2.0, backend="numpy")
     assert res.converged and abs(res.energy[-1] - e_ref) <= 1e-4 * e_ref
 
 
 def test_paper_and_default_schedules_agree(small_noisy):
     V, F, noisy = small_noisy
-    a = wf.denoise(noisy, F, odd_weight=1.0, displacement="free", lam=11.0, nu=2.0, schedule="paper", tol=1e-6, max_outer=1000, backend="numpy")
-    b = wf.denoise(noisy, F, odd_weight=1.0, displacement="free", lam=11.0, nu=2.0, tol=1e-6, backend="numpy")
+    a = wf.denoise(noisy, F, odd_weight=1.0, displacement="free", polish=0, lam=11.0, nu=2.0, schedule="paper", tol=1e-6, max_outer=1000, backend="numpy")
+    b = wf.denoise(noisy, F, odd_weight=1.0, displacement="free", polish=0, lam=11.0, nu=2.0, tol=1e-6, backend="numpy")
     assert a.converged and b.converged
     assert a.energy[-1] == pytest.approx(b.energy[-1], rel=1e-5)
     assert b.inner_iterations < a.inner_iterations / 3
@@ -102,7 +102,7 @@ def test_energy_decreases_from_input(small_noisy):
 def test_paper_nu_is_a_no_op(small_noisy):
     # DESIGN §2: on normalised meshes the paper's ν = 0.2 returns the input unchanged (paper model).
     V, F, noisy = small_noisy
-    res = wf.denoise(noisy, F, odd_weight=1.0, displacement="free", lam=11.0, nu=0.2, tol=1e-7, backend="numpy")
+    res = wf.denoise(noisy, F, odd_weight=1.0, displacement="free", polish=0, lam=11.0, nu=0.2, tol=1e-7, backend="numpy")
     np.testing.assert_allclose(res.vertices, noisy, atol=1e-5 * np.ptp(noisy))
 
 

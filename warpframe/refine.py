@@ -54,7 +54,8 @@ def normal_displacement(S_noisy: np.ndarray, S: np.ndarray, faces: np.ndarray) -
     normal (isolated, or only degenerate faces) keeps S."""
     St = np.asarray(S_noisy, dtype=np.float64)
     X = np.asarray(S, dtype=np.float64)
-    N = vertex_normals(X, faces)
+    span = float(np.ptp(X)) if X.size else 0.0
+    N = vertex_normals((X - X.mean(axis=0)) / span if span > 0 else X, faces)  # no under/overflow at any scale
     out = St + N * np.sum(N * (X - St), axis=1, keepdims=True)
     none = ~np.any(N != 0.0, axis=1)
     out[none] = X[none]

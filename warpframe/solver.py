@@ -37,15 +37,19 @@ from .model import (
 from .refine import DISPLACEMENTS, normal_displacement, taubin
 from .topology import Topology, build_topology, validate_vertices
 
-#: Default parameters, chosen by measurement (bench/results/defaults.md).
+#: Defaults of the paper's model (ω = 1), measured for it on surfaces before the options beyond
+#: the paper existed; denoise_field uses them, and denoise for the "l1" and "l2" fidelities.
 DEFAULT_LAM = 11.0
 DEFAULT_NU = {"l1+l2": 2.0, "l1": 2.0, "l2": 0.005}
 DEFAULT_TOL = 1e-6
 DEFAULT_MAX_OUTER = 200
-#: Surfaces only (see :mod:`warpframe.refine`): Taubin polish iterations and the displacement.
-DEFAULT_ODD_WEIGHT_SURFACE = 1.0
-DEFAULT_POLISH = 0
-DEFAULT_DISPLACEMENT = "free"
+#: Surface defaults of denoise, measured with every option (bench/results/defaults.md): the odd
+#: rows dropped, λ = 100 and ν = 6 for "l1+l2", 4 Taubin polish steps, normal-only displacement.
+DEFAULT_ODD_WEIGHT_SURFACE = 0.0
+DEFAULT_LAM_SURFACE = 100.0
+DEFAULT_NU_SURFACE = {"l1+l2": 6.0}
+DEFAULT_POLISH = 4
+DEFAULT_DISPLACEMENT = "normal"
 #: Safety factor on the power-iteration estimate of ‖W_high‖².
 LIPSCHITZ_SAFETY = 1.05
 POWER_ITERS = 30
@@ -129,13 +133,15 @@ class DenoiseResult:
         }
 
 
-def _check_params(lam, nu, fidelity, group, tol, max_outer, inner_iters, schedule):
+def _check_params(lam, nu, fidelity, group, tol, max_outer, inner_iters, schedule, surface=False):
     check_choice(fidelity, FIDELITIES, "fidelity")
     check_choice(group, GROUPS, "group")
     if lam is None:
-        lam = DEFAULT_LAM
+        lam = DEFAULT_LAM_SURFACE if surface and fidelity == "l1+l2" else DEFAULT_LAM
     lam = check_positive(lam, "lam")
-    nu = DEFAULT_NU[fidelity] if nu is None else check_positive(nu, "nu")
+    if nu is None:
+        nu = (DEFAULT_NU_SURFACE if surface and fidelity in DEFAULT_NU_SURFACE else DEFAULT_NU)[fidelity]
+    nu = check_positive(nu, "nu")
     tol = check_positive(tol, "tol")
     if isinstance(max_outer, bool) or not isinstance(max_outer, (int, np.integer)) or max_outer < 1:
         raise ValueError(f"'max_outer' must be a positive integer, got {max_outer!r}.")
@@ -245,8 +251,9 @@ def _output_dtype(original) -> np.dtype:
 
 
 def _run(S, topo, normalization, *, lam, nu, fidelity, group, odd_weight, backend, device, dtype, tol,
-         max_outer, inner_iters, schedule, normalize_input, progress, callback, out_dtype):
-    lam, nu, tol, max_outer, sched = _check_params(lam, nu, fidelity, group, tol, max_outer, inner_iters, schedule)
+         max_outer, inner_iters, schedule, normalize_input, progress, callback, out_dtype, surface=False):
+    lam, nu, tol, max_outer, sched = _check_params(lam, nu, fidelity, group, tol, max_outer, inner_iters, schedule,
+                                                   surface)
     odd_weight = check_odd_weight(odd_weight)
     backends.check_name(backend)
     if normalize_input:
@@ -283,7 +290,9 @@ def denoise(
     progress: bool = False,
     callback=None,
 ) -> DenoiseResult:
-    """Denoise vertex positions with the ℓ1+ℓ2 wavelet-frame model (paper eq. 6).
+    """Denoise vertex positions with the ℓ1+ℓ2 wavelet-frame model (paper eq. 6), by default
+    without its first-difference rows and followed by the refine stages (measured defaults;
+    ``odd_weight=1, lam=11, nu=2, polish=0, displacement="free"`` is the paper's model).
 
     .. math::
 
@@ -298,8 +307,10 @@ def denoise(
         Triangles.
     lam : float, optional
         Quadratic fidelity weight λ (normalised frame; ignored by ``"l1"`` and ``"l2"``).
+        Default 100 for ``"l1+l2"``.
     nu : float, optional
-        Regulariser weight ν (normalised frame). Defaults depend on ``fidelity``.
+        Regulariser weight ν (normalised frame). Default 6 for ``"l1+l2"``; the other
+        fidelities keep the paper model's measured values (2 for ``"l1"``, 0.005 for ``"l2"``).
     fidelity : {"l1+l2", "l1", "l2"}
     group : {"coordinate", "vertex", "none"}
     odd_weight : float in [0, 1]
@@ -340,7 +351,7 @@ def denoise(
     res = _run(V, topo, bbox_normalization, lam=lam, nu=nu, fidelity=fidelity, group=group, odd_weight=odd_weight,
                backend=backend, device=device, dtype=dtype, tol=tol, max_outer=max_outer,
                inner_iters=inner_iters, schedule=schedule, normalize_input=normalize,
-               progress=progress, callback=callback, out_dtype=np.float64)
+               progress=progress, callback=callback, out_dtype=np.float64, surface=True)
     t0 = time.perf_counter()
     out = taubin(res.vertices, topo, polish)
     if displacement == "normal":
