@@ -7,7 +7,7 @@ ratios 10 %, 20 % and 40 %, Gaussian σ = 0.2 mean edge lengths, impulses unifor
 edge length, seed 0. Every method runs twice: with its defaults, and tuned on a small grid
 against the ground truth (the grid point of best SNR; its θ is reported). Metrics: SNR (the
 paper's), θ (mean face-normal angle, degrees), vertex RMS error (of the bbox diagonal), time.
-Writes bench/results/quality.{md,json} and quality_fandisk.png.
+Writes bench/results/quality.{md,json} and quality_fandisk.png (fandisk at r = 20 %, zoomed, defaults).
 """
 
 from __future__ import annotations
@@ -26,7 +26,20 @@ MODELS = ["pairs/fandisk/original.ply", "pairs/twelve/original.ply", "pairs/shar
           "pairs/block/original.ply", "pairs/trim_star/original.ply", "clean/bunny_small_3k.ply",
           "clean/rockerarm_10k.ply", "clean/joint_21k.ply"]
 RATIOS = [0.1, 0.2, 0.4]
-WF_GRID = [{"lam": l, "nu": n, "group": g} for l, n, g in itertools.product((100.0, 1000.0), (1.0, 2.0, 4.0), ("coordinate", "vertex"))]
+#: warpframe with its defaults (odd_weight 0, normal displacement: bench/results/defaults.md), tuned on this grid
+WF_GRID = [{"lam": l, "nu": n, "polish": p} for l, n, p in itertools.product((11.0, 100.0), (2.0, 3.0, 4.0, 6.0), (0, 4))]
+#: the paper's plain model (ω = 1, no refine stages), with its old defaults λ = 11, ν = 2, tuned on its old grid
+PAPER = {"odd_weight": 1.0, "lam": 11.0, "nu": 2.0, "polish": 0, "displacement": "free"}
+PAPER_GRID = [{**PAPER, "lam": l, "nu": n, "group": g}
+              for l, n, g in itertools.product((100.0, 1000.0), (1.0, 2.0, 4.0), ("coordinate", "vertex"))]
+#: ablations of the defaults: each beyond-the-paper option alone
+WF_VARIANTS = {
+    "warpframe": ({}, WF_GRID),
+    "paper model": (PAPER, PAPER_GRID),
+    "paper + normal displacement": ({**PAPER, "displacement": "normal"}, []),
+    "ω = 0 only": ({"odd_weight": 0.0, "displacement": "free"}, []),
+    "warpframe vertex group": ({"group": "vertex"}, []),
+}
 
 
 def score(V, F, out, secs):
@@ -51,7 +64,7 @@ def main():
     ratios = [0.2] if args.quick else RATIOS
     peers = [p for p in PEERS if available(p)]
     missing = [p for p in PEERS if p not in peers]
-    methods = {"warpframe": (warpframe_fn, {}, WF_GRID), "warpframe (vertex group)": (warpframe_fn, {"group": "vertex"}, [])}
+    methods = {name: (warpframe_fn, kw, grid) for name, (kw, grid) in WF_VARIANTS.items()}
     methods.update({p: PEERS[p] for p in peers})
     rows = []
     figure = {}
@@ -98,6 +111,10 @@ def _cell(rows, model, r, method, setting):
     return None
 
 
+def _short(model: str) -> str:
+    return model.split("/")[-2] if model.startswith("pairs") else model.split("/")[-1][:-4]
+
+
 def report(rows, models, ratios, peers, missing):
     lines = ["# Quality against peer denoisers", "", f"Machine: {machine_line()}", "",
              "Noise: impulse ratio r, impulses uniform in ±1 mean edge length along the normal, Gaussian σ = 0.2 mean edge "
@@ -105,36 +122,47 @@ def report(rows, models, ratios, peers, missing):
              "`bench/quality.py`/`bench/peers.py`.", ""]
     if missing:
         lines += [f"Unavailable here (not run): {', '.join(missing)}.", ""]
-    beat_def = beat_tuned = cells = 0
+    ours = list(WF_VARIANTS)
+    beats = {(m, st): 0 for m in ours for st in ("default", "tuned")}
+    cells = 0
     detail = []
+    lost = []
     for model in models:
         for r in ratios:
             cells += 1
-            wd = _cell(rows, model, r, "warpframe", "default")
-            wt = _cell(rows, model, r, "warpframe", "tuned")
-            pd = [_cell(rows, model, r, p, "default") for p in peers]
-            pt = [_cell(rows, model, r, p, "tuned") for p in peers]
-            ok_d = all(x is None or np.isnan(x["snr"]) or (wd["snr"] > x["snr"] and wd["theta"] < x["theta"]) for x in pd)
-            ok_t = all(x is None or np.isnan(x["snr"]) or (wt["snr"] > x["snr"] and wt["theta"] < x["theta"]) for x in pt)
-            beat_def += ok_d
-            beat_tuned += ok_t
+            for m, st in beats:
+                w = _cell(rows, model, r, m, st)
+                if w is None:
+                    continue
+                others = [_cell(rows, model, r, p, st) for p in peers]
+                losers = [p for p, x in zip(peers, others) if x is not None and not np.isnan(x["snr"])
+                          and not (w["snr"] > x["snr"] and w["theta"] < x["theta"])]
+                beats[m, st] += not losers
+                if m == "warpframe" and losers:
+                    lost.append(f"{_short(model)} {int(r * 100)} % ({st}): not ahead of {', '.join(losers)}")
             noisy = _cell(rows, model, r, "noisy", "-")
-            row = [model.split("/")[-2] if model.startswith("pairs") else model.split("/")[-1][:-4], f"{int(r * 100)} %",
+            row = [_short(model), f"{int(r * 100)} %",
                    f"{noisy['snr']:.1f} / {noisy['theta']:.1f}"]
-            for m in ["warpframe", "warpframe (vertex group)"] + peers:
+            for m in ours + peers:
                 d, t = _cell(rows, model, r, m, "default"), _cell(rows, model, r, m, "tuned")
                 txt = "–" if d is None or np.isnan(d["snr"]) else f"{d['snr']:.1f} / {d['theta']:.1f}"
                 if t is not None:
                     txt += f" ({t['snr']:.1f} / {t['theta']:.1f})"
                 row.append(txt)
             detail.append(row)
-    lines += [f"**warpframe defaults beat every peer's defaults on both SNR and θ in {beat_def} of {cells} cells; "
-              f"tuned against tuned, in {beat_tuned} of {cells} cells.**", "",
+    lines += [f"**warpframe defaults beat every peer's defaults on both SNR and θ in {beats['warpframe', 'default']} of "
+              f"{cells} cells; tuned against tuned, in {beats['warpframe', 'tuned']} of {cells} cells.**", "",
+              "The same count for each variant (defaults against the peers' defaults; tuned against tuned where tuned):", "",
+              md_table(["variant", "settings", "cells won (default)", "cells won (tuned)"],
+                       [[m, ", ".join(f"{k}={v}" for k, v in WF_VARIANTS[m][0].items()) or "defaults",
+                         beats[m, "default"], beats[m, "tuned"] if WF_VARIANTS[m][1] else "-"] for m in ours]), "",
               "Each entry: default SNR / θ (tuned SNR / θ).", "",
-              md_table(["model", "r", "noisy", "warpframe", "warpframe vertex group"] + peers, detail), ""]
+              md_table(["model", "r", "noisy"] + ours + peers, detail), ""]
+    if lost:
+        lines += ["Cells where warpframe is not ahead of every peer on both metrics:", ""] + [f"- {x}" for x in lost] + [""]
     # per-method mean over cells
     summ = []
-    for m in ["noisy", "warpframe", "warpframe (vertex group)"] + peers:
+    for m in ["noisy"] + ours + peers:
         for setting in (["-"] if m == "noisy" else ["default", "tuned"]):
             sel = [x for x in rows if x["method"] == m and x["setting"] == setting and not np.isnan(x["snr"])]
             if sel:
@@ -149,11 +177,15 @@ def render_figure(fig):
     from warpframe.render import render_grid
 
     F = fig.pop("_F")
+    V = fig["clean"]
     names = ["clean", "noisy"] + [k for k in fig if k not in ("clean", "noisy")]
     cells = [(fig[k], F) for k in names]
+    labels = [k if k == "clean" else f"{k}\n{wf.snr(fig[k], V):.1f} dB, θ {wf.normal_error(fig[k], F, V):.1f}°" for k in names]
     rows = [cells[i:i + 5] for i in range(0, len(cells), 5)]
-    titles = [names[i:i + 5] for i in range(0, len(names), 5)]
-    render_grid(rows, RESULTS / "quality_fandisk.png", titles=titles, elev=25.0, azim=-50.0, size=3.2)
+    titles = [labels[i:i + 5] for i in range(0, len(labels), 5)]
+    # zoomed on the two arches and the creases beside them
+    render_grid(rows, RESULTS / "quality_fandisk.png", titles=titles, elev=25.0, azim=-50.0, size=3.2,
+                zoom=((-0.35, 0.1), (-0.21, 0.12)))
 
 
 if __name__ == "__main__":
