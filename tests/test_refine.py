@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import warpframe as wf
-from warpframe.meshes import icosphere, torus, tri_grid
+from warpframe.meshes import box, icosphere, torus, tri_grid
 from warpframe.metrics import vertex_normals
 from warpframe.refine import normal_displacement, taubin, umbrella
 from warpframe.topology import build_topology
@@ -49,6 +49,21 @@ def test_taubin_smooths_without_shrinking_a_sphere():
     for _ in range(20):
         lap = lap + 0.5 * (P @ lap - lap)
     assert np.mean(np.linalg.norm(lap, axis=1)) < np.mean(r) - 0.005
+
+
+def test_umbrella_weights_fall_across_creases():
+    V, F = box(6)
+    topo = build_topology(F, len(V))
+    N = vertex_normals(V, F)
+    uniform, sharp = umbrella(topo), umbrella(topo, N, 16.0)
+    np.testing.assert_allclose(np.asarray(sharp.sum(axis=1)).ravel(), 1.0, atol=1e-12)  # still a mean
+    # a vertex next to an edge gives its neighbour on the edge (normal at 45°) a weight of
+    # 0.707^16 relative to its coplanar neighbours, so polishing a clean box keeps its faces
+    # flat (measured: θ 12.0° uniform, 1.5° with sharpness 16)
+    theta_u = wf.normal_error(taubin(V, topo, 8), F, V)
+    theta_s = wf.normal_error(taubin(V, topo, 8, normals=N, sharpness=16.0), F, V)
+    assert theta_s < 0.25 * theta_u
+    assert (uniform != sharp).nnz > 0
 
 
 def test_normal_displacement_keeps_the_tangential_position():
@@ -102,6 +117,8 @@ def test_polish_lowers_the_normal_error_on_a_fine_smooth_surface():
 @pytest.mark.parametrize("kw, exc, match", [({"polish": -1}, ValueError, "polish"), ({"polish": 1.5}, ValueError, "polish"),
                                             ({"polish": True}, ValueError, "polish"),
                                             ({"displacement": "tangent"}, ValueError, "displacement"),
+                                            ({"sharpness": -1.0}, ValueError, "sharpness"),
+                                            ({"sharpness": "high"}, TypeError, "sharpness"),
                                             ({"displacement": 1}, TypeError, "displacement")])
 def test_refine_parameter_validation(noisy_torus, kw, exc, match):
     V, F, noisy = noisy_torus

@@ -47,6 +47,8 @@ def _add_solver_options(p):
                    help="weight in [0, 1] of the first-difference (odd) high-pass rows; 1 is the paper's model "
                         "(default: measured)")
     g.add_argument("--polish", type=int, default=None, help="Taubin iterations after the solve (surfaces; default: measured)")
+    g.add_argument("--sharpness", type=_number, default=None,
+                   help="exponent p of the polish's neighbour weights max(n_i.n_j, 0)^p; 0 is uniform (default: measured)")
     g.add_argument("--displacement", default=None, choices=["normal", "free"],
                    help="'normal': vertices move only along the denoised normals, keeping the input's sampling "
                         "(surfaces; default: normal)")
@@ -62,7 +64,7 @@ def _add_solver_options(p):
 def _solver_kwargs(args) -> dict:
     kw = {"lam": args.lam, "nu": args.nu, "fidelity": args.fidelity, "group": args.group, "backend": args.backend,
           "device": args.device, "schedule": args.schedule, "inner_iters": args.inner_iters}
-    for name in ("odd_weight", "polish", "displacement"):
+    for name in ("odd_weight", "polish", "sharpness", "displacement"):
         if getattr(args, name) is not None:
             kw[name] = getattr(args, name)
     if args.dtype:

@@ -1,9 +1,11 @@
 """Two optional stages after the variational solve, for vertex positions (beyond the paper).
 
-- **polish**: a few Taubin λ|μ iterations (uniform umbrella weights, λ = 0.5, μ = −0.53), the
-  non-shrinking low-pass of Taubin (1995). The ℓ1 model removes the impulses and flattens the
-  surface between features, but leaves a small residual roughness in the face normals on
-  organic, irregularly meshed surfaces; a short low-pass removes most of it.
+- **polish**: a few Taubin λ|μ iterations (λ = 0.5, μ = −0.53), the non-shrinking low-pass of
+  Taubin (1995), over feature-aware umbrella weights ``w_ij = max(n_i·n_j, 0)^p`` from the
+  vertex normals of the solved surface (``p = 0``: the uniform umbrella). The ℓ1 model removes
+  the impulses and flattens the surface between features, but leaves a small residual
+  roughness in the face normals; a short low-pass removes most of it, and the weights keep it
+  from rounding the creases that the model kept.
 - **normal displacement**: keep only the component of each vertex's displacement along the
   vertex normal of the denoised surface, ``S̃ + n nᵀ(S − S̃)``. The solver's regulariser also
   moves vertices tangentially (it evens out the triangulation), which costs vertex accuracy and
@@ -28,24 +30,61 @@ TAUBIN_MU = -0.53
 DISPLACEMENTS = ("normal", "free")
 
 
-def umbrella(topo: Topology) -> sp.csr_matrix:
-    """The (n, n) mean-of-neighbours operator; an isolated vertex's row is zero."""
+def umbrella(topo: Topology, normals: np.ndarray | None = None, sharpness: float = 0.0) -> sp.csr_matrix:
+    """The (n, n) weighted mean-of-neighbours operator; an isolated vertex's row is zero.
+
+    Without ``normals`` (or with ``sharpness`` 0) every neighbour weighs the same. Otherwise
+    neighbour j of i weighs ``max(n_i·n_j, 0)^sharpness`` (plus a tiny floor, so that a vertex
+    whose neighbours all face away still averages them).
+    """
     n = topo.n_vertices
-    val = topo.valence.astype(np.float64)
-    w = np.repeat(np.divide(1.0, val, out=np.zeros(n), where=val > 0), topo.valence)
-    return sp.csr_matrix((w, topo.neighbors.astype(np.int64), topo.offsets.astype(np.int64)), shape=(n, n))
+    rows = topo.row_of_entries()
+    nbrs = topo.neighbors.astype(np.int64)
+    if normals is None or sharpness == 0:
+        w = np.ones(len(nbrs))
+    else:
+        N = np.asarray(normals, dtype=np.float64)
+        w = np.clip(np.einsum("ij,ij->i", N[rows], N[nbrs]), 0.0, 1.0) ** sharpness + 1e-12
+    total = np.bincount(rows, weights=w, minlength=n)
+    w = w / total[rows]
+    return sp.csr_matrix((w, nbrs, topo.offsets.astype(np.int64)), shape=(n, n))
 
 
-def taubin(S: np.ndarray, topo: Topology, iterations: int, *, lam: float = TAUBIN_LAMBDA, mu: float = TAUBIN_MU) -> np.ndarray:
-    """``iterations`` Taubin λ|μ steps on an (n, d) array; isolated vertices do not move."""
+def taubin(S: np.ndarray, topo: Topology, iterations: int, *, lam: float = TAUBIN_LAMBDA, mu: float = TAUBIN_MU,
+           normals: np.ndarray | None = None, sharpness: float = 0.0) -> np.ndarray:
+    """``iterations`` Taubin λ|μ steps on an (n, d) array over :func:`umbrella`'s weights
+    (fixed during the steps); isolated vertices do not move."""
     X = np.array(S, dtype=np.float64)
     if iterations <= 0:
         return X
-    P = umbrella(topo)
+    P = umbrella(topo, normals, sharpness)
     moving = (topo.valence > 0)[:, None]
     for _ in range(iterations):
         X = X + lam * np.where(moving, P @ X - X, 0.0)
         X = X + mu * np.where(moving, P @ X - X, 0.0)
+    return X
+
+
+def unit_normals(S: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals, computed on a rescaled copy (no under- or overflow at
+    any coordinate scale); zero where a vertex has none."""
+    X = np.asarray(S, dtype=np.float64)
+    span = float(np.ptp(X)) if X.size else 0.0
+    return vertex_normals((X - X.mean(axis=0)) / span if span > 0 else X, faces)
+
+
+def refine(S_noisy: np.ndarray, S: np.ndarray, topo: Topology, *, polish: int, sharpness: float,
+           displacement: str) -> np.ndarray:
+    """The stages after the solve, in order: normal displacement (when asked), polish over
+    weights from the normals of that surface, normal displacement again."""
+    X = np.asarray(S, dtype=np.float64)
+    if displacement == "normal":
+        X = normal_displacement(S_noisy, X, topo.faces)
+    if polish > 0:
+        N = unit_normals(X, topo.faces) if sharpness > 0 else None
+        X = taubin(X, topo, polish, normals=N, sharpness=sharpness)
+        if displacement == "normal":
+            X = normal_displacement(S_noisy, X, topo.faces)
     return X
 
 
@@ -54,8 +93,7 @@ def normal_displacement(S_noisy: np.ndarray, S: np.ndarray, faces: np.ndarray) -
     normal (isolated, or only degenerate faces) keeps S."""
     St = np.asarray(S_noisy, dtype=np.float64)
     X = np.asarray(S, dtype=np.float64)
-    span = float(np.ptp(X)) if X.size else 0.0
-    N = vertex_normals((X - X.mean(axis=0)) / span if span > 0 else X, faces)  # no under/overflow at any scale
+    N = unit_normals(X, faces)
     out = St + N * np.sum(N * (X - St), axis=1, keepdims=True)
     none = ~np.any(N != 0.0, axis=1)
     out[none] = X[none]

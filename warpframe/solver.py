@@ -34,7 +34,7 @@ from .model import (
     fidelity_weights,
     normalize,
 )
-from .refine import DISPLACEMENTS, normal_displacement, taubin
+from .refine import DISPLACEMENTS, refine
 from .topology import Topology, build_topology, validate_vertices
 
 #: Defaults of the paper's model (ω = 1), measured for it on surfaces before the options beyond
@@ -44,11 +44,13 @@ DEFAULT_NU = {"l1+l2": 2.0, "l1": 2.0, "l2": 0.005}
 DEFAULT_TOL = 1e-6
 DEFAULT_MAX_OUTER = 200
 #: Surface defaults of denoise, measured with every option (bench/results/defaults.md): the odd
-#: rows dropped, λ = 100 and ν = 6 for "l1+l2", 4 Taubin polish steps, normal-only displacement.
+#: rows dropped, λ = 100 and ν = 6 for "l1+l2", 8 Taubin polish steps over feature weights of
+#: sharpness 8, normal-only displacement.
 DEFAULT_ODD_WEIGHT_SURFACE = 0.0
 DEFAULT_LAM_SURFACE = 100.0
 DEFAULT_NU_SURFACE = {"l1+l2": 6.0}
-DEFAULT_POLISH = 4
+DEFAULT_POLISH = 8
+DEFAULT_SHARPNESS = 8.0
 DEFAULT_DISPLACEMENT = "normal"
 #: Safety factor on the power-iteration estimate of ‖W_high‖².
 LIPSCHITZ_SAFETY = 1.05
@@ -278,6 +280,7 @@ def denoise(
     group: str = "coordinate",
     odd_weight: float = DEFAULT_ODD_WEIGHT_SURFACE,
     polish: int = DEFAULT_POLISH,
+    sharpness: float = DEFAULT_SHARPNESS,
     displacement: str = DEFAULT_DISPLACEMENT,
     backend: str = "auto",
     device=None,
@@ -319,6 +322,8 @@ def denoise(
         (bench/results/defaults.md).
     polish : int
         Taubin λ|μ iterations after the solve (0: none). See :mod:`warpframe.refine`.
+    sharpness : float ≥ 0
+        Exponent p of the polish's neighbour weights ``max(n_i·n_j, 0)^p`` (0: uniform).
     displacement : {"normal", "free"}
         ``"normal"`` keeps only each vertex's motion along the normal of the denoised surface
         (the input's sampling is kept); ``"free"`` returns the minimiser as it is.
@@ -347,18 +352,17 @@ def denoise(
     V = validate_vertices(vertices)
     topo = build_topology(faces, V.shape[0])
     polish = _check_polish(polish)
+    sharpness = check_positive(sharpness, "sharpness", allow_zero=True)
     check_choice(displacement, DISPLACEMENTS, "displacement")
     res = _run(V, topo, bbox_normalization, lam=lam, nu=nu, fidelity=fidelity, group=group, odd_weight=odd_weight,
                backend=backend, device=device, dtype=dtype, tol=tol, max_outer=max_outer,
                inner_iters=inner_iters, schedule=schedule, normalize_input=normalize,
                progress=progress, callback=callback, out_dtype=np.float64, surface=True)
     t0 = time.perf_counter()
-    out = taubin(res.vertices, topo, polish)
-    if displacement == "normal":
-        out = normal_displacement(V, out, topo.faces)
+    out = refine(V, res.vertices, topo, polish=polish, sharpness=sharpness, displacement=displacement)
     res.vertices = out.astype(_output_dtype(vertices), copy=False)
     res.seconds += time.perf_counter() - t0
-    res.params.update(polish=polish, displacement=displacement)
+    res.params.update(polish=polish, sharpness=sharpness, displacement=displacement)
     return res
 
 
