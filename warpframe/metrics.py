@@ -21,9 +21,9 @@ def vertex_normals(vertices, faces) -> np.ndarray:
     V = np.asarray(vertices, dtype=np.float64)
     F = np.asarray(faces, dtype=np.int64)
     c = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])  # 2·area·normal
-    N = np.zeros_like(V)
-    for k in range(3):
-        np.add.at(N, F[:, k], c)
+    n = len(V)
+    idx = F.T.ravel()  # every face's contribution goes to its three corners
+    N = np.stack([np.bincount(idx, weights=np.tile(c[:, j], 3), minlength=n) for j in range(3)], axis=1)
     nrm = np.linalg.norm(N, axis=1, keepdims=True)
     return np.divide(N, nrm, out=np.zeros_like(N), where=nrm > 0)
 
