@@ -26,18 +26,20 @@ MODELS = ["pairs/fandisk/original.ply", "pairs/twelve/original.ply", "pairs/shar
           "pairs/block/original.ply", "pairs/trim_star/original.ply", "clean/bunny_small_3k.ply",
           "clean/rockerarm_10k.ply", "clean/joint_21k.ply"]
 RATIOS = [0.1, 0.2, 0.4]
-#: warpframe with its defaults (odd_weight 0, normal displacement: bench/results/defaults.md), tuned on this grid
-WF_GRID = [{"lam": l, "nu": n, "polish": p} for l, n, p in itertools.product((11.0, 100.0), (2.0, 3.0, 4.0, 6.0), (0, 4))]
+#: warpframe with its defaults (bench/results/defaults.md), tuned on this grid
+WF_GRID = [{"lam": l, "nu": n, "polish": p, "sharpness": h}
+           for l, n, p, h in itertools.product((30.0, 100.0), (4.0, 6.0), (4, 8), (0.0, 8.0))]
 #: the paper's plain model (ω = 1, no refine stages), with its old defaults λ = 11, ν = 2, tuned on its old grid
 PAPER = {"odd_weight": 1.0, "lam": 11.0, "nu": 2.0, "polish": 0, "displacement": "free"}
 PAPER_GRID = [{**PAPER, "lam": l, "nu": n, "group": g}
               for l, n, g in itertools.product((100.0, 1000.0), (1.0, 2.0, 4.0), ("coordinate", "vertex"))]
-#: ablations of the defaults: each beyond-the-paper option alone
+#: ablations: the paper's model with the refine stages, and ω = 0 without them
 WF_VARIANTS = {
     "warpframe": ({}, WF_GRID),
     "paper model": (PAPER, PAPER_GRID),
-    "paper + normal displacement": ({**PAPER, "displacement": "normal"}, []),
-    "ω = 0 only": ({"odd_weight": 0.0, "displacement": "free"}, []),
+    "paper + refine stages": ({"odd_weight": 1.0, "lam": 11.0, "nu": 2.0}, []),
+    "ω = 0 alone": ({"odd_weight": 0.0, "polish": 0, "displacement": "free"}, []),
+    "ω = 0 + normal displacement": ({"odd_weight": 0.0, "polish": 0, "displacement": "normal"}, []),
     "warpframe vertex group": ({"group": "vertex"}, []),
 }
 
