@@ -99,13 +99,13 @@ def test_normal_displacement_beats_the_free_minimiser(noisy_torus):
     free = wf.denoise(noisy, F, displacement="free", polish=0)
     normal = wf.denoise(noisy, F, displacement="normal", polish=0)
     assert normal.params["displacement"] == "normal" and free.params["displacement"] == "free"
-    assert wf.snr(normal.vertices, V) > wf.snr(free.vertices, V) + 0.5  # measured: +1.25 dB
+    assert wf.snr(normal.vertices, V) > wf.snr(free.vertices, V) + 3.0  # measured with the defaults: +8.7 dB
     np.testing.assert_allclose(normal.vertices, normal_displacement(noisy, free.vertices, F), atol=1e-12)
 
 
 def test_polish_lowers_the_normal_error_on_a_fine_smooth_surface():
-    # measured with the defaults: 3.2° -> 2.4°. (On coarse, anisotropic grids such as a 80 x 40 torus the uniform
-    # umbrella shrinks thin tubes and polish loses; bench/results/defaults.md has the numbers.)
+    # measured with the defaults: 3.2° -> 2.4°. (On coarse, anisotropic grids such as an
+    # 80 x 40 torus the uniform umbrella shrinks thin tubes and a uniform polish loses.)
     V, F = icosphere(4)
     noisy, _ = wf.add_mixed_noise(V, F, impulse_ratio=0.2, sigma=0.2, amplitude=1.0, seed=3)
     plain = wf.denoise(noisy, F, polish=0)
