@@ -9,6 +9,9 @@ Cases (the paper's noise; what it leaves open is fixed here and said in the repo
   "twelve" model, S2 = [1, 0, 0]), r = 40 %, σ = 0.2, random-valued impulses in [min, max];
 - graph data: two generated images ("slope" ramp, piecewise-constant "cartoon") mapped onto a
   sphere-sampled graph, r = 20 %, σ = 0.02.
+The three models are the paper's (odd_weight = 1, no refine stages). One more column, "beyond",
+is warpframe's ℓ1+ℓ2 without the odd rows (odd_weight = 0), with the normal-only displacement on
+surfaces, at its best (λ, ν) on the same grid.
 SNR as the paper defines it (surfaces normalised first). Writes bench/results/paper.{md,json}
 and paper_figures.png.
 """
@@ -66,30 +69,37 @@ def field_snr(x, t):
     return float(-20 * np.log10(np.linalg.norm(x - t) / np.linalg.norm(t)))
 
 
+#: the paper's model, and the "beyond" variant, as keywords of denoise / denoise_field
+PAPER_MODEL = {"surface": {"odd_weight": 1.0, "polish": 0, "displacement": "free"}, "field": {"odd_weight": 1.0}}
+BEYOND = {"surface": {"odd_weight": 0.0, "polish": 0, "displacement": "normal"}, "field": {"odd_weight": 0.0}}
+
+
 def main():
     rows, recs, figs = [], [], []
     for name, kind, V, F, truth, noisy, lam in cases():
         snr = (lambda x: wf.snr(x, truth)) if kind == "surface" else (lambda x: field_snr(x, truth))
+        fn = wf.denoise if kind == "surface" else wf.denoise_field
         best = {}
-        for fid in ("l2", "l1", "l1+l2"):
-            for nu in NU_GRID[fid]:
-                for lm in (LAM_GRID if fid == "l1+l2" else [lam]):
-                    fn = wf.denoise if kind == "surface" else wf.denoise_field
-                    res = fn(noisy, F, lam=lm, nu=nu, fidelity=fid)
+        for fid in ("l2", "l1", "l1+l2", "beyond"):
+            model = BEYOND[kind] if fid == "beyond" else PAPER_MODEL[kind]
+            fidelity = "l1+l2" if fid == "beyond" else fid
+            for nu in NU_GRID[fidelity]:
+                for lm in (LAM_GRID if fidelity == "l1+l2" else [lam]):
+                    res = fn(noisy, F, lam=lm, nu=nu, fidelity=fidelity, **model)
                     s = snr(res.vertices)
-                    recs.append({"case": name, "fidelity": fid, "nu": nu, "lam": lm, "snr": s})
+                    recs.append({"case": name, "fidelity": fid, "nu": nu, "lam": lm, "snr": s, **model})
                     if fid not in best or s > best[fid][0]:
                         best[fid] = (s, nu, res.vertices, lm)
         p = PAPER[name]
         rows.append([name, f"{snr(noisy):.2f}"] + [f"{best[f][0]:.2f} (ν={best[f][1]:g})" for f in ("l2", "l1")]
-                    + [f"{best['l1+l2'][0]:.2f} (ν={best['l1+l2'][1]:g}, λ={best['l1+l2'][3]:g})"]
+                    + [f"{best[f][0]:.2f} (ν={best[f][1]:g}, λ={best[f][3]:g})" for f in ("l1+l2", "beyond")]
                     + [f"{p[0]:.2f} / {p[1]:.2f} / {p[2]:.2f}", "yes" if best["l1+l2"][0] > best["l1"][0] > best["l2"][0] else "no"])
         print(rows[-1], flush=True)
         if kind == "surface":
-            figs.append((name, [(truth, F), (noisy, F), (best["l1+l2"][2], F)]))
+            figs.append((name, [(truth, F), (noisy, F), (best["l1+l2"][2], F), (best["beyond"][2], F)]))
         else:
             off = lambda f: V + (np.atleast_2d(f.T).T if f.ndim == 2 else f[:, None] * 0.3) * vertex_normals(V, F)  # noqa: E731
-            figs.append((name, [(off(truth), F), (off(noisy), F), (off(best["l1+l2"][2]), F)]))
+            figs.append((name, [(off(truth), F), (off(noisy), F), (off(best["l1+l2"][2]), F), (off(best["beyond"][2]), F)]))
     write_json("paper.json", recs)
     md = ["# The paper's experiments (Table 2)", "", f"Machine: {machine_line()}", "",
           "Best SNR (dB) of each model over its ν grid; the paper's Table 2 values (ℓ2 / ℓ1 / ℓ1+ℓ2) beside them. "
@@ -99,13 +109,15 @@ def main():
           "random-valued impulses in [min, max] of each column; ℓ1+ℓ2 takes the best of λ ∈ {0.8, 11, 100} (the paper "
           "uses 11, and 0.8 for the graph data); the ν grids are in `bench/paper.py`. SNR of a function is computed on "
           "its values, as the paper does for Ω1, Ω2 and the graph data.", "",
-          md_table(["case", "noisy", "ℓ2", "ℓ1", "ℓ1+ℓ2", "paper ℓ2 / ℓ1 / ℓ1+ℓ2", "ℓ1+ℓ2 > ℓ1 > ℓ2"], rows), ""]
+          "\"beyond\": ℓ1+ℓ2 with odd_weight = 0 (the first-difference rows dropped) and, on surfaces, the normal-only "
+          "displacement; same grids.", "",
+          md_table(["case", "noisy", "ℓ2", "ℓ1", "ℓ1+ℓ2", "beyond", "paper ℓ2 / ℓ1 / ℓ1+ℓ2", "ℓ1+ℓ2 > ℓ1 > ℓ2"], rows), ""]
     (RESULTS / "paper.md").write_text("\n".join(md) + "\n")
     print("\n".join(md))
     from warpframe.render import render_grid
 
     render_grid([m for _, m in figs], RESULTS / "paper_figures.png",
-                titles=[[f"{n}: clean", "noisy", "ℓ1+ℓ2"] for n, _ in figs], size=2.8)
+                titles=[[f"{n}: clean", "noisy", "ℓ1+ℓ2", "beyond"] for n, _ in figs], size=2.8)
 
 
 if __name__ == "__main__":
