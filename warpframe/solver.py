@@ -81,7 +81,7 @@ class Schedule:
 
 SCHEDULES = {
     "paper": Schedule("paper", sigma0=1.0, growth=1.0, step=1.0, inner_iters=25),
-    "fast": Schedule("fast", sigma0=1.0, growth=1.3, step=0.0, inner_iters=5, sigma_max=1000.0),
+    "fast": Schedule("fast", sigma0=1.0, growth=1.5, step=0.0, inner_iters=5, sigma_max=1e4),
 }
 DEFAULT_SCHEDULE = "fast"
 
