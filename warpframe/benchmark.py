@@ -314,14 +314,23 @@ def ordering(backend, device, dtype, V, F, repeats):
     return rows
 
 
-def schedule_efficiency(meshes_dir: Path | None, quick: bool) -> list[dict]:
-    """APG iterations that each σ schedule needs to reach a relative energy gap of 1e-3."""
+#: The models whose schedules are measured: the paper's (λ = 11, ν = 2, ω = 1) and the surface
+#: defaults (λ = 100, ν = 6, ω = 0); the refine stages do not touch the solve.
+SCHEDULE_MODELS = {"paper model": {"lam": 11.0, "nu": 2.0, "odd_weight": 1.0},
+                   "defaults": {"lam": 100.0, "nu": 6.0, "odd_weight": 0.0}}
+
+
+def schedule_efficiency(meshes_dir: Path | None, quick: bool, schedules=None) -> list[dict]:
+    """APG iterations that each σ schedule needs to reach a relative energy gap of 1e-3, for each
+    model of :data:`SCHEDULE_MODELS`; ``schedules`` maps names to :class:`Schedule` (default: the
+    package's "fast" and "paper")."""
     import trimesh
 
     from . import add_mixed_noise
-    from .model import bbox_normalization, energy_terms, normalize
-    from .solver import SCHEDULES, solve
+    from .model import bbox_normalization, normalize
+    from .solver import SCHEDULES, Schedule, solve
 
+    schedules = schedules or {"fast": SCHEDULES["fast"], "paper": SCHEDULES["paper"]}
     cases = []
     if meshes_dir is not None:
         for rel in (["pairs/fandisk/original.ply"] if quick else ["pairs/fandisk/original.ply", "pairs/bunny/original.ply"]):
@@ -332,27 +341,35 @@ def schedule_efficiency(meshes_dir: Path | None, quick: bool) -> list[dict]:
         V, F = icosphere(5)
         cases.append(("icosphere_10k", V, F))
     out = []
+    common = {"fidelity": "l1+l2", "group": "coordinate", "backend": "warp", "device": "cpu", "dtype": np.float64}
     for name, V, F in cases:
         noisy, _ = add_mixed_noise(V, F, impulse_ratio=0.2, sigma=0.2, amplitude=1.0, seed=0)
         c, s = bbox_normalization(noisy)
         Sn = normalize(noisy, c, s)
         topo = build_topology(F, len(V))
-        ref = solve(topo, Sn, lam=11.0, nu=2.0, fidelity="l1+l2", group="coordinate", backend="warp", device="cpu",
-                    dtype=np.float64, tol=1e-8, max_outer=1000, schedule=SCHEDULES["fast"])
-        e_ref = min(ref.energy)
-        for sname in ("fast", "paper"):
-            sched = SCHEDULES[sname]
-            hist = []
-            solve(topo, Sn, lam=11.0, nu=2.0, fidelity="l1+l2", group="coordinate", backend="warp", device="cpu",
-                  dtype=np.float64, tol=1e-30, max_outer=400 if sname == "fast" else 200, schedule=sched,
-                  callback=lambda info: hist.append(info["energy"]) or (info["energy"] - e_ref) / e_ref < 1e-3)
-            gaps = [(e - e_ref) / e_ref for e in hist]
-            k = next((i for i, g in enumerate(gaps) if g < 1e-3), None)
-            out.append({"mesh": name, "n": len(V), "schedule": sname, "reference_energy": e_ref,
-                        "apg_iterations_to_1e-3": None if k is None else (k + 1) * sched.inner_iters,
-                        "operator_pairs_to_1e-3": None if k is None else (k + 1) * sched.inner_iters,
-                        "final_gap": gaps[-1]})
+        for model, mkw in SCHEDULE_MODELS.items():
+            # a long, tight reference run: 20 APG steps per outer iteration, σ up to 1e4
+            ref = solve(topo, Sn, **mkw, **common, tol=1e-9, max_outer=2000,
+                        schedule=Schedule("reference", 1.0, 1.3, 0.0, 20, 1e4))
+            e_ref = min(ref.energy)
+            for sname, sched in schedules.items():
+                hist = []
+                solve(topo, Sn, **mkw, **common, tol=1e-30, max_outer=400 if sched.growth > 1 else 200, schedule=sched,
+                      callback=lambda info: hist.append(info["energy"]) or (info["energy"] - e_ref) / e_ref < 1e-3)
+                gaps = [(e - e_ref) / e_ref for e in hist]
+                k = next((i for i, g in enumerate(gaps) if g < 1e-3), None)
+                out.append({"mesh": name, "n": len(V), "model": model, "schedule": sname, "reference_energy": e_ref,
+                            "apg_iterations_to_1e-3": None if k is None else (k + 1) * sched.inner_iters,
+                            "final_gap": gaps[-1]})
     return out
+
+
+def schedule_table(records) -> str:
+    rows = ["| mesh | n | model | schedule | APG iterations (= W/Wᵀ pairs) | final gap |", "|---|---|---|---|---|---|"]
+    for r in records:
+        rows.append(f"| {r['mesh']} | {r['n']} | {r.get('model', 'paper model')} | {r['schedule']} | "
+                    f"{r['apg_iterations_to_1e-3']} | {r['final_gap']:.1e} |")
+    return "\n".join(rows)
 
 
 # --------------------------------------------------------------------------- driver
@@ -466,10 +483,8 @@ def write_reports(result: dict, out_dir: Path) -> None:
     lines += ["", "## Kernel modules: compile and load (s)", "", "| module | first compile | cached load |", "|---|---|---|"]
     for k, v in result["compile"].items():
         lines.append(f"| {k} | {v['first_compile_s']:.2f} | {v['cached_load_s']:.2f} |")
-    lines += ["", "## σ schedules: APG iterations to a relative energy gap of 1e-3 (λ = 11, ν = 2, 20 % impulses)", "",
-              "| mesh | n | schedule | APG iterations (= W/Wᵀ pairs) | final gap |", "|---|---|---|---|---|"]
-    for s in result["schedules"]:
-        lines.append(f"| {s['mesh']} | {s['n']} | {s['schedule']} | {s['apg_iterations_to_1e-3']} | {s['final_gap']:.1e} |")
+    lines += ["", "## σ schedules: APG iterations to a relative energy gap of 1e-3 (20 % impulses)", "",
+              schedule_table(result["schedules"])]
     lines += ["", "## Topology build (s)", "", "| mesh | n | seconds |", "|---|---|---|"]
     for k, v in result["topology_s"].items():
         lines.append(f"| {k} | {v['n']} | {v['seconds']:.2f} |")
