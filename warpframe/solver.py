@@ -41,7 +41,7 @@ from .topology import Topology, build_topology, validate_vertices
 #: the paper existed; denoise_field uses them, and denoise for the "l1" and "l2" fidelities.
 DEFAULT_LAM = 11.0
 DEFAULT_NU = {"l1+l2": 2.0, "l1": 2.0, "l2": 0.005}
-DEFAULT_TOL = 1e-6
+DEFAULT_TOL = 3e-7
 DEFAULT_MAX_OUTER = 200
 #: Surface defaults of denoise, measured with every option (bench/results/defaults.md): the odd
 #: rows dropped, λ = 100 and ν = 6 for "l1+l2", 8 Taubin polish steps over feature weights of
