@@ -14,7 +14,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from common import MESHES, RESULTS, machine_line, md_table
+from common import MESHES, md_table, write_report
 from warpframe.batch import denoise_many
 
 
@@ -44,14 +44,12 @@ def main():
         print(rows[-1], flush=True)
     speed_auto = float(rows[1][6]) / float(rows[0][6])
     speed_warp = float(rows[3][6]) / float(rows[2][6])
-    md = ["# Batch denoising on Dask", "", f"Machine: {machine_line()}", "",
-          f"20 shared models ({nverts} vertices in all), default parameters, LocalCluster of single-threaded "
+    md = [f"20 shared models ({nverts} vertices in all), default parameters, LocalCluster of single-threaded "
           "worker processes; the kernel modules are loaded on every worker before the clock starts.", "",
           md_table(["backend", "workers", "meshes", "ok", "cluster start (s)", "wall time (s)", "meshes/s", "k vertices/s"], rows), "",
           f"2 workers vs 1: {speed_auto:.2f}× the throughput with the default backend (OpenCL on PoCL, which already "
           f"uses both cores inside one task), {speed_warp:.2f}× with the single-threaded Warp CPU backend."]
-    (RESULTS / "batch.md").write_text("\n".join(md) + "\n")
-    print("\n".join(md))
+    write_report("batch.md", "Batch denoising on Dask", md)
 
 
 if __name__ == "__main__":

@@ -38,6 +38,16 @@ def machine_line() -> str:
     return f"{m.get('cpu', '?')}, {m['cores']} cores, GPU: {m['gpu']}, Python {m['python']}"
 
 
+def write_report(name: str, title: str, lines) -> Path:
+    """bench/results/<name>: a "# title" heading, the machine line, then ``lines``; also printed."""
+    md = "\n".join([f"# {title}", "", f"Machine: {machine_line()}", "", *lines])
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    p = RESULTS / name
+    p.write_text(md + "\n")
+    print(md)
+    return p
+
+
 def write_json(name: str, data) -> Path:
     RESULTS.mkdir(parents=True, exist_ok=True)
     p = RESULTS / name

@@ -22,7 +22,7 @@ import numpy as np
 import warpframe as wf
 from warpframe.refine import refine
 from warpframe.topology import build_topology
-from common import load_mesh, machine_line, md_table, mixed_noise, write_json, RESULTS
+from common import RESULTS, load_mesh, md_table, mixed_noise, write_json, write_report
 
 MODELS = ["pairs/fandisk/original.ply", "pairs/twelve/original.ply", "pairs/sharp_sphere/original.ply",
           "clean/bunny_small_3k.ply", "pairs/nicolo/original.ply", "clean/rockerarm_10k.ply"]
@@ -109,9 +109,7 @@ def report(rows, models, ratios, odds, lams, nus, polishes, sharps, fidelity, su
             seen.add(x[:K])
             mark = " **(chosen)**" if best and x[:K] == best[:K] else ""
             table.append((*x[:5], x[5] + mark, *(f"{v:+.2f}" for v in x[K:])))
-    args_fidelity = fidelity
-    md = [f"# Default parameters ({args_fidelity})", "", f"Machine: {machine_line()}", "",
-          f"Models: {', '.join(models)}; impulse ratios {ratios}; Gaussian σ = 0.2 edges, impulses ±1 edge; seed 1.", "",
+    md = [f"Models: {', '.join(models)}; impulse ratios {ratios}; Gaussian σ = 0.2 edges, impulses ±1 edge; seed 1.", "",
           f"Grid: odd_weight {odds}, lam {lams}, nu {nus}, polish {polishes}, sharpness {sharps}, displacement free/normal "
           f"({len(stats)} points; all of them in defaults{suffix}.json).", "",
           md_table(["odd_weight", "lam", "nu", "polish", "sharpness", "displacement", "mean SNR gain (dB)", "mean Δθ (°)",
@@ -122,9 +120,7 @@ def report(rows, models, ratios, odds, lams, nus, polishes, sharps, fidelity, su
         md.append(f"Chosen: odd_weight = {best[0]}, lam = {best[1]}, nu = {best[2]}, polish = {best[3]}, "
                   f"sharpness = {best[4]}, displacement = {best[5]} (mean SNR gain {best[K]:+.2f} dB, "
                   f"mean Δθ {best[K + 1]:+.2f}°).")
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / f"defaults{suffix}.md").write_text("\n".join(md) + "\n")
-    print("\n".join(md))
+    write_report(f"defaults{suffix}.md", f"Default parameters ({fidelity})", md)
 
 
 if __name__ == "__main__":

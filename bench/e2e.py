@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 import warpframe as wf
-from common import RESULTS, load_mesh, machine_line, md_table, mixed_noise, write_json
+from common import load_mesh, md_table, mixed_noise, write_json, write_report
 from peers import meshlib_normals, pymeshlab_two_step
 from warpframe.benchmark import peak_rss_mb
 from warpframe.meshes import torus
@@ -58,15 +58,13 @@ def main():
            "snr_before": wf.snr(noisy, V), "snr_after": wf.snr(res.vertices, V), "peak_rss_mb": peak_rss_mb()}
     print(big, flush=True)
     write_json("e2e.json", {"peers": recs, "large": big})
-    md = ["# End to end", "", f"Machine: {machine_line()}", "",
-          "Defaults everywhere; warpframe timed warm (kernel modules loaded), including its table build.", "",
+    md = ["Defaults everywhere; warpframe timed warm (kernel modules loaded), including its table build.", "",
           md_table(["model", "n", "method", "wall time (s)", "SNR (dB)", "θ (°)"], rows), "",
           f"4M vertices (torus lattice, {big['n']} vertices, same noise), default parameters and tolerance: "
           f"{big['seconds_total']:.1f} s in all ({big['backend']}; {big['outer']} outer / {big['inner']} APG iterations, "
           f"converged: {big['converged']}), SNR {big['snr_before']:.2f} → {big['snr_after']:.2f} dB, "
           f"peak host RSS {big['peak_rss_mb']:.0f} MB."]
-    (RESULTS / "e2e.md").write_text("\n".join(md) + "\n")
-    print("\n".join(md))
+    write_report("e2e.md", "End to end", md)
 
 
 if __name__ == "__main__":

@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 import warpframe as wf
-from common import RESULTS, load_mesh, machine_line, md_table, write_json
+from common import RESULTS, load_mesh, md_table, write_json, write_report
 from warpframe.meshes import icosphere, sphere_function
 from warpframe.metrics import vertex_normals
 
@@ -101,8 +101,7 @@ def main():
             off = lambda f: V + (np.atleast_2d(f.T).T if f.ndim == 2 else f[:, None] * 0.3) * vertex_normals(V, F)  # noqa: E731
             figs.append((name, [(off(truth), F), (off(noisy), F), (off(best["l1+l2"][2]), F), (off(best["beyond"][2]), F)]))
     write_json("paper.json", recs)
-    md = ["# The paper's experiments (Table 2)", "", f"Machine: {machine_line()}", "",
-          "Best SNR (dB) of each model over its ν grid; the paper's Table 2 values (ℓ2 / ℓ1 / ℓ1+ℓ2) beside them. "
+    md = ["Best SNR (dB) of each model over its ν grid; the paper's Table 2 values (ℓ2 / ℓ1 / ℓ1+ℓ2) beside them. "
           "The paper gives neither the impulse amplitude for surfaces nor its normalisation or image data, so absolute "
           "values are not comparable; the ordering is.", "",
           "Choices made here: surface impulses uniform in ±0.02 of the bbox diagonal (σ = 0.005 of it); fields get "
@@ -112,8 +111,7 @@ def main():
           "\"beyond\": ℓ1+ℓ2 with odd_weight = 0 (the first-difference rows dropped) and, on surfaces, the normal-only "
           "displacement; same grids.", "",
           md_table(["case", "noisy", "ℓ2", "ℓ1", "ℓ1+ℓ2", "beyond", "paper ℓ2 / ℓ1 / ℓ1+ℓ2", "ℓ1+ℓ2 > ℓ1 > ℓ2"], rows), ""]
-    (RESULTS / "paper.md").write_text("\n".join(md) + "\n")
-    print("\n".join(md))
+    write_report("paper.md", "The paper's experiments (Table 2)", md)
     from warpframe.render import render_grid
 
     render_grid([m for _, m in figs], RESULTS / "paper_figures.png",

@@ -19,7 +19,7 @@ import time
 import numpy as np
 
 import warpframe as wf
-from common import RESULTS, load_mesh, machine_line, md_table, mixed_noise, write_json
+from common import RESULTS, load_mesh, md_table, mixed_noise, write_json, write_report
 from peers import PEERS, available
 
 MODELS = ["pairs/fandisk/original.ply", "pairs/twelve/original.ply", "pairs/sharp_sphere/original.ply",
@@ -118,8 +118,7 @@ def _short(model: str) -> str:
 
 
 def report(rows, models, ratios, peers, missing):
-    lines = ["# Quality against peer denoisers", "", f"Machine: {machine_line()}", "",
-             "Noise: impulse ratio r, impulses uniform in ±1 mean edge length along the normal, Gaussian σ = 0.2 mean edge "
+    lines = ["Noise: impulse ratio r, impulses uniform in ±1 mean edge length along the normal, Gaussian σ = 0.2 mean edge "
              "lengths, seed 0. SNR in dB (higher is better), θ in degrees (lower is better). Tuned = best SNR on the grid in "
              "`bench/quality.py`/`bench/peers.py`.", ""]
     if missing:
@@ -171,8 +170,7 @@ def report(rows, models, ratios, peers, missing):
                 summ.append([m, setting, f"{np.mean([x['snr'] for x in sel]):.2f}", f"{np.mean([x['theta'] for x in sel]):.2f}",
                              f"{np.mean([x['rms'] for x in sel]):.2e}", f"{np.mean([x['seconds'] for x in sel]):.2f}"])
     lines += ["## Means over all cells", "", md_table(["method", "setting", "SNR (dB)", "θ (°)", "vertex RMS", "time (s)"], summ), ""]
-    (RESULTS / "quality.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    write_report("quality.md", "Quality against peer denoisers", lines)
 
 
 def render_figure(fig):

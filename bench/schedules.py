@@ -9,7 +9,7 @@ the earlier default (σ ×1.3, σ ≤ 1000) that "fast" replaced. Writes bench/r
 
 from __future__ import annotations
 
-from common import MESHES, RESULTS, machine_line, write_json
+from common import MESHES, write_json, write_report
 from warpframe.benchmark import schedule_efficiency, schedule_table
 from warpframe.solver import SCHEDULES, Schedule
 
@@ -23,11 +23,9 @@ SCHEDULES_MEASURED = {
 def main():
     recs = schedule_efficiency(MESHES if MESHES.exists() else None, quick=False, schedules=SCHEDULES_MEASURED)
     write_json("schedules.json", recs)
-    md = ["# σ schedules", "", f"Machine: {machine_line()}", "",
-          "APG iterations until the energy stays within a relative gap of 1e-3 of a long reference run "
+    md = ["APG iterations until the energy stays within a relative gap of 1e-3 of a long reference run "
           "(Warp CPU, float64, 20 % impulses, seed 0).", "", schedule_table(recs), ""]
-    (RESULTS / "schedules.md").write_text("\n".join(md) + "\n")
-    print("\n".join(md))
+    write_report("schedules.md", "σ schedules", md)
 
 
 if __name__ == "__main__":
