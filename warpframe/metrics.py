@@ -7,11 +7,20 @@ import numpy as np
 from .model import bbox_normalization
 
 
+def _area_vectors(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """(m, 3) face cross products (2·area·normal) of V scaled by a power of two near 1/max|V|:
+    the scaling is exact, so unit normals come out the same, without under- or overflow at
+    coordinates near 1e±200."""
+    peak = float(np.max(np.abs(V))) if V.size else 0.0
+    W = np.ldexp(V, -np.frexp(peak)[1]) if np.isfinite(peak) and peak > 0 else V
+    return np.cross(W[F[:, 1]] - W[F[:, 0]], W[F[:, 2]] - W[F[:, 0]])
+
+
 def face_normals(vertices, faces) -> np.ndarray:
     """(m, 3) unit face normals (zero for zero-area faces)."""
     V = np.asarray(vertices, dtype=np.float64)
     F = np.asarray(faces, dtype=np.int64)
-    c = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    c = _area_vectors(V, F)
     nrm = np.linalg.norm(c, axis=1, keepdims=True)
     return np.divide(c, nrm, out=np.zeros_like(c), where=nrm > 0)
 
@@ -20,7 +29,7 @@ def vertex_normals(vertices, faces) -> np.ndarray:
     """(n, 3) area-weighted unit vertex normals (zero where undefined)."""
     V = np.asarray(vertices, dtype=np.float64)
     F = np.asarray(faces, dtype=np.int64)
-    c = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])  # 2·area·normal
+    c = _area_vectors(V, F)
     n = len(V)
     idx = F.T.ravel()  # every face's contribution goes to its three corners
     N = np.stack([np.bincount(idx, weights=np.tile(c[:, j], 3), minlength=n) for j in range(3)], axis=1)

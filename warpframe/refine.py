@@ -65,14 +65,6 @@ def taubin(S: np.ndarray, topo: Topology, iterations: int, *, lam: float = TAUBI
     return X
 
 
-def unit_normals(S: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals, computed on a rescaled copy (no under- or overflow at
-    any coordinate scale); zero where a vertex has none."""
-    X = np.asarray(S, dtype=np.float64)
-    span = float(np.ptp(X)) if X.size else 0.0
-    return vertex_normals((X - X.mean(axis=0)) / span if span > 0 else X, faces)
-
-
 def refine(S_noisy: np.ndarray, S: np.ndarray, topo: Topology, *, polish: int, sharpness: float,
            displacement: str) -> np.ndarray:
     """The stages after the solve, in order: normal displacement (when asked), polish over
@@ -81,7 +73,7 @@ def refine(S_noisy: np.ndarray, S: np.ndarray, topo: Topology, *, polish: int, s
     if displacement == "normal":
         X = normal_displacement(S_noisy, X, topo.faces)
     if polish > 0:
-        N = unit_normals(X, topo.faces) if sharpness > 0 else None
+        N = vertex_normals(X, topo.faces) if sharpness > 0 else None
         X = taubin(X, topo, polish, normals=N, sharpness=sharpness)
         if displacement == "normal":
             X = normal_displacement(S_noisy, X, topo.faces)
@@ -93,7 +85,7 @@ def normal_displacement(S_noisy: np.ndarray, S: np.ndarray, faces: np.ndarray) -
     normal (isolated, or only degenerate faces) keeps S."""
     St = np.asarray(S_noisy, dtype=np.float64)
     X = np.asarray(S, dtype=np.float64)
-    N = unit_normals(X, faces)
+    N = vertex_normals(X, faces)
     out = St + N * np.sum(N * (X - St), axis=1, keepdims=True)
     none = ~np.any(N != 0.0, axis=1)
     out[none] = X[none]
