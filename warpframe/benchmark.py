@@ -367,7 +367,7 @@ def schedule_efficiency(meshes_dir: Path | None, quick: bool, schedules=None) ->
 def schedule_table(records) -> str:
     rows = ["| mesh | n | model | schedule | APG iterations (= W/Wᵀ pairs) | final gap |", "|---|---|---|---|---|---|"]
     for r in records:
-        rows.append(f"| {r['mesh']} | {r['n']} | {r.get('model', 'paper model')} | {r['schedule']} | "
+        rows.append(f"| {r['mesh']} | {r['n']} | {r['model']} | {r['schedule']} | "
                     f"{r['apg_iterations_to_1e-3']} | {r['final_gap']:.1e} |")
     return "\n".join(rows)
 

@@ -48,7 +48,7 @@ DEFAULT_MAX_OUTER = 200
 #: sharpness 8, normal-only displacement.
 DEFAULT_ODD_WEIGHT_SURFACE = 0.0
 DEFAULT_LAM_SURFACE = 100.0
-DEFAULT_NU_SURFACE = {"l1+l2": 6.0}
+DEFAULT_NU_SURFACE = 6.0
 DEFAULT_POLISH = 8
 DEFAULT_SHARPNESS = 8.0
 DEFAULT_DISPLACEMENT = "normal"
@@ -138,11 +138,12 @@ class DenoiseResult:
 def _check_params(lam, nu, fidelity, group, tol, max_outer, inner_iters, schedule, surface=False):
     check_choice(fidelity, FIDELITIES, "fidelity")
     check_choice(group, GROUPS, "group")
+    surface_defaults = surface and fidelity == "l1+l2"  # measured for that fidelity only
     if lam is None:
-        lam = DEFAULT_LAM_SURFACE if surface and fidelity == "l1+l2" else DEFAULT_LAM
+        lam = DEFAULT_LAM_SURFACE if surface_defaults else DEFAULT_LAM
     lam = check_positive(lam, "lam")
     if nu is None:
-        nu = (DEFAULT_NU_SURFACE if surface and fidelity in DEFAULT_NU_SURFACE else DEFAULT_NU)[fidelity]
+        nu = DEFAULT_NU_SURFACE if surface_defaults else DEFAULT_NU[fidelity]
     nu = check_positive(nu, "nu")
     tol = check_positive(tol, "tol")
     if isinstance(max_outer, bool) or not isinstance(max_outer, (int, np.integer)) or max_outer < 1:
