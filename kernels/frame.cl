@@ -54,6 +54,13 @@ static inline real3 ball_scale(real3 ss, REAL r) {
     return f;
 }
 
+/* min(1, r / sqrt(sumsq)): the factor that projects a "vertex" group (all of a vertex's lanes)
+ * onto the ball of radius r. */
+static inline REAL ball_factor(ACC sumsq, REAL r) {
+    ACC nrm = sqrt(sumsq);
+    return nrm > (ACC)r ? r / (REAL)nrm : (REAL)1;
+}
+
 /* Project six coefficient lanes (ss = their lane-wise sum of squares) for the groups "none"
  * (clamp) and "coordinate" (a ball per coordinate); the "vertex" group is scaled by the caller. */
 static inline void project_lanes(real3 *h, real3 ss, REAL nu, int group) {
@@ -216,9 +223,8 @@ __kernel void prox_w(int n, int q, __global const REAL *Yb, __global const REAL 
         for (int r = 0; r < 6; ++r) STORE(h[r], g2, (v * q + b) * 6 + r);
     }
     if (group == GROUP_VERTEX) {
-        ACC nrm = sqrt(total);
-        if (nrm > (ACC)nu) {
-            REAL f = nu / (REAL)nrm;
+        REAL f = ball_factor(total, nu);
+        if (f < (REAL)1) {
             for (int b = 0; b < q; ++b)
                 for (int r = 0; r < 6; ++r) {
                     int i = (v * q + b) * 6 + r;
@@ -266,9 +272,8 @@ __kernel void prox_cols(int n, int q, __global const REAL *Yb, __global const RE
 #undef FCOL
     }
     if (group == GROUP_VERTEX) {
-        ACC nrm = sqrt(total);
-        if (nrm > (ACC)nu) {
-            REAL f = nu / (REAL)nrm;
+        REAL f = ball_factor(total, nu);
+        if (f < (REAL)1) {
             for (int b = 0; b < q; ++b)
                 for (int j = 0; j < 7; ++j) {
                     int i = (v * q + b) * 7 + j;
@@ -335,8 +340,7 @@ __kernel void dual_step(int n, int q, __global const REAL *X, __global const REA
     REAL fvert = (REAL)1;
     if (group == GROUP_VERTEX) {
         reg = sqrt(hsq);
-        ACC nrm = sqrt(esq);
-        if (nrm > (ACC)nu) fvert = nu / (REAL)nrm;
+        fvert = ball_factor(esq, nu);
     }
     ACC res = 0, fid1 = 0, fid2 = 0;
     for (int b = 0; b < q; ++b) {

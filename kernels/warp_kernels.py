@@ -76,6 +76,17 @@ def lane_ball_scale(sumsq: Any, radius: Any):
 
 
 @wp.func
+def ball_factor(sumsq: wp.float64, radius: Any):
+    """The factor min(1, radius / sqrt(sumsq)) that projects a group onto the ball (the
+    "vertex" group: one norm over all of a vertex's lanes)."""
+    f = type(radius)(1.0)
+    nrm = wp.sqrt(sumsq)
+    if nrm > wp.float64(radius):
+        f = radius / type(radius)(nrm)
+    return f
+
+
+@wp.func
 def project_lanes(group: int, nu: Any, e1: Any, e2: Any, e3: Any, e4: Any, e5: Any, e6: Any):
     """Project six coefficient lanes for the groups "none" (clamp) and "coordinate" (a ball per
     coordinate); the "vertex" group needs the norm over all lanes and is scaled by the caller."""
@@ -362,9 +373,8 @@ def prox_w(
         g2[v, b, 4] = e5
         g2[v, b, 5] = e6
     if group == GROUP_VERTEX:
-        nrm = wp.sqrt(total)
-        if nrm > wp.float64(nu):
-            fv = nu / type(nu)(nrm)
+        fv = ball_factor(total, nu)
+        if fv < type(nu)(1.0):
             for b in range(Yb.shape[1]):
                 for r in range(6):
                     g2[v, b, r] = fv * g2[v, b, r]
@@ -420,9 +430,8 @@ def prox_cols(
                 cb[v, b, 0] = c0
                 cb[v, b, 1] = ring / type(ring[0])(deg)
     if group == GROUP_VERTEX:
-        nrm = wp.sqrt(total)
-        if nrm > wp.float64(nu):
-            fv = nu / type(nu)(nrm)
+        fv = ball_factor(total, nu)
+        if fv < type(nu)(1.0):
             for b in range(Yb.shape[1]):
                 for j in range(7):
                     cb[v, b, j] = fv * cb[v, b, j]
@@ -516,9 +525,7 @@ def dual_step(
     fvert = one
     if group == GROUP_VERTEX:
         reg = wp.sqrt(hsq)
-        nrm = wp.sqrt(esq)
-        if nrm > wp.float64(nu):
-            fvert = nu / type(nu)(nrm)
+        fvert = ball_factor(esq, nu)
     # second pass: the dual update and its change
     res = wp.float64(0.0)
     fid1 = wp.float64(0.0)
