@@ -57,20 +57,19 @@ def test_classes_on_mixed_mesh(mixed):
     assert t.valence[t.kind == ISOLATED][0] == 0
 
 
-def test_reverse_and_padded_tables(mixed):
+def test_reverse_table(mixed):
     V, F = mixed
     t = build_topology(F, len(V))
     rows = t.row_of_entries()
+    assert t.neighbors.dtype == np.int32 and t.reverse.dtype == np.int32
     assert np.array_equal(t.neighbors[t.reverse], rows)
     assert np.array_equal(rows[t.reverse], t.neighbors)
-    table, rslot = t.padded()
-    assert table.shape == (len(V), t.max_valence) and table.dtype == np.int32
+    # reverse[p] lies in the row of neighbors[p]: its slot there is reverse[p] - offsets[k]
+    nb = t.neighbors.astype(np.int64)
+    assert np.all(t.offsets[nb] <= t.reverse) and np.all(t.reverse < t.offsets[nb + 1])
     for v in range(len(V)):
-        k = t.valence[v]
-        assert np.array_equal(table[v, :k], t.ring(v))
-        assert np.all(table[v, k:] == -1)
-        for s in range(k):
-            assert table[table[v, s], rslot[v, s]] == v
+        for p in range(t.offsets[v], t.offsets[v + 1]):
+            assert t.ring(t.neighbors[p])[t.reverse[p] - t.offsets[t.neighbors[p]]] == v
 
 
 def test_nonmanifold_edge_and_flipped_orientation():

@@ -9,12 +9,13 @@ neighbours in cyclic order (counter-clockwise seen from outside, starting at the
 the smallest index); every other row is sorted by index. ``reverse[p]`` is, for the entry
 ``p`` of vertex ``m`` whose neighbour is ``k``, the position of ``m`` in ``k``'s row, which
 turns the adjoint into a gather. CSR keeps memory at O(E) even when a few vertices have a
-huge valence; :meth:`Topology.padded` gives the ``(n, K)`` padded table on request.
+huge valence.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
@@ -167,24 +168,6 @@ class Topology:
         reg = np.flatnonzero(self.regular)
         return self.neighbors[self.offsets[reg][:, None] + np.arange(6)].astype(np.int64)
 
-    def padded(self, width: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """The padded tables ``(table, reverse_slot)``, both ``(n, K) int32`` with -1 padding.
-
-        ``table[v, t]`` is the t-th neighbour of ``v``; ``reverse_slot[v, t]`` is the slot of
-        ``v`` in the row of ``table[v, t]``. ``K`` defaults to the maximum valence.
-        """
-        k = self.max_valence if width is None else int(width)
-        if k < self.max_valence:
-            raise ValueError(f"width {k} is smaller than the maximum valence {self.max_valence}.")
-        rows = self.row_of_entries()
-        slot = np.arange(self.n_entries, dtype=np.int64) - self.offsets[rows]
-        table = np.full((self.n_vertices, max(k, 1)), -1, dtype=np.int32)
-        rslot = np.full_like(table, -1)
-        table[rows, slot] = self.neighbors
-        nb = self.neighbors.astype(np.int64)
-        rslot[rows, slot] = (self.reverse.astype(np.int64) - self.offsets[nb]).astype(np.int32)
-        return table, rslot
-
     def permuted(self, perm: np.ndarray) -> "Topology":
         """The same operator with vertices renumbered: new vertex ``i`` is old vertex ``perm[i]``.
 
@@ -221,10 +204,6 @@ class Topology:
             nonmanifold_edges=self.nonmanifold_edges,
         )
 
-    def locality_permutation(self) -> tuple[np.ndarray, np.ndarray]:
-        """Reverse Cuthill–McKee order: ``(perm, inverse)`` with new vertex i = old ``perm[i]``."""
-        return locality_permutation(self)
-
 
 def build_topology(faces, n_vertices: int | None = None, *, allow_empty: bool = False) -> Topology:
     """Validate ``faces`` and build the :class:`Topology` of the mesh.
@@ -239,35 +218,81 @@ def build_topology(faces, n_vertices: int | None = None, *, allow_empty: bool = 
     allow_empty : bool
         Accept an empty face array (needs ``n_vertices``): every vertex is then isolated.
     """
-    if n_vertices is None:
-        f0 = np.asarray(faces)
-        if f0.size == 0:
-            raise ValueError("'faces' is empty: the mesh needs at least one triangle.")
-        if np.issubdtype(f0.dtype, np.integer) and f0.size:
-            n_vertices = int(f0.max()) + 1
-        else:
-            n_vertices = 1
-    n = int(n_vertices)
+    n = _default_vertex_count(faces) if n_vertices is None else int(n_vertices)
     F = validate_faces(faces, n, allow_empty=allow_empty)
-    m = F.shape[0]
+    cv, cb, cc = _corners(F)
+    et = _edge_table(cv, cb, n)
+    flags = _vertex_flags(et)
+    # Fan nodes are CSR entries: corner (v, b, c) links the entry (v, b) with the entry (v, c).
+    node_b, node_c = _entry_position(et, cv, cb), _entry_position(et, cv, cc)
+    kind, orientable = _classify(et.valence, _fan_count(et, node_b, node_c), flags)
+    ok = orientable[cv]
+    nxt, has_pred = _successors(et, node_b[ok], node_c[ok])
+    neighbors, ring_ordered = _order_rings(et, nxt, has_pred, orientable, flags.boundary)
+    kind[(kind == REGULAR) & orientable & ~ring_ordered] = IRREGULAR  # walk failed: demote
+    return Topology(
+        n_vertices=n,
+        faces=F,
+        offsets=et.offsets,
+        neighbors=neighbors.astype(np.int32),
+        reverse=_reverse_table(neighbors, et.src, n),
+        valence=et.valence,
+        kind=kind,
+        ring_ordered=ring_ordered,
+        flipped_edges=int(et.flipped.sum()),
+        boundary_edges=int(et.boundary.sum()),
+        nonmanifold_edges=int(et.nonmanifold.sum()),
+    )
 
-    # Corners: corner (f, i) is vertex v = F[f, i] with the next two vertices b, c of the face.
-    # Going from b to c turns counter-clockwise around v.
+
+def _default_vertex_count(faces) -> int:
+    """``faces.max() + 1`` for an integer face array (1 for other dtypes, which validation rejects)."""
+    f0 = np.asarray(faces)
+    if f0.size == 0:
+        raise ValueError("'faces' is empty: the mesh needs at least one triangle.")
+    if np.issubdtype(f0.dtype, np.integer):
+        return int(f0.max()) + 1
+    return 1
+
+
+def _corners(F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The ``3m`` corners ``(cv, cb, cc)``: corner (f, i) is vertex ``cv = F[f, i]`` followed by
+    the face's next two vertices ``cb``, ``cc``; going from ``cb`` to ``cc`` turns
+    counter-clockwise around ``cv``."""
     cv = F.reshape(-1)
     cb = F[:, [1, 2, 0]].reshape(-1)
     cc = F[:, [2, 0, 1]].reshape(-1)
+    return cv, cb, cc
 
-    # Undirected edges from the half-edges v->b (one per corner).
+
+class _EdgeTable(NamedTuple):
+    """Undirected edges of a mesh (E of them) and its directed CSR entries (2E, sorted by
+    ``(src, dst)``)."""
+
+    n: int  #: number of vertices
+    boundary: np.ndarray  #: (E,) bool, edge in one face
+    nonmanifold: np.ndarray  #: (E,) bool, edge in more than two faces
+    flipped: np.ndarray  #: (E,) bool, interior edge whose two faces run it the same way
+    src: np.ndarray  #: (2E,) int64, row vertex of each entry
+    dst: np.ndarray  #: (2E,) int64, neighbour of each entry (rows sorted by index)
+    key: np.ndarray  #: (2E,) int64, ``src * n + dst``, ascending
+    edge_of_entry: np.ndarray  #: (2E,) int64, undirected edge of each entry
+    valence: np.ndarray  #: (n,) int32
+    offsets: np.ndarray  #: (n+1,) int64, CSR row pointers
+
+
+def _edge_table(cv: np.ndarray, cb: np.ndarray, n: int) -> _EdgeTable:
+    """Undirected edges from the half-edges ``cv -> cb`` (one per corner), their face counts
+    and orientation flags, and the sorted directed CSR entries."""
     lo = np.minimum(cv, cb)
     hi = np.maximum(cv, cb)
-    ekey = lo * n + hi
-    ukey, einv, ecount = np.unique(ekey, return_inverse=True, return_counts=True)
+    ukey, einv, ecount = np.unique(lo * n + hi, return_inverse=True, return_counts=True)
+    # How many of an edge's half-edges run from its smaller to its larger vertex: exactly one
+    # of the two on a consistently oriented interior edge.
     forward = (cv < cb).astype(np.int64)
     fsum = np.bincount(einv, weights=forward, minlength=ukey.shape[0])
-    boundary_edge = ecount == 1
-    nonmanifold_edge = ecount > 2
-    flipped_edge = (ecount == 2) & (fsum != 1)
 
+    # Each undirected edge a-b gives the entries (a, b) and (b, a).
     ea = ukey // n
     eb = ukey % n
     src = np.concatenate([ea, eb])
@@ -275,120 +300,179 @@ def build_topology(faces, n_vertices: int | None = None, *, allow_empty: bool = 
     order = np.lexsort((dst, src))
     src = src[order]
     dst = dst[order]
-    edge_of_entry = np.concatenate([np.arange(ukey.shape[0])] * 2)[order]
     valence = np.bincount(src, minlength=n).astype(np.int32)
     offsets = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(valence, out=offsets[1:])
-    nE2 = src.shape[0]
-    dkey = src * n + dst  # sorted ascending
-
-    def pos(a, b):
-        return np.searchsorted(dkey, a * n + b)
-
-    # Per-vertex edge flags.
-    def touches(edge_mask):
-        out = np.zeros(n, dtype=bool)
-        if np.any(edge_mask):
-            out[src[edge_mask[edge_of_entry]]] = True
-        return out
-
-    v_boundary = touches(boundary_edge)
-    v_nonmanifold_edge = touches(nonmanifold_edge)
-    v_flipped = touches(flipped_edge)
-
-    # Fans: nodes are the CSR entries (v, b); each corner (v, b, c) links (v, b) with (v, c).
-    node_b = pos(cv, cb)
-    node_c = pos(cv, cc)
-    g = sp.coo_matrix((np.ones(3 * m, dtype=np.int8), (node_b, node_c)), shape=(nE2, nE2)).tocsr()
-    ncomp, labels = connected_components(g, directed=True, connection="weak")
-    comp_vertex = np.zeros(ncomp, dtype=np.int64)
-    comp_vertex[labels] = src
-    n_fans = np.bincount(comp_vertex, minlength=n)
-
-    isolated = valence == 0
-    single_fan = (n_fans == 1) & ~v_nonmanifold_edge
-    nonmanifold = ~isolated & ~single_fan
-    kind = np.full(n, IRREGULAR, dtype=np.int8)
-    kind[v_boundary] = BOUNDARY
-    kind[nonmanifold] = NONMANIFOLD
-    kind[isolated] = ISOLATED
-    orientable = single_fan & ~v_flipped & ~isolated
-    kind[(kind == IRREGULAR) & (valence == 6) & orientable] = REGULAR
-
-    # Successor of each node around its vertex, from the corners (unique on orientable fans).
-    nxt = np.full(nE2, -1, dtype=np.int64)
-    ok_corner = orientable[cv]
-    nxt[node_b[ok_corner]] = node_c[ok_corner]
-    has_pred = np.zeros(nE2, dtype=bool)
-    has_pred[node_c[ok_corner]] = True
-
-    neighbors = dst.copy()
-    ring_ordered = np.zeros(n, dtype=bool)
-    walk_v = np.flatnonzero(orientable)
-    if walk_v.size:
-        # Start node: the smallest neighbour for a closed fan, the chain's first node on a boundary.
-        start = offsets[walk_v].copy()
-        bnd = v_boundary[walk_v]
-        if np.any(bnd):
-            rows = src[~has_pred]  # nodes without predecessor, one per orientable boundary vertex
-            heads = np.flatnonzero(~has_pred)
-            sel = orientable[rows] & v_boundary[rows]
-            head_of = np.full(n, -1, dtype=np.int64)
-            head_of[rows[sel]] = heads[sel]
-            start[bnd] = head_of[walk_v[bnd]]
-        lengths = valence[walk_v].astype(np.int64)
-        order_v = np.argsort(-lengths, kind="stable")
-        walk_v, start, lengths = walk_v[order_v], start[order_v], lengths[order_v]
-        cur = start.copy()
-        out_base = offsets[walk_v]
-        ordered = np.zeros(int(lengths.sum()), dtype=np.int64)
-        out_off = np.zeros(walk_v.size + 1, dtype=np.int64)
-        np.cumsum(lengths, out=out_off[1:])
-        active = walk_v.size
-        valid = np.ones(walk_v.size, dtype=bool)
-        for step in range(int(lengths[0])):
-            while active and lengths[active - 1] <= step:
-                active -= 1
-            if not active:
-                break
-            c = cur[:active]
-            bad = c < 0
-            valid[:active] &= ~bad
-            cs = np.where(bad, 0, c)
-            ordered[out_off[:active] + step] = dst[cs]
-            cur[:active] = np.where(bad, -1, nxt[cs])
-        # A correct walk visits every neighbour once.
-        seg = np.repeat(np.arange(walk_v.size), lengths)
-        key = np.sort(seg * n + ordered)
-        same = key[1:] == key[:-1]
-        valid[key[1:][same] // n] = False
-        # Scatter the ordered rows of the vertices whose walk succeeded back into the CSR rows.
-        seg = np.repeat(np.arange(walk_v.size), lengths)
-        keep = valid[seg]
-        local = np.arange(ordered.shape[0]) - out_off[seg]
-        neighbors[(out_base[seg] + local)[keep]] = ordered[keep]
-        ring_ordered[walk_v[valid]] = True
-        failed = walk_v[~valid]
-        kind[failed[kind[failed] == REGULAR]] = IRREGULAR
-
-    neighbors32 = neighbors.astype(np.int32)
-    reverse = _reverse_table(offsets, neighbors, src, n)
-    return Topology(
-        n_vertices=n,
-        faces=F,
-        offsets=offsets,
-        neighbors=neighbors32,
-        reverse=reverse,
+    return _EdgeTable(
+        n=n,
+        boundary=ecount == 1,
+        nonmanifold=ecount > 2,
+        flipped=(ecount == 2) & (fsum != 1),
+        src=src,
+        dst=dst,
+        key=src * n + dst,
+        edge_of_entry=np.concatenate([np.arange(ukey.shape[0])] * 2)[order],
         valence=valence,
-        kind=kind,
-        ring_ordered=ring_ordered,
-        flipped_edges=int(flipped_edge.sum()),
-        boundary_edges=int(boundary_edge.sum()),
-        nonmanifold_edges=int(nonmanifold_edge.sum()),
+        offsets=offsets,
     )
 
 
-def _reverse_table(offsets, neighbors, rows, n) -> np.ndarray:
+def _entry_position(et: _EdgeTable, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """CSR position of the entry ``(a, b)`` (which must exist)."""
+    return np.searchsorted(et.key, a * et.n + b)
+
+
+class _VertexFlags(NamedTuple):
+    """Which vertices touch a boundary, non-manifold or flipped edge, (n,) bool each."""
+
+    boundary: np.ndarray
+    nonmanifold_edge: np.ndarray
+    flipped: np.ndarray
+
+
+def _vertex_flags(et: _EdgeTable) -> _VertexFlags:
+    """The per-vertex edge flags of :class:`_VertexFlags`."""
+    return _VertexFlags(
+        boundary=_touches(et, et.boundary),
+        nonmanifold_edge=_touches(et, et.nonmanifold),
+        flipped=_touches(et, et.flipped),
+    )
+
+
+def _touches(et: _EdgeTable, edge_mask: np.ndarray) -> np.ndarray:
+    """(n,) bool: the vertices with at least one edge in ``edge_mask``."""
+    out = np.zeros(et.n, dtype=bool)
+    if np.any(edge_mask):
+        out[et.src[edge_mask[et.edge_of_entry]]] = True
+    return out
+
+
+def _fan_count(et: _EdgeTable, node_b: np.ndarray, node_c: np.ndarray) -> np.ndarray:
+    """(n,) number of fans of each vertex: the connected components, per vertex, of the corner
+    graph whose nodes are the CSR entries and whose links are the corners ``node_b -> node_c``."""
+    n_entries = et.src.shape[0]
+    g = sp.coo_matrix(
+        (np.ones(node_b.shape[0], dtype=np.int8), (node_b, node_c)), shape=(n_entries, n_entries)
+    ).tocsr()
+    ncomp, labels = connected_components(g, directed=True, connection="weak")
+    comp_vertex = np.zeros(ncomp, dtype=np.int64)
+    comp_vertex[labels] = et.src
+    return np.bincount(comp_vertex, minlength=et.n)
+
+
+def _classify(valence: np.ndarray, n_fans: np.ndarray, flags: _VertexFlags) -> tuple[np.ndarray, np.ndarray]:
+    """Vertex kinds ``(n,) int8`` and the ``(n,) bool`` mask of orientable vertices (one fan,
+    no non-manifold or flipped edge), whose rings can be put in order.
+
+    Isolated beats non-manifold beats boundary beats irregular; REGULAR is an orientable
+    interior vertex of valence 6.
+    """
+    isolated = valence == 0
+    single_fan = (n_fans == 1) & ~flags.nonmanifold_edge
+    nonmanifold = ~isolated & ~single_fan
+    kind = np.full(valence.shape[0], IRREGULAR, dtype=np.int8)
+    kind[flags.boundary] = BOUNDARY
+    kind[nonmanifold] = NONMANIFOLD
+    kind[isolated] = ISOLATED
+    orientable = single_fan & ~flags.flipped & ~isolated
+    kind[(kind == IRREGULAR) & (valence == 6) & orientable] = REGULAR
+    return kind, orientable
+
+
+def _successors(et: _EdgeTable, node_b: np.ndarray, node_c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Successor of each fan node around its vertex, ``-1`` where none, and whether a node has
+    a predecessor, from the corners ``node_b -> node_c`` of the orientable vertices (on which
+    both are unique)."""
+    n_entries = et.src.shape[0]
+    nxt = np.full(n_entries, -1, dtype=np.int64)
+    nxt[node_b] = node_c
+    has_pred = np.zeros(n_entries, dtype=bool)
+    has_pred[node_c] = True
+    return nxt, has_pred
+
+
+def _order_rings(
+    et: _EdgeTable, nxt: np.ndarray, has_pred: np.ndarray, orientable: np.ndarray, v_boundary: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Walk each orientable fan from its start node and write the ordered rows.
+
+    Returns ``(neighbors, ring_ordered)``: the (2E,) int64 neighbour column, where the row of
+    each vertex whose walk succeeded follows its fan and every other row stays sorted by
+    index, and the (n,) bool mask of those vertices.
+    """
+    neighbors = et.dst.copy()
+    ring_ordered = np.zeros(et.n, dtype=bool)
+    walk_v = np.flatnonzero(orientable)
+    if not walk_v.size:
+        return neighbors, ring_ordered
+    start = _walk_starts(et, walk_v, has_pred, orientable, v_boundary)
+    lengths = et.valence[walk_v].astype(np.int64)
+    # Longest walks first: the walks still running at any step are then a prefix.
+    order_v = np.argsort(-lengths, kind="stable")
+    walk_v, start, lengths = walk_v[order_v], start[order_v], lengths[order_v]
+    out_off = np.zeros(walk_v.size + 1, dtype=np.int64)
+    np.cumsum(lengths, out=out_off[1:])
+    ordered, valid = _walk(et.dst, nxt, start, lengths, out_off)
+    # A correct walk visits every neighbour once.
+    seg = np.repeat(np.arange(walk_v.size), lengths)  # the walk of each entry of `ordered`
+    key = np.sort(seg * et.n + ordered)
+    same = key[1:] == key[:-1]
+    valid[key[1:][same] // et.n] = False
+    # Scatter the ordered rows of the vertices whose walk succeeded back into the CSR rows.
+    keep = valid[seg]
+    local = np.arange(ordered.shape[0]) - out_off[seg]
+    neighbors[(et.offsets[walk_v][seg] + local)[keep]] = ordered[keep]
+    ring_ordered[walk_v[valid]] = True
+    return neighbors, ring_ordered
+
+
+def _walk_starts(
+    et: _EdgeTable, walk_v: np.ndarray, has_pred: np.ndarray, orientable: np.ndarray, v_boundary: np.ndarray
+) -> np.ndarray:
+    """Start node of each walk: the smallest neighbour (the row's first entry) for a closed fan,
+    the chain's first node (the one without predecessor) for a boundary vertex; -1 if none."""
+    start = et.offsets[walk_v]
+    bnd = v_boundary[walk_v]
+    if np.any(bnd):
+        heads = np.flatnonzero(~has_pred)
+        rows = et.src[heads]  # nodes without predecessor, one per orientable boundary vertex
+        sel = orientable[rows] & v_boundary[rows]
+        head_of = np.full(et.n, -1, dtype=np.int64)
+        head_of[rows[sel]] = heads[sel]
+        start[bnd] = head_of[walk_v[bnd]]
+    return start
+
+
+def _walk(
+    dst: np.ndarray, nxt: np.ndarray, start: np.ndarray, lengths: np.ndarray, out_off: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Follow ``nxt`` from ``start`` for ``lengths`` steps, all walks at once (``lengths``
+    non-increasing); walk ``i`` writes its neighbours to ``ordered[out_off[i]:out_off[i+1]]``.
+
+    Returns ``(ordered, valid)``, ``valid`` false for the walks that ran off a chain (reached
+    ``-1``) before their length.
+    """
+    cur = start.copy()
+    ordered = np.zeros(int(lengths.sum()), dtype=np.int64)
+    active = lengths.size
+    valid = np.ones(lengths.size, dtype=bool)
+    for step in range(int(lengths[0])):
+        while active and lengths[active - 1] <= step:
+            active -= 1
+        if not active:
+            break
+        c = cur[:active]
+        bad = c < 0
+        valid[:active] &= ~bad
+        cs = np.where(bad, 0, c)
+        ordered[out_off[:active] + step] = dst[cs]
+        cur[:active] = np.where(bad, -1, nxt[cs])
+    return ordered, valid
+
+
+def _reverse_table(neighbors: np.ndarray, rows: np.ndarray, n: int) -> np.ndarray:
+    """(2E,) int32: for each entry ``(rows[p], neighbors[p])``, the position of the entry
+    ``(neighbors[p], rows[p])``."""
     key = rows.astype(np.int64) * n + neighbors.astype(np.int64)
     sorter = np.argsort(key, kind="stable")
     q = np.searchsorted(key[sorter], neighbors.astype(np.int64) * n + rows)
