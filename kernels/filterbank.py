@@ -1,4 +1,4 @@
-"""The one-level tight wavelet frame filter bank on a vertex one-ring (DESIGN §1).
+"""The one-level tight wavelet frame filter bank on a vertex one-ring (docs/design.md §1).
 
 Row 0 is the low-pass filter, rows 1-6 the high-pass filters. Column 0 weights the centre
 vertex, columns 1-6 the ring neighbours P1..P6 in cyclic order. This is the single definition

@@ -1,28 +1,33 @@
-/* OpenCL C port of warpframe's kernels (see warp_kernels.py for the same operations in Warp).
+/* OpenCL C port of warpframe's kernels: the same kernels as warp_kernels.py, with the same
+ * names, the same parameter names in the same order, and the same helper names
+ * (tests/test_kernel_sources.py checks that).
  *
- * Build options: -DREAL=float|double -DREAL_IS_DOUBLE=0|1. One work-item per vertex; every kernel takes the vertex
- * count n and returns early past it, so the global size may be padded to the work-group size.
+ * Build options (made by warpframe.backends.opencl from kernels/filterbank.py and
+ * kernels/layout.py): -DREAL=float|double -DREAL_IS_DOUBLE=0|1 -DACC_IS_DOUBLE=0|1, the filter
+ * bank as -DWF_M_r_j=..., the parameter indices -DP_SIGMA=... and the group codes
+ * -DGROUP_NONE=.... One work-item per vertex; every kernel takes the vertex count n and returns
+ * early past it, so the global size may be padded to the work-group size.
  *
- * Layout: a function with d columns is stored as q = ceil(d/3) lanes of 3 packed REALs,
- * element (v, b, c) at ((v*q + b)*3 + c); coefficient arrays are (n, q, R, 3) with rows
- * fastest, lane (v, b, r) at index (v*q + b)*R + r in units of 3 REALs (vload3/vstore3).
+ * Layout: a function with d columns is stored as q = ceil(d/3) lanes of 3 packed REALs; lane
+ * (v, b) is at index v*q + b in units of 3 REALs (vload3/vstore3), and coefficient arrays are
+ * (n, q, R, 3) with rows fastest: lane (v, b, r) at (v*q + b)*R + r. Indices are computed in
+ * size_t, so no int product can overflow before the cast.
  *
  * MT is the (8, 7) filter table MT[j*7 + r] = M[r][j], with column 7 the ring-mean weight
- * sum_{j=1..6} M[r][j]; the host builds it from the single filter bank definition.
- * params = [sigma, tau, nu, lam, w1, wodd]. The solver's regulariser uses D W_high with
- * D = diag(1, 1, 1, wodd, wodd, wodd): wodd weights the odd (antisymmetric) rows 5-7.
+ * sum_{j=1..6} M[r][j]; the adjoint gathers read it where the column is only known at run time.
+ * The solver's regulariser uses D W_high with D = diag(1, 1, 1, wodd, wodd, wodd): wodd weights
+ * the odd (antisymmetric) rows 4-6 (0-based filter rows).
  */
 
-#ifdef cl_khr_fp64
+#if REAL_IS_DOUBLE || ACC_IS_DOUBLE
 #pragma OPENCL EXTENSION cl_khr_fp64 : enable
+#endif
+
+#if ACC_IS_DOUBLE
 typedef double ACC;
 #else
 typedef float ACC;
 #endif
-
-#define GROUP_NONE 0
-#define GROUP_COORDINATE 1
-#define GROUP_VERTEX 2
 
 #if REAL_IS_DOUBLE
 typedef double3 real3;
@@ -30,14 +35,15 @@ typedef double3 real3;
 typedef float3 real3;
 #endif
 
+#define LANE(v, b) ((size_t)(v) * (size_t)q + (size_t)(b))
 #define LOAD(p, i) vload3((i), (p))
 #define STORE(x, p, i) vstore3((x), (i), (p))
 
-static inline ACC dot64(real3 x) {
-    return (ACC)x.x * (ACC)x.x + (ACC)x.y * (ACC)x.y + (ACC)x.z * (ACC)x.z;
-}
+/* ------------------------------------------------------------------ lane helpers */
 
-static inline ACC abs_sum(real3 x) {
+static inline real3 lane_sqrt(real3 x) { return sqrt(x); }
+
+static inline ACC lane_abs_sum(real3 x) {
     return (ACC)fabs(x.x) + (ACC)fabs(x.y) + (ACC)fabs(x.z);
 }
 
@@ -45,7 +51,8 @@ static inline real3 lane_clamp(real3 x, REAL r) {
     return clamp(x, (real3)(-r), (real3)(r));
 }
 
-static inline real3 ball_scale(real3 ss, REAL r) {
+/* Per lane: the factor min(1, r / sqrt(ss)) that projects onto the ball. */
+static inline real3 lane_ball_scale(real3 ss, REAL r) {
     real3 nrm = sqrt(ss);
     real3 f;
     f.x = nrm.x > r ? r / nrm.x : (REAL)1;
@@ -67,26 +74,32 @@ static inline void project_lanes(real3 *h, real3 ss, REAL nu, int group) {
     if (group == GROUP_NONE) {
         for (int r = 0; r < 6; ++r) h[r] = lane_clamp(h[r], nu);
     } else if (group == GROUP_COORDINATE) {
-        real3 f = ball_scale(ss, nu);
+        real3 f = lane_ball_scale(ss, nu);
         for (int r = 0; r < 6; ++r) h[r] *= f;
     }
 }
+
+static inline ACC dot64(real3 x) {
+    return (ACC)x.x * (ACC)x.x + (ACC)x.y * (ACC)x.y + (ACC)x.z * (ACC)x.z;
+}
+
+/* ------------------------------------------------------------------ the frame */
 
 /* The data column [S(v), S(P1..P6)] of vertex v, lane b. */
 static inline void ring_column(__global const REAL *S, int q, __global const int *offsets,
                                __global const int *nbrs, __global const int *regular, int v, int b,
                                real3 *col) {
-    real3 s0 = LOAD(S, v * q + b);
+    real3 s0 = LOAD(S, LANE(v, b));
     int start = offsets[v];
     int deg = offsets[v + 1] - start;
     col[0] = s0;
     if (regular[v]) {
-        for (int j = 0; j < 6; ++j) col[j + 1] = LOAD(S, nbrs[start + j] * q + b);
+        for (int j = 0; j < 6; ++j) col[j + 1] = LOAD(S, LANE(nbrs[start + j], b));
     } else {
         real3 m = s0;
         if (deg > 0) {
             real3 acc = (real3)(0);
-            for (int p = start; p < start + deg; ++p) acc += LOAD(S, nbrs[p] * q + b);
+            for (int p = start; p < start + deg; ++p) acc += LOAD(S, LANE(nbrs[p], b));
             m = acc / (REAL)deg;
         }
         for (int j = 0; j < 6; ++j) col[j + 1] = m;
@@ -94,42 +107,41 @@ static inline void ring_column(__global const REAL *S, int q, __global const int
 }
 
 /* M(r, j): the filter bank as compile-time constants (-DWF_M_r_j=... from the host, built from
- * the same FILTERS table), so that rows known at compile time fold into the arithmetic. */
+ * the same FILTERS table), so that rows and columns known at compile time fold into the
+ * arithmetic. frow: row r applied to a data column; fcol: data-column j of the high-pass
+ * adjoint, sum_{r=1..6} M[r][j] h[r-1]. */
 #define WF_CAT(r, j) WF_M_##r##_##j
 #define M(r, j) ((REAL)WF_CAT(r, j))
-#define FROW(r, col) (M(r, 0) * col[0] + M(r, 1) * col[1] + M(r, 2) * col[2] + M(r, 3) * col[3] + \
+#define frow(r, col) (M(r, 0) * col[0] + M(r, 1) * col[1] + M(r, 2) * col[2] + M(r, 3) * col[3] + \
                       M(r, 4) * col[4] + M(r, 5) * col[5] + M(r, 6) * col[6])
+#define fcol(j, h) (M(1, j) * h[0] + M(2, j) * h[1] + M(3, j) * h[2] + M(4, j) * h[3] + M(5, j) * h[4] + \
+                    M(6, j) * h[5])
 
-static inline real3 frow(__constant const REAL *MT, int r, const real3 *col) {
-    real3 acc = MT[r] * col[0];
-    for (int j = 1; j < 7; ++j) acc += MT[j * 7 + r] * col[j];
-    return acc;
-}
-
+/* High-pass rows 1-6 of (W S) at vertex v, lane b. */
 static inline void high_coeffs(__global const REAL *S, int q, __global const int *offsets,
-                               __global const int *nbrs, __global const int *regular,
-                               __constant const REAL *MT, int v, int b, real3 *h) {
+                               __global const int *nbrs, __global const int *regular, int v, int b,
+                               real3 *h) {
     real3 col[7];
     ring_column(S, q, offsets, nbrs, regular, v, b, col);
-    h[0] = FROW(1, col);
-    h[1] = FROW(2, col);
-    h[2] = FROW(3, col);
-    h[3] = FROW(4, col);
-    h[4] = FROW(5, col);
-    h[5] = FROW(6, col);
+    h[0] = frow(1, col);
+    h[1] = frow(2, col);
+    h[2] = frow(3, col);
+    h[3] = frow(4, col);
+    h[4] = frow(5, col);
+    h[5] = frow(6, col);
 }
 
 /* h = eta = y2 - sigma D W_high S at vertex v, lane b, projected for the "none" and "coordinate"
  * groups; returns sum |eta|^2 for the "vertex" group (else 0), which scales all lanes after. */
 static inline ACC projected_eta(__global const REAL *S, int q, __global const REAL *y2,
                                 __global const int *offsets, __global const int *nbrs,
-                                __global const int *regular, __constant const REAL *MT, REAL sigma,
-                                REAL nu, REAL wodd, int group, int v, int b, real3 *h) {
-    high_coeffs(S, q, offsets, nbrs, regular, MT, v, b, h);
+                                __global const int *regular, REAL sigma, REAL nu, REAL wodd, int group,
+                                int v, int b, real3 *h) {
+    high_coeffs(S, q, offsets, nbrs, regular, v, b, h);
     real3 ss = (real3)(0);
     ACC sq = 0;
     for (int r = 0; r < 6; ++r) {
-        h[r] = LOAD(y2, (v * q + b) * 6 + r) - (r < 3 ? sigma : sigma * wodd) * h[r];
+        h[r] = LOAD(y2, LANE(v, b) * 6 + r) - (r < 3 ? sigma : sigma * wodd) * h[r];
         ss += h[r] * h[r];
     }
     if (group == GROUP_VERTEX)
@@ -138,153 +150,153 @@ static inline ACC projected_eta(__global const REAL *S, int q, __global const RE
     return sq;
 }
 
-/* (W^T alpha)[m, lane b] as a gather; alpha has R rows: filter rows 7-R .. 6.
- * rcode[p], for the entry p of m whose neighbour is k: the slot of m in k's ring (0..5) when k
- * is regular, else -deg(k) (k's six slots hold the mean of its deg(k) neighbours). */
-static inline real3 neighbour_term(__global const REAL *alpha, int q, int R, __constant const REAL *MT,
-                                   int k, int code, int b) {
-    int lo = 7 - R;
-    int col = code >= 0 ? code + 1 : 7;
-    REAL f = code >= 0 ? (REAL)1 : (REAL)1 / (REAL)(-code);
-    __constant const REAL *w = MT + col * 7 + lo;
-    __global const REAL *a = alpha + (size_t)((k * q + b) * R) * 3;
+/* (column, factor) for a neighbour: code is m's slot in k's ring when k is regular (column
+ * slot + 1, factor 1), else -deg(k) (column 7, the ring-mean weight, / deg(k)). */
+static inline int column_weight(int code, REAL *f) {
+    *f = code >= 0 ? (REAL)1 : (REAL)1 / (REAL)(-code);
+    return code >= 0 ? code + 1 : 7;
+}
+
+/* sum_r M[r][col] alpha[k, b, r] over the R rows that alpha holds (filter rows 7-R .. 6). */
+static inline real3 neighbour_term(__global const REAL *alpha, int q, __constant const REAL *MT,
+                                   int k, int code, int b, int R) {
+    REAL f;
+    int col = column_weight(code, &f);
+    __constant const REAL *w = MT + col * 7 + (7 - R);
+    __global const REAL *a = alpha + LANE(k, b) * (size_t)R * 3;
     real3 acc = (real3)(0);
     for (int r = 0; r < R; ++r) acc += w[r] * vload3(r, a);
     return f * acc;
 }
 
-static inline real3 adjoint_at(__global const REAL *alpha, int q, int R, __constant const REAL *MT,
+/* (W^T alpha)[m, lane b] as a gather; alpha has R rows: filter rows 7-R .. 6. rcode[p], for the
+ * entry p of m whose neighbour is k: the slot of m in k's ring (0..5) when k is regular, else
+ * -deg(k) (k's six slots hold the mean of its deg(k) neighbours). */
+static inline real3 adjoint_at(__global const REAL *alpha, int q, __constant const REAL *MT,
                                __global const int *offsets, __global const int *nbrs,
-                               __global const int *rcode, int m, int b) {
+                               __global const int *rcode, int m, int b, int R) {
     int lo = 7 - R;
+    size_t own = LANE(m, b) * (size_t)R;
     real3 acc = (real3)(0);
-    for (int r = 0; r < R; ++r) acc += MT[r + lo] * LOAD(alpha, (m * q + b) * R + r);
+    for (int r = 0; r < R; ++r) acc += MT[r + lo] * LOAD(alpha, own + r);
     int start = offsets[m];
     int end = offsets[m + 1];
     if (end == start)
-        for (int r = 0; r < R; ++r) acc += MT[7 * 7 + r + lo] * LOAD(alpha, (m * q + b) * R + r);
-    if (end - start == 6) {  /* the common case: a fixed trip count keeps work-items in step */
-        for (int p = start; p < start + 6; ++p) acc += neighbour_term(alpha, q, R, MT, nbrs[p], rcode[p], b);
+        for (int r = 0; r < R; ++r) acc += MT[7 * 7 + r + lo] * LOAD(alpha, own + r);
+    if (end - start == 6) { /* the common case: a fixed trip count keeps work-items in step */
+        for (int p = start; p < start + 6; ++p) acc += neighbour_term(alpha, q, MT, nbrs[p], rcode[p], b, R);
     } else {
-        for (int p = start; p < end; ++p) acc += neighbour_term(alpha, q, R, MT, nbrs[p], rcode[p], b);
+        for (int p = start; p < end; ++p) acc += neighbour_term(alpha, q, MT, nbrs[p], rcode[p], b, R);
     }
     return acc;
 }
 
 /* ------------------------------------------------------------------ operator kernels */
 
+/* out[v, b, :] = all seven rows of W S. */
 __kernel void analysis(int n, int q, __global const REAL *S, __global const int *offsets,
-                       __global const int *nbrs, __global const int *regular,
-                       __constant const REAL *MT, __global REAL *out) {
+                       __global const int *nbrs, __global const int *regular, __global REAL *out) {
     int v = get_global_id(0);
     if (v >= n) return;
     for (int b = 0; b < q; ++b) {
         real3 col[7];
         ring_column(S, q, offsets, nbrs, regular, v, b, col);
-        for (int r = 0; r < 7; ++r) STORE(frow(MT, r, col), out, (v * q + b) * 7 + r);
+        size_t i = LANE(v, b) * 7;
+        STORE(frow(0, col), out, i);
+        STORE(frow(1, col), out, i + 1);
+        STORE(frow(2, col), out, i + 2);
+        STORE(frow(3, col), out, i + 3);
+        STORE(frow(4, col), out, i + 4);
+        STORE(frow(5, col), out, i + 5);
+        STORE(frow(6, col), out, i + 6);
     }
 }
 
-__kernel void adjoint(int n, int q, int R, __global const REAL *alpha, __constant const REAL *MT,
+/* out = W^T alpha for all seven rows; alpha is (n, q, 7). */
+__kernel void adjoint(int n, int q, __global const REAL *alpha, __constant const REAL *MT,
                       __global const int *offsets, __global const int *nbrs, __global const int *rcode,
                       __global REAL *out) {
     int m = get_global_id(0);
     if (m >= n) return;
-    for (int b = 0; b < q; ++b)
-        STORE(adjoint_at(alpha, q, R, MT, offsets, nbrs, rcode, m, b), out, m * q + b);
+    for (int b = 0; b < q; ++b) STORE(adjoint_at(alpha, q, MT, offsets, nbrs, rcode, m, b, 7), out, LANE(m, b));
 }
 
+/* out[v, b, :] = rows 1-6 of W S. */
 __kernel void high_pass(int n, int q, __global const REAL *S, __global const int *offsets,
-                        __global const int *nbrs, __global const int *regular,
-                        __constant const REAL *MT, __global REAL *out) {
+                        __global const int *nbrs, __global const int *regular, __global REAL *out) {
     int v = get_global_id(0);
     if (v >= n) return;
     for (int b = 0; b < q; ++b) {
         real3 h[6];
-        high_coeffs(S, q, offsets, nbrs, regular, MT, v, b, h);
-        for (int r = 0; r < 6; ++r) STORE(h[r], out, (v * q + b) * 6 + r);
+        high_coeffs(S, q, offsets, nbrs, regular, v, b, h);
+        for (int r = 0; r < 6; ++r) STORE(h[r], out, LANE(v, b) * 6 + r);
     }
+}
+
+/* out = W_high^T alpha; alpha is (n, q, 6): rows 1-6 only. */
+__kernel void high_pass_adjoint(int n, int q, __global const REAL *alpha, __constant const REAL *MT,
+                                __global const int *offsets, __global const int *nbrs,
+                                __global const int *rcode, __global REAL *out) {
+    int m = get_global_id(0);
+    if (m >= n) return;
+    for (int b = 0; b < q; ++b) STORE(adjoint_at(alpha, q, MT, offsets, nbrs, rcode, m, b, 6), out, LANE(m, b));
 }
 
 /* ------------------------------------------------------------------ solver kernels */
 
-/* g2 = P_nu(y2 - sigma D W Ybar) */
-__kernel void prox_w(int n, int q, __global const REAL *Yb, __global const REAL *y2,
-                     __global const int *offsets, __global const int *nbrs,
-                     __global const int *regular, __constant const REAL *MT,
-                     __global const REAL *params, int group, __global REAL *g2) {
-    int v = get_global_id(0);
-    if (v >= n) return;
-    REAL sigma = params[0], nu = params[2], wodd = params[5];
-    ACC total = 0;
-    for (int b = 0; b < q; ++b) {
-        real3 h[6];
-        total += projected_eta(Yb, q, y2, offsets, nbrs, regular, MT, sigma, nu, wodd, group, v, b, h);
-        for (int r = 0; r < 6; ++r) STORE(h[r], g2, (v * q + b) * 6 + r);
-    }
-    if (group == GROUP_VERTEX) {
-        REAL f = ball_factor(total, nu);
-        if (f < (REAL)1) {
-            for (int b = 0; b < q; ++b)
-                for (int r = 0; r < 6; ++r) {
-                    int i = (v * q + b) * 6 + r;
-                    STORE(f * LOAD(g2, i), g2, i);
-                }
-        }
-    }
-}
-
-/* cb = per-vertex columns of (D W_high)^T applied to g2 = P_nu(y2 - sigma D W Ybar), ready to gather.
- * Slot 0: v's own column. Regular v: slots 1-6 are the columns of its ring, so neighbour m at
- * slot t reads slot t + 1. Non-regular v: slot 1 holds the ring total divided by the valence;
- * an isolated vertex folds the ring into slot 0. The fused step then gathers one lane per
- * neighbour instead of six. */
+/* cb = per-vertex columns of (D W_high)^T applied to g2 = P_nu(y2 - sigma D W Ybar), ready to
+ * gather. Slot 0: v's own column. Regular v: slots 1-6 are the columns of its ring, so neighbour
+ * m at slot t reads slot t + 1. Non-regular v: slot 1 holds the ring total divided by the
+ * valence; an isolated vertex folds the ring into slot 0. The fused step then gathers one lane
+ * per neighbour instead of six. */
 __kernel void prox_cols(int n, int q, __global const REAL *Yb, __global const REAL *y2,
                         __global const int *offsets, __global const int *nbrs,
-                        __global const int *regular, __constant const REAL *MT,
-                        __global const REAL *params, int group, __global REAL *cb) {
+                        __global const int *regular, __global const REAL *params, int group,
+                        __global REAL *cb) {
     int v = get_global_id(0);
     if (v >= n) return;
-    REAL sigma = params[0], nu = params[2], wodd = params[5];
+    REAL sigma = params[P_SIGMA], nu = params[P_NU], wodd = params[P_WODD];
     int deg = offsets[v + 1] - offsets[v];
     int reg = regular[v];
     ACC total = 0;
     for (int b = 0; b < q; ++b) {
         real3 h[6];
-        total += projected_eta(Yb, q, y2, offsets, nbrs, regular, MT, sigma, nu, wodd, group, v, b, h);
+        total += projected_eta(Yb, q, y2, offsets, nbrs, regular, sigma, nu, wodd, group, v, b, h);
         for (int r = 3; r < 6; ++r) h[r] *= wodd; /* the adjoint of D W_high */
-        real3 c[8];
-#define FCOL(j) (M(1, j) * h[0] + M(2, j) * h[1] + M(3, j) * h[2] + M(4, j) * h[3] + M(5, j) * h[4] + M(6, j) * h[5])
-        c[0] = FCOL(0);
-        int base = (v * q + b) * 7;
+        size_t base = LANE(v, b) * 7;
+        real3 c0 = fcol(0, h);
         if (reg) {
-            c[1] = FCOL(1); c[2] = FCOL(2); c[3] = FCOL(3); c[4] = FCOL(4); c[5] = FCOL(5); c[6] = FCOL(6);
-            for (int j = 0; j < 7; ++j) STORE(c[j], cb, base + j);
+            STORE(c0, cb, base);
+            STORE(fcol(1, h), cb, base + 1);
+            STORE(fcol(2, h), cb, base + 2);
+            STORE(fcol(3, h), cb, base + 3);
+            STORE(fcol(4, h), cb, base + 4);
+            STORE(fcol(5, h), cb, base + 5);
+            STORE(fcol(6, h), cb, base + 6);
         } else {
-            real3 ring = FCOL(1) + FCOL(2) + FCOL(3) + FCOL(4) + FCOL(5) + FCOL(6);
+            real3 ring = fcol(1, h) + fcol(2, h) + fcol(3, h) + fcol(4, h) + fcol(5, h) + fcol(6, h);
             if (deg == 0) {
-                STORE(c[0] + ring, cb, base);
+                STORE(c0 + ring, cb, base);
             } else {
-                STORE(c[0], cb, base);
+                STORE(c0, cb, base);
                 STORE(ring / (REAL)deg, cb, base + 1);
             }
         }
-#undef FCOL
     }
     if (group == GROUP_VERTEX) {
         REAL f = ball_factor(total, nu);
         if (f < (REAL)1) {
             for (int b = 0; b < q; ++b)
                 for (int j = 0; j < 7; ++j) {
-                    int i = (v * q + b) * 7 + j;
+                    size_t i = LANE(v, b) * 7 + j;
                     STORE(f * LOAD(cb, i), cb, i);
                 }
         }
     }
 }
 
-/* S+ = Ybar - tau grad H(Ybar); Ybar+ = S+ + beta (S+ - S), fused and in place. W_high^T g2 is
- * gathered from prox_cols: one lane per neighbour. */
+/* S+ = Ybar - tau grad H(Ybar); Ybar+ = S+ + beta (S+ - S), fused and in place. (D W_high)^T g2
+ * is gathered from prox_cols: one lane per neighbour. */
 __kernel void apg_step_cols(int n, int q, __global const REAL *cb, __global const REAL *St,
                             __global const REAL *y1, __global const int *offsets,
                             __global const int *nbrs, __global const int *rcode,
@@ -292,15 +304,15 @@ __kernel void apg_step_cols(int n, int q, __global const REAL *cb, __global cons
                             __global REAL *X, __global REAL *Yb) {
     int v = get_global_id(0);
     if (v >= n) return;
-    REAL sigma = params[0], tau = params[1], lam = params[3], w1 = params[4];
+    REAL sigma = params[P_SIGMA], tau = params[P_TAU], lam = params[P_LAM], w1 = params[P_W1];
     REAL beta = momentum[it];
     int start = offsets[v], end = offsets[v + 1];
     for (int b = 0; b < q; ++b) {
-        int i = v * q + b;
+        size_t i = LANE(v, b);
         real3 wt = LOAD(cb, i * 7);
         for (int p = start; p < end; ++p) {
             int code = rcode[p];
-            wt += LOAD(cb, (nbrs[p] * q + b) * 7 + (code >= 0 ? code + 1 : 1));
+            wt += LOAD(cb, LANE(nbrs[p], b) * 7 + (code >= 0 ? code + 1 : 1));
         }
         real3 yb = LOAD(Yb, i);
         real3 st = LOAD(St, i);
@@ -315,25 +327,26 @@ __kernel void apg_step_cols(int n, int q, __global const REAL *cb, __global cons
 __kernel void dual_step(int n, int q, __global const REAL *X, __global const REAL *St,
                         __global REAL *y1, __global REAL *y2, __global const int *offsets,
                         __global const int *nbrs, __global const int *regular,
-                        __constant const REAL *MT, __global const REAL *params, int group,
-                        __global ACC *res_v, __global ACC *energy_v) {
+                        __global const REAL *params, int group, __global ACC *res_v,
+                        __global ACC *energy_v) {
     int v = get_global_id(0);
     if (v >= n) return;
-    REAL sigma = params[0], nu = params[2], lam = params[3], w1 = params[4], wodd = params[5];
+    REAL sigma = params[P_SIGMA], nu = params[P_NU], lam = params[P_LAM], w1 = params[P_W1],
+         wodd = params[P_WODD];
     ACC reg = 0, hsq = 0, esq = 0;
     for (int b = 0; b < q; ++b) {
         real3 h[6];
-        high_coeffs(X, q, offsets, nbrs, regular, MT, v, b, h);
+        high_coeffs(X, q, offsets, nbrs, regular, v, b, h);
         for (int r = 3; r < 6; ++r) h[r] *= wodd;
         real3 ss = (real3)(0);
         for (int r = 0; r < 6; ++r) {
-            if (group == GROUP_NONE) reg += abs_sum(h[r]);
+            if (group == GROUP_NONE) reg += lane_abs_sum(h[r]);
             ss += h[r] * h[r];
             hsq += dot64(h[r]);
-            esq += dot64(LOAD(y2, (v * q + b) * 6 + r) - sigma * h[r]);
+            esq += dot64(LOAD(y2, LANE(v, b) * 6 + r) - sigma * h[r]);
         }
         if (group == GROUP_COORDINATE) {
-            real3 rn = sqrt(ss);
+            real3 rn = lane_sqrt(ss);
             reg += (ACC)rn.x + (ACC)rn.y + (ACC)rn.z;
         }
     }
@@ -344,11 +357,11 @@ __kernel void dual_step(int n, int q, __global const REAL *X, __global const REA
     }
     ACC res = 0, fid1 = 0, fid2 = 0;
     for (int b = 0; b < q; ++b) {
-        int i = v * q + b;
+        size_t i = LANE(v, b);
         real3 o[6];
         for (int r = 0; r < 6; ++r) o[r] = LOAD(y2, i * 6 + r);
         real3 h[6];
-        projected_eta(X, q, y2, offsets, nbrs, regular, MT, sigma, nu, wodd, group, v, b, h);
+        projected_eta(X, q, y2, offsets, nbrs, regular, sigma, nu, wodd, group, v, b, h);
         if (group == GROUP_VERTEX)
             for (int r = 0; r < 6; ++r) h[r] *= fvert;
         for (int r = 0; r < 6; ++r) {
@@ -356,7 +369,7 @@ __kernel void dual_step(int n, int q, __global const REAL *X, __global const REA
             STORE(h[r], y2, i * 6 + r);
         }
         real3 dr = LOAD(X, i) - LOAD(St, i);
-        fid1 += abs_sum(dr);
+        fid1 += lane_abs_sum(dr);
         fid2 += dot64(dr);
         real3 oy = LOAD(y1, i);
         real3 ny = w1 * lane_clamp(oy - sigma * dr, (REAL)1);
@@ -368,28 +381,32 @@ __kernel void dual_step(int n, int q, __global const REAL *X, __global const REA
     energy_v[v] = (ACC)w1 * fid1 + (ACC)0.5 * (ACC)lam * fid2 + (ACC)nu * reg;
 }
 
-/* ------------------------------------------------------------------ helpers */
+/* ------------------------------------------------------------------ small helpers */
 
-__kernel void block_sum(int n, int block, __global const ACC *x, __global ACC *out, int nblocks) {
-    int b = get_global_id(0);
-    if (b >= nblocks) return;
-    int start = b * block;
+/* out[c] = sum x[c*block : (c+1)*block] over the first n entries of x, in a fixed order; one
+ * work-item per block. */
+__kernel void block_sum(int n, int block, __global const ACC *x, __global ACC *out) {
+    int c = get_global_id(0);
+    int start = c * block;
+    if (start >= n) return;
     int end = min(start + block, n);
     ACC s = 0;
     for (int i = start; i < end; ++i) s += x[i];
-    out[b] = s;
+    out[c] = s;
 }
 
+/* out[v] = sum_b |x[v, b]|^2. */
 __kernel void sumsq_rows(int n, int q, __global const REAL *x, __global ACC *out) {
     int v = get_global_id(0);
     if (v >= n) return;
     ACC s = 0;
-    for (int b = 0; b < q; ++b) s += dot64(LOAD(x, v * q + b));
+    for (int b = 0; b < q; ++b) s += dot64(LOAD(x, LANE(v, b)));
     out[v] = s;
 }
 
+/* x[v, b] <- f x[v, b]. */
 __kernel void scale_rows(int n, int q, __global REAL *x, REAL f) {
     int v = get_global_id(0);
     if (v >= n) return;
-    for (int b = 0; b < q; ++b) STORE(f * LOAD(x, v * q + b), x, v * q + b);
+    for (int b = 0; b < q; ++b) STORE(f * LOAD(x, LANE(v, b)), x, LANE(v, b));
 }

@@ -2,7 +2,7 @@
 
 One thread per vertex throughout. The mesh is given in CSR form (``offsets``, ``nbrs``) with
 ``rcode`` the reverse-slot codes (m's slot in each neighbour's ring, see
-``warpframe.backends.warp.reverse_codes``), so the adjoint is a gather: no atomics, and results
+``warpframe.backends.core.reverse_codes``), so the adjoint is a gather: no atomics, and results
 are bitwise reproducible.
 
 Data layout: a function with d columns is stored as ``q = ceil(d / 3)`` *lanes* of 3-vectors,
@@ -25,12 +25,19 @@ from typing import Any
 import warp as wp
 
 from .filterbank import extended_table
+from .layout import GROUP_CODES, PARAM_INDEX
 
 wp.set_module_options({"enable_backward": False})
 
-GROUP_NONE = 0
-GROUP_COORDINATE = 1
-GROUP_VERTEX = 2
+GROUP_NONE = wp.constant(GROUP_CODES["none"])
+GROUP_COORDINATE = wp.constant(GROUP_CODES["coordinate"])
+GROUP_VERTEX = wp.constant(GROUP_CODES["vertex"])
+P_SIGMA = wp.constant(PARAM_INDEX["sigma"])
+P_TAU = wp.constant(PARAM_INDEX["tau"])
+P_NU = wp.constant(PARAM_INDEX["nu"])
+P_LAM = wp.constant(PARAM_INDEX["lam"])
+P_W1 = wp.constant(PARAM_INDEX["w1"])
+P_WODD = wp.constant(PARAM_INDEX["wodd"])
 
 IntArray = wp.array(dtype=wp.int32)
 
@@ -153,7 +160,7 @@ def frow(r: int, s0: Any, p1: Any, p2: Any, p3: Any, p4: Any, p5: Any, p6: Any):
 
 @wp.func
 def high_coeffs(S: wp.array2d(dtype=Any), offsets: IntArray, nbrs: IntArray, regular: IntArray, v: int, b: int):
-    """High-pass rows 2-7 of (W S) at vertex v, lane b."""
+    """High-pass rows 1-6 of (W S) at vertex v, lane b."""
     s0, p1, p2, p3, p4, p5, p6 = ring_column(S, offsets, nbrs, regular, v, b)
     return (
         frow(1, s0, p1, p2, p3, p4, p5, p6),
@@ -220,27 +227,21 @@ def column_weight(MT: wp.array2d(dtype=Any), code: int):
 
 
 @wp.func
-def neighbour_term6(alpha: wp.array3d(dtype=Any), MT: wp.array2d(dtype=Any), k: int, code: int, b: int):
-    """Σ_{r=1..6} M[r, col] alpha[k, b, r-1]: the high-pass part of k's column involving m."""
+def neighbour_term(alpha: wp.array3d(dtype=Any), MT: wp.array2d(dtype=Any), k: int, code: int, b: int, R: int):
+    """Σ_r M[r, col] alpha[k, b, r] over the R rows that ``alpha`` holds (filter rows 7-R .. 6):
+    the part of k's column that involves m. The loop runs over all seven filter rows, so that
+    Warp unrolls it, and skips the rows that ``alpha`` does not hold."""
     col, f = column_weight(MT, code)
-    acc = alpha.dtype()
-    for r in range(6):
-        acc += MT[col, r + 1] * alpha[k, b, r]
-    return f * acc
-
-
-@wp.func
-def neighbour_term7(alpha: wp.array3d(dtype=Any), MT: wp.array2d(dtype=Any), k: int, code: int, b: int):
-    """Σ_{r=0..6} M[r, col] alpha[k, b, r]: all seven rows."""
-    col, f = column_weight(MT, code)
+    lo = 7 - R
     acc = alpha.dtype()
     for r in range(7):
-        acc += MT[col, r] * alpha[k, b, r]
+        if r >= lo:
+            acc += MT[col, r] * alpha[k, b, r - lo]
     return f * acc
 
 
 @wp.func
-def adjoint_high_at(
+def adjoint_at(
     alpha: wp.array3d(dtype=Any),
     MT: wp.array2d(dtype=Any),
     offsets: IntArray,
@@ -248,26 +249,35 @@ def adjoint_high_at(
     rcode: IntArray,
     m: int,
     b: int,
+    R: int,
 ):
-    """(W_highᵀ alpha)[m, lane b] as a gather; ``alpha`` is (n, q, 6): rows 2-7 only."""
+    """(Wᵀ alpha)[m, lane b] as a gather; ``alpha`` is (n, q, R) and holds filter rows 7-R .. 6
+    (R = 7: all rows; R = 6: the high-pass rows)."""
+    lo = 7 - R
     acc = alpha.dtype()
-    for r in range(6):
-        acc += type(acc[0])(MF[r + 1, 0]) * alpha[m, b, r]
+    for r in range(7):
+        if r >= lo:
+            acc += type(acc[0])(MF[r, 0]) * alpha[m, b, r - lo]
     start = offsets[m]
     end = offsets[m + 1]
     if end == start:  # isolated: its six slots hold the vertex itself
-        for r in range(6):
-            acc += type(acc[0])(MF[r + 1, 7]) * alpha[m, b, r]
+        for r in range(7):
+            if r >= lo:
+                acc += type(acc[0])(MF[r, 7]) * alpha[m, b, r - lo]
     for p in range(start, end):
-        acc += neighbour_term6(alpha, MT, nbrs[p], rcode[p], b)
+        acc += neighbour_term(alpha, MT, nbrs[p], rcode[p], b, R)
     return acc
 
 
 # ----------------------------------------------------------------------------- operator kernels
+# Every kernel takes the vertex count n (and the lane count q) first, with the same parameter
+# names and order as its twin in frame.cl; tests/test_kernel_sources.py checks that.
 
 
 @wp.kernel
 def analysis(
+    n: int,
+    q: int,
     S: wp.array2d(dtype=Any),
     offsets: IntArray,
     nbrs: IntArray,
@@ -276,7 +286,9 @@ def analysis(
 ):
     """out[v, b, :] = all seven rows of W S."""
     v = wp.tid()
-    for b in range(S.shape[1]):
+    if v >= n:
+        return
+    for b in range(q):
         s0, p1, p2, p3, p4, p5, p6 = ring_column(S, offsets, nbrs, regular, v, b)
         for r in range(7):
             out[v, b, r] = frow(r, s0, p1, p2, p3, p4, p5, p6)
@@ -284,6 +296,8 @@ def analysis(
 
 @wp.kernel
 def adjoint(
+    n: int,
+    q: int,
     alpha: wp.array3d(dtype=Any),
     MT: wp.array2d(dtype=Any),
     offsets: IntArray,
@@ -293,31 +307,27 @@ def adjoint(
 ):
     """out = Wᵀ alpha for all seven rows; ``alpha`` is (n, q, 7)."""
     m = wp.tid()
-    start = offsets[m]
-    end = offsets[m + 1]
-    for b in range(out.shape[1]):
-        acc = alpha.dtype()
-        for r in range(7):
-            acc += type(acc[0])(MF[r, 0]) * alpha[m, b, r]
-        if end == start:
-            for r in range(7):
-                acc += type(acc[0])(MF[r, 7]) * alpha[m, b, r]
-        for p in range(start, end):
-            acc += neighbour_term7(alpha, MT, nbrs[p], rcode[p], b)
-        out[m, b] = acc
+    if m >= n:
+        return
+    for b in range(q):
+        out[m, b] = adjoint_at(alpha, MT, offsets, nbrs, rcode, m, b, 7)
 
 
 @wp.kernel
 def high_pass(
+    n: int,
+    q: int,
     S: wp.array2d(dtype=Any),
     offsets: IntArray,
     nbrs: IntArray,
     regular: IntArray,
     out: wp.array3d(dtype=Any),
 ):
-    """out[v, b, :] = rows 2-7 of W S."""
+    """out[v, b, :] = rows 1-6 of W S."""
     v = wp.tid()
-    for b in range(S.shape[1]):
+    if v >= n:
+        return
+    for b in range(q):
         h1, h2, h3, h4, h5, h6 = high_coeffs(S, offsets, nbrs, regular, v, b)
         out[v, b, 0] = h1
         out[v, b, 1] = h2
@@ -329,6 +339,8 @@ def high_pass(
 
 @wp.kernel
 def high_pass_adjoint(
+    n: int,
+    q: int,
     alpha: wp.array3d(dtype=Any),
     MT: wp.array2d(dtype=Any),
     offsets: IntArray,
@@ -336,52 +348,23 @@ def high_pass_adjoint(
     rcode: IntArray,
     out: wp.array2d(dtype=Any),
 ):
+    """out = W_highᵀ alpha; ``alpha`` is (n, q, 6): rows 1-6 only."""
     m = wp.tid()
-    for b in range(out.shape[1]):
-        out[m, b] = adjoint_high_at(alpha, MT, offsets, nbrs, rcode, m, b)
+    if m >= n:
+        return
+    for b in range(q):
+        out[m, b] = adjoint_at(alpha, MT, offsets, nbrs, rcode, m, b, 6)
 
 
 # ----------------------------------------------------------------------------- solver kernels
-# params = [sigma, tau, nu, lam, w1, wodd]; the regulariser's operator is D W_high with
-# D = diag(1, 1, 1, wodd, wodd, wodd): wodd weights the odd (antisymmetric) rows 5-7
-
-
-@wp.kernel
-def prox_w(
-    Yb: wp.array2d(dtype=Any),
-    y2: wp.array3d(dtype=Any),
-    offsets: IntArray,
-    nbrs: IntArray,
-    regular: IntArray,
-    params: wp.array(dtype=Any),
-    group: int,
-    g2: wp.array3d(dtype=Any),
-):
-    """g2 = P_ν(y2 − σ D W Ȳ): the W block of η − T_β(η) at the extrapolated point."""
-    v = wp.tid()
-    sigma = params[0]
-    nu = params[2]
-    wodd = params[5]
-    total = wp.float64(0.0)
-    for b in range(Yb.shape[1]):
-        e1, e2, e3, e4, e5, e6, sq = projected_eta(Yb, y2, offsets, nbrs, regular, sigma, nu, wodd, group, v, b)
-        total += sq
-        g2[v, b, 0] = e1
-        g2[v, b, 1] = e2
-        g2[v, b, 2] = e3
-        g2[v, b, 3] = e4
-        g2[v, b, 4] = e5
-        g2[v, b, 5] = e6
-    if group == GROUP_VERTEX:
-        fv = ball_factor(total, nu)
-        if fv < type(nu)(1.0):
-            for b in range(Yb.shape[1]):
-                for r in range(6):
-                    g2[v, b, r] = fv * g2[v, b, r]
+# params: see layout.PARAMS. The regulariser's operator is D W_high with
+# D = diag(1, 1, 1, wodd, wodd, wodd): wodd weights the odd (antisymmetric) rows 4-6.
 
 
 @wp.kernel
 def prox_cols(
+    n: int,
+    q: int,
     Yb: wp.array2d(dtype=Any),
     y2: wp.array3d(dtype=Any),
     offsets: IntArray,
@@ -391,7 +374,7 @@ def prox_cols(
     group: int,
     cb: wp.array3d(dtype=Any),
 ):
-    """cb = per-vertex columns of W_highᵀ applied to g2 = P_ν(y2 − σ W Ȳ), ready to gather.
+    """cb = per-vertex columns of (D W_high)ᵀ applied to g2 = P_ν(y2 − σ D W Ȳ), ready to gather.
 
     Slot 0 is v's own column. For a regular v, slots 1-6 are the columns of its ring P1..P6,
     so a neighbour m at slot t reads slot t + 1. For a non-regular v, slot 1 holds the ring
@@ -399,14 +382,16 @@ def prox_cols(
     the ring into slot 0. The fused step then gathers one lane per neighbour instead of six.
     """
     v = wp.tid()
-    sigma = params[0]
-    nu = params[2]
-    wodd = params[5]
+    if v >= n:
+        return
+    sigma = params[P_SIGMA]
+    nu = params[P_NU]
+    wodd = params[P_WODD]
     start = offsets[v]
     deg = offsets[v + 1] - start
     reg = regular[v]
     total = wp.float64(0.0)
-    for b in range(Yb.shape[1]):
+    for b in range(q):
         e1, e2, e3, e4, e5, e6, sq = projected_eta(Yb, y2, offsets, nbrs, regular, sigma, nu, wodd, group, v, b)
         total += sq
         # the adjoint of D W_high: the odd rows carry the weight once more
@@ -432,13 +417,15 @@ def prox_cols(
     if group == GROUP_VERTEX:
         fv = ball_factor(total, nu)
         if fv < type(nu)(1.0):
-            for b in range(Yb.shape[1]):
+            for b in range(q):
                 for j in range(7):
                     cb[v, b, j] = fv * cb[v, b, j]
 
 
 @wp.kernel
 def apg_step_cols(
+    n: int,
+    q: int,
     cb: wp.array3d(dtype=Any),
     St: wp.array2d(dtype=Any),
     y1: wp.array2d(dtype=Any),
@@ -453,18 +440,20 @@ def apg_step_cols(
 ):
     """S⁺ = Ȳ − τ∇H(Ȳ), then Ȳ⁺ = S⁺ + β(S⁺ − S), fused; X and Yb are updated in place.
 
-    W_highᵀ g2 is gathered from :func:`prox_cols`: one lane per neighbour.
+    (D W_high)ᵀ g2 is gathered from :func:`prox_cols`: one lane per neighbour.
     """
     v = wp.tid()
-    sigma = params[0]
-    tau = params[1]
-    lam = params[3]
-    w1 = params[4]
+    if v >= n:
+        return
+    sigma = params[P_SIGMA]
+    tau = params[P_TAU]
+    lam = params[P_LAM]
+    w1 = params[P_W1]
     beta = momentum[it]
     one = type(sigma)(1.0)
     start = offsets[v]
     end = offsets[v + 1]
-    for b in range(St.shape[1]):
+    for b in range(q):
         wt = cb[v, b, 0]
         for p in range(start, end):
             code = rcode[p]
@@ -482,6 +471,8 @@ def apg_step_cols(
 
 @wp.kernel
 def dual_step(
+    n: int,
+    q: int,
     X: wp.array2d(dtype=Any),
     St: wp.array2d(dtype=Any),
     y1: wp.array2d(dtype=Any),
@@ -496,13 +487,14 @@ def dual_step(
 ):
     """y ← P_β(σ(C − AS) + y); per vertex, Σ(Δy/σ)² and the energy E(S) at v."""
     v = wp.tid()
-    sigma = params[0]
-    nu = params[2]
-    lam = params[3]
-    w1 = params[4]
-    wodd = params[5]
+    if v >= n:
+        return
+    sigma = params[P_SIGMA]
+    nu = params[P_NU]
+    lam = params[P_LAM]
+    w1 = params[P_W1]
+    wodd = params[P_WODD]
     one = type(sigma)(1.0)
-    q = St.shape[1]
     reg = wp.float64(0.0)
     hsq = wp.float64(0.0)
     esq = wp.float64(0.0)
@@ -567,30 +559,39 @@ def dual_step(
 
 
 @wp.kernel
-def block_sum(x: wp.array(dtype=wp.float64), block: int, out: wp.array(dtype=wp.float64)):
-    """out[b] = Σ x[b·block : (b+1)·block], summed in a fixed order."""
-    b = wp.tid()
-    start = b * block
-    end = wp.min(start + block, x.shape[0])
+def block_sum(n: int, block: int, x: wp.array(dtype=wp.float64), out: wp.array(dtype=wp.float64)):
+    """out[c] = Σ x[c·block : (c+1)·block] over the first n entries of x, in a fixed order;
+    one thread per block."""
+    c = wp.tid()
+    start = c * block
+    if start >= n:
+        return
+    end = wp.min(start + block, n)
     s = wp.float64(0.0)
     for i in range(start, end):
         s += x[i]
-    out[b] = s
+    out[c] = s
 
 
 @wp.kernel
-def sumsq_rows(x: wp.array2d(dtype=Any), out: wp.array(dtype=wp.float64)):
+def sumsq_rows(n: int, q: int, x: wp.array2d(dtype=Any), out: wp.array(dtype=wp.float64)):
+    """out[v] = Σ_b |x[v, b]|², in float64."""
     v = wp.tid()
+    if v >= n:
+        return
     s = wp.float64(0.0)
-    for b in range(x.shape[1]):
+    for b in range(q):
         s += dot64(x[v, b])
     out[v] = s
 
 
 @wp.kernel
-def scale_rows(x: wp.array2d(dtype=Any), f: Any):
+def scale_rows(n: int, q: int, x: wp.array2d(dtype=Any), f: Any):
+    """x[v, b] ← f x[v, b]."""
     v = wp.tid()
-    for b in range(x.shape[1]):
+    if v >= n:
+        return
+    for b in range(q):
         x[v, b] = f * x[v, b]
 
 
@@ -602,7 +603,6 @@ def _declare_overloads():
         wp.overload(adjoint, {"alpha": v3, "MT": t2, "out": v2})
         wp.overload(high_pass, {"S": v2, "out": v3})
         wp.overload(high_pass_adjoint, {"alpha": v3, "MT": t2, "out": v2})
-        wp.overload(prox_w, {"Yb": v2, "y2": v3, "params": a1, "g2": v3})
         wp.overload(dual_step, {"X": v2, "St": v2, "y1": v2, "y2": v3, "params": a1})
         wp.overload(prox_cols, {"Yb": v2, "y2": v3, "params": a1, "cb": v3})
         wp.overload(apg_step_cols, {"cb": v3, "St": v2, "y1": v2, "params": a1, "momentum": a1, "X": v2, "Yb": v2})

@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from warpframe.backends.numpy_ref import FrameOps, project
-from warpframe.model import fidelity_weights
+from warpframe.model import FrameOps, project
+from warpframe.options import fidelity_weights
 
 
 def high_pass_matrix(topo) -> sp.csr_matrix:
@@ -22,7 +22,7 @@ def high_pass_matrix(topo) -> sp.csr_matrix:
 
 def chambolle_pock(topo, S_noisy, *, lam, nu, fidelity, group, odd_weight=1.0, iters=40000):
     """min_S h(S) + w1‖S − S̃‖₁ + ν Σ_g ‖(D W S)_g‖, returning S (n, d); D weights the odd
-    rows 5-7 (rows 3, 4, 5 of each vertex's six) by ``odd_weight``."""
+    rows 4-6 (entries 3, 4, 5 of each vertex's six high-pass coefficients) by ``odd_weight``."""
     w1, lam_eff = fidelity_weights(fidelity, lam)
     Wm = high_pass_matrix(topo)
     row_w = np.where(np.arange(Wm.shape[0]) % 6 < 3, 1.0, odd_weight)

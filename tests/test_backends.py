@@ -6,9 +6,9 @@ import pytest
 
 import warpframe as wf
 import warpframe.backends
-from warpframe.backends import numpy_ref as nr
 from warpframe.backends import warp as wb
 from warpframe.meshes import icosphere
+from warpframe.model import FrameOps, project
 from warpframe.topology import build_topology
 
 from backends import fast_backends
@@ -81,7 +81,7 @@ def _projection_cases(n, d, nu, rng):
     return eta
 
 
-@parametrize_backends
+@pytest.mark.parametrize("backend, device", BACKENDS + [("numpy", None)], ids=IDS + ["numpy"])
 @pytest.mark.parametrize("dtype", DTYPES)
 @pytest.mark.parametrize("group", ["none", "coordinate", "vertex"])
 def test_group_projection_in_prox_and_dual(backend, device, dtype, group):
@@ -90,14 +90,21 @@ def test_group_projection_in_prox_and_dual(backend, device, dtype, group):
     n, nu = len(V), 0.7
     topo = build_topology(F, n)
     eta = _projection_cases(n, 3, nu, np.random.default_rng(0))
-    expect = nr.project(eta, nu, group)
-    mod = warpframe.backends.get(backend)
-    st = mod.SolverState(topo, np.zeros((n, 3)), lam=1.0, nu=nu, w1=1.0, group=group, device=device, dtype=dtype)
-    st.set_dual(np.zeros((n, 3)), eta)
-    # prox at Ȳ = X = 0 gives g2 = P(y2)
-    got = st.prox(1.0)
-    np.testing.assert_allclose(got, expect, rtol=RTOL[dtype] * 10, atol=RTOL[dtype] * nu)
+    expect = project(eta, nu, group)
+    be = warpframe.backends.get(backend)
+    mesh = be.mesh(topo, device=device, dtype=dtype)
+    kw = dict(lam=1.0, nu=nu, w1=1.0, group=group, odd_weight=1.0)
+    zero = np.zeros((n, 3))
+    # the fused prox and gather: one APG step with τ = 1 from S = S̃ = 0 and y1 = 0 lands on
+    # W_highᵀ P(y2), the projection through prox_cols's per-vertex columns
+    st = be.solver(mesh, zero, **kw)
+    st.set_dual(zero, eta)
+    st.apg(1.0, 1.0, 1)
+    ref = FrameOps(topo).high_adjoint(expect)
+    assert rel(st.result(), ref) < 10 * RTOL[dtype]
     # the dual step at S = S̃ = 0 gives y2 ← P(y2), and the residual Σ(Δy)²
+    st = be.solver(mesh, zero, **kw)
+    st.set_dual(zero, eta)
     res, _ = st.dual_update(1.0)
     np.testing.assert_allclose(st.dual()[1], expect, rtol=RTOL[dtype] * 10, atol=RTOL[dtype] * nu)
     assert res == pytest.approx(np.sum((expect - eta) ** 2), rel=1e-5)
@@ -193,11 +200,11 @@ def test_device_validation():
     with pytest.raises(ValueError, match="device"):
         wb.resolve_device("tpu")
     with pytest.raises(ValueError, match="dtype"):
-        wb._float(np.float16, "cpu")
+        wb.float_type(np.float16)
     if has_opencl():
         from warpframe.backends import opencl as ob
 
         with pytest.raises(ValueError, match="out of range"):
-            ob._pick_device(99)
+            ob.pick_device(99)
         with pytest.raises(ValueError, match="No OpenCL device matches"):
-            ob._pick_device("no-such-device")
+            ob.pick_device("no-such-device")

@@ -71,7 +71,7 @@ def test_linear_function_on_flat_grid():
         alpha = fr.analysis(a * V[:, 0] + b * V[:, 1])
         inner = t.regular
         assert inner.sum() == (nx - 1) * (ny - 1)
-        # rows 2-4 annihilate linear functions at interior vertices
+        # rows 1-3 annihilate linear functions at interior vertices
         assert np.max(np.abs(alpha[inner, 1:4])) < 1e-13
         # Worked out by hand: P1 is the lower-left neighbour (the smallest index), the ring runs
         # counter-clockwise, so P1..P3 sit at (-1/2, -√3/2), (1/2, -√3/2), (1, 0) from the

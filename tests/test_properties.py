@@ -64,8 +64,8 @@ def test_generated_meshes(mesh):
     assert np.all(np.isfinite(res.vertices))
     c, s = bbox_normalization(noisy)
     topo = build_topology(F, n)
-    e_out = energy_terms(normalize(res.vertices, c, s), normalize(noisy, c, s), topo, lam=100.0, nu=2.0)["total"]
-    e_in = energy_terms(normalize(noisy, c, s), normalize(noisy, c, s), topo, lam=100.0, nu=2.0)["total"]
+    e_out = energy_terms(normalize(res.vertices, c, s), normalize(noisy, c, s), topo, lam=100.0, nu=2.0, odd_weight=1.0)["total"]
+    e_in = energy_terms(normalize(noisy, c, s), normalize(noisy, c, s), topo, lam=100.0, nu=2.0, odd_weight=1.0)["total"]
     # ALM is not monotone: an iterate stopped at the default tolerance may sit a hair above the
     # minimum, which can equal E(S̃) when nothing moves. 1e-5 is well inside the 1e-4 energy gap
     # that the solver is held to elsewhere.

@@ -4,8 +4,7 @@ import numpy as np
 import pytest
 
 import warpframe as wf
-from warpframe import solver as solver_mod
-from warpframe.solver import Schedule
+from warpframe.options import SCHEDULES, Schedule
 from warpframe.meshes import icosphere, omega1
 from warpframe.model import bbox_normalization, energy_terms, normalize
 from warpframe.topology import build_topology
@@ -44,11 +43,15 @@ def test_reaches_the_minimum(small_noisy, fidelity, group, nu):
     Sn = normalize(noisy, c, s)
     topo = build_topology(F, len(V))
     x = chambolle_pock(topo, Sn, lam=11.0, nu=nu, fidelity=fidelity, group=group, iters=20000)
-    e_ref = energy_terms(x, Sn, topo, lam=11.0, nu=nu, fidelity=fidelity, group=group)["total"]
+    e_ref = energy_terms(x, Sn, topo, lam=11.0, nu=nu, fidelity=fidelity, group=group, odd_weight=1.0)["total"]
     res = wf.denoise(noisy, F, odd_weight=1.0, displacement="free", polish=0, lam=11.0, nu=nu, fidelity=fidelity, group=group, tol=1e-8, schedule=ACCURATE, max_outer=1000, backend="numpy")
     assert res.converged
-    e = energy_terms(normalize(res.vertices, c, s), Sn, topo, lam=11.0, nu=nu, fidelity=fidelity, group=group)["total"]
+    e = energy_terms(normalize(res.vertices, c, s), Sn, topo, lam=11.0, nu=nu, fidelity=fidelity, group=group,
+                     odd_weight=1.0)["total"]
     assert e == pytest.approx(res.energy[-1], rel=1e-9)
+    # the public energy, given the result's model, evaluates the same model in the same frame
+    assert wf.energy(res.vertices, noisy, F, **res.model) == pytest.approx(res.energy[-1], rel=1e-9)
+    assert res.model["frame"][1] == s
     assert abs(e - e_ref) <= 1e-4 * e_ref
     # the result is not the input: the minimum is a real smoothing
     assert np.max(np.abs(res.vertices - noisy)) > 1e-3 * s
@@ -81,7 +84,7 @@ def test_default_tolerance_is_within_gap(small_noisy):
     Sn = normalize(noisy, c, s)
     topo = build_topology(F, len(V))
     x = chambolle_pock(topo, Sn, lam=11.0, nu=2.0, fidelity="l1+l2", group="coordinate", iters=20000)
-    e_ref = energy_terms(x, Sn, topo, lam=11.0, nu=2.0)["total"]
+    e_ref = energy_terms(x, Sn, topo, lam=11.0, nu=2.0, odd_weight=1.0)["total"]
     res = wf.denoise(noisy, F, odd_weight=1.0, displacement="free", polish=0, lam=11.0, nu=2.0, backend="numpy")
     assert res.converged and abs(res.energy[-1] - e_ref) <= 1e-4 * e_ref
 
@@ -106,7 +109,7 @@ def test_energy_decreases_from_input(small_noisy):
 
 
 def test_paper_nu_is_a_no_op(small_noisy):
-    # DESIGN §2: on normalised meshes the paper's ν = 0.2 returns the input unchanged (paper model).
+    # docs/design.md §2: on normalised meshes the paper's ν = 0.2 returns the input unchanged (paper model).
     V, F, noisy = small_noisy
     res = wf.denoise(noisy, F, odd_weight=1.0, displacement="free", polish=0, lam=11.0, nu=0.2, tol=1e-7, backend="numpy")
     np.testing.assert_allclose(res.vertices, noisy, atol=1e-5 * np.ptp(noisy))
@@ -134,8 +137,8 @@ def test_output_dtype_and_order(small_noisy):
 
 def test_divergence_is_an_error(small_noisy):
     V, F, noisy = small_noisy
-    # the paper's step τ = 1 diverges for λ = 11 (DESIGN §3): that must raise, never return a mesh
-    paper_tau = dataclasses.replace(solver_mod.SCHEDULES["paper"], tau=1.0)
+    # the paper's step τ = 1 diverges for λ = 11 (docs/design.md §3): that must raise, never return a mesh
+    paper_tau = dataclasses.replace(SCHEDULES["paper"], tau=1.0)
     with pytest.raises(wf.DivergenceError, match="no result"):
         wf.denoise(noisy, F, lam=11.0, nu=2.0, schedule=paper_tau, max_outer=50, backend="numpy")
 

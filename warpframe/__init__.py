@@ -7,15 +7,18 @@ from .frame import Frame
 from .metrics import normal_error, snr, vertex_error
 from .model import energy
 from .noise import add_mixed_noise, add_mixed_noise_field
-from .solver import DenoiseResult, DivergenceError, Schedule, denoise, denoise_field
+from .options import Options, Schedule
+from .solver import DenoiseResult, Denoiser, DivergenceError, denoise, denoise_field
 from .topology import Topology, build_topology
 
 __version__ = "0.1.0"
 
 __all__ = [
     "DenoiseResult",
+    "Denoiser",
     "DivergenceError",
     "Frame",
+    "Options",
     "Schedule",
     "Topology",
     "add_mixed_noise",

@@ -115,8 +115,8 @@ def denoise_many(paths, out_dir, client=None, *, input_root=None, workers: int =
     Returns
     -------
     list of dict
-        One record per input: ``status`` ("ok", "skipped" when up to date, "failed"), times,
-        statistics and errors.
+        One record per input: ``status`` ("ok" or "failed"), ``skipped`` (True when the output
+        was up to date and not recomputed), times, statistics and errors.
     """
     import os
 

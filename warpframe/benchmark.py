@@ -30,7 +30,10 @@ from pathlib import Path
 
 import numpy as np
 
+from . import backends
 from .meshes import icosphere, subdivide, torus
+from .options import PAPER, SCHEDULES, SURFACE, Options, Schedule, fidelity_weights
+from .solver import Denoiser
 from .topology import build_topology
 
 
@@ -99,38 +102,35 @@ def triad_numpy(n: int = 20_000_000, repeats: int = 5) -> float:
 
 def triad_opencl(n: int = 20_000_000, repeats: int = 5) -> float | None:
     """All-thread STREAM triad as an OpenCL kernel on the default OpenCL device, GB/s."""
-    try:
-        from .backends import opencl as ob
+    from .backends import opencl as ob
 
-        if not ob.available():
-            return None
-        cl = ob._cl()
-        ctx, queue, _ = ob._context(None)
-        prg = cl.Program(ctx, "__kernel void triad(__global float *a, __global const float *b, "
-                              "__global const float *c, float s) { int i = get_global_id(0); a[i] = b[i] + s * c[i]; }").build()
-        mf = cl.mem_flags
-        hb = np.random.default_rng(0).random(n).astype(np.float32)
-        B = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=hb)
-        C = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=hb)
-        A = cl.Buffer(ctx, mf.WRITE_ONLY, size=hb.nbytes)
-        k = cl.Kernel(prg, "triad")
-        k.set_args(A, B, C, np.float32(3.0))
-
-        def run():
-            cl.enqueue_nd_range_kernel(queue, k, (n,), None)
-            queue.finish()
-
-        run()
-        return 3 * 4 * n / _median_time(run, repeats) / 1e9
-    except Exception:  # noqa: BLE001 - a baseline that cannot run is reported as missing
+    if not ob.available():
         return None
+    import pyopencl as cl
+
+    ctx, queue, _ = ob.context(None)
+    prg = cl.Program(ctx, "__kernel void triad(__global float *a, __global const float *b, "
+                          "__global const float *c, float s) { int i = get_global_id(0); a[i] = b[i] + s * c[i]; }").build()
+    mf = cl.mem_flags
+    hb = np.random.default_rng(0).random(n).astype(np.float32)
+    B = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=hb)
+    C = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=hb)
+    A = cl.Buffer(ctx, mf.WRITE_ONLY, size=hb.nbytes)
+    k = cl.Kernel(prg, "triad")
+    k.set_args(A, B, C, np.float32(3.0))
+
+    def run():
+        cl.enqueue_nd_range_kernel(queue, k, (n,), None)
+        queue.finish()
+
+    run()
+    return 3 * 4 * n / _median_time(run, repeats) / 1e9
 
 
 def copy_bandwidth_warp(device: str, n: int = 50_000_000, repeats: int = 5) -> float:
     """Device-to-device copy bandwidth (read + write), GB/s."""
-    from .backends import warp as wb
+    import warp as wp
 
-    wp, _ = wb._warp()
     a = wp.zeros(n, dtype=wp.float32, device=device)
     b = wp.zeros(n, dtype=wp.float32, device=device)
 
@@ -167,20 +167,27 @@ def bench_meshes(quick: bool, meshes_dir: Path | None):
 # --------------------------------------------------------------------------- measurements
 
 
-def _state(backend, topo, S, dtype, device=None, reorder=True):
-    from . import backends
-
-    mod = backends.get(backend)
-    if backend == "numpy":
-        return mod.SolverState(topo, S, lam=100.0, nu=2.0, w1=1.0, group="coordinate")
-    return mod.SolverState(topo, S, lam=100.0, nu=2.0, w1=1.0, group="coordinate", device=device, dtype=dtype, reorder=reorder)
+#: The model every throughput measurement runs: the surface defaults (its cost does not depend
+#: on the values of λ, ν and ω).
+BENCH_MODEL = {**SURFACE.keywords(), "fidelity": "l1+l2", "group": "coordinate"}
 
 
-def _sync(st):
-    if hasattr(st, "wp"):
-        st.wp.synchronize_device(st.device)
-    elif hasattr(st, "queue"):
-        st.queue.finish()
+def bench_state(backend, topo, S, dtype, device=None, reorder=True):
+    """A solver state through the public backend interface."""
+    be = backends.get(backend)
+    mesh = be.mesh(topo, device=device, dtype=dtype, reorder=reorder)
+    w1, lam = fidelity_weights(BENCH_MODEL["fidelity"], BENCH_MODEL["lam"])
+    return be.solver(mesh, S, lam=lam, nu=BENCH_MODEL["nu"], w1=w1, group=BENCH_MODEL["group"],
+                     odd_weight=BENCH_MODEL["odd_weight"])
+
+
+def _timed(fn, st):
+    """``fn`` followed by a device synchronisation, so that the clock sees all of its work."""
+    def run():
+        fn()
+        st.synchronize()
+
+    return run
 
 
 def measure_backend(backend, device, name, topo, V, *, dtype, repeats, full_iters):
@@ -188,82 +195,34 @@ def measure_backend(backend, device, name, topo, V, *, dtype, repeats, full_iter
     n = topo.n_vertices
     rss0 = rss_mb()
     t = time.perf_counter()
-    st = _state(backend, topo, V, dtype, device)
+    st = bench_state(backend, topo, V, dtype, device)
     setup = time.perf_counter() - t
     rec = {"backend": backend, "device": str(device or "cpu"), "mesh": name, "n": n, "dtype": np.dtype(dtype).name,
            "setup_s": setup}
     inner = 2 if backend == "numpy" and n > 200_000 else 10
-    st.apg(1.0, 0.2, 2)
-    _sync(st)
-
-    def apg():
-        st.apg(1.0, 0.2, inner)
-        _sync(st)
-
-    rec["apg_iter_ms"] = 1e3 * _median_time(apg, repeats) / inner
-    ops = _operator_timers(backend, st)
-    for key, fn in ops.items():
+    _timed(lambda: st.apg(1.0, 0.2, 2), st)()
+    rec["apg_iter_ms"] = 1e3 * _median_time(_timed(lambda: st.apg(1.0, 0.2, inner), st), repeats) / inner
+    for key, fn in (("analysis_ms", st.high_pass), ("adjoint_ms", st.high_pass_adjoint)):
         fn()
-        rec[key] = 1e3 * _median_time(fn, repeats)
+        rec[key] = 1e3 * _median_time(_timed(fn, st), repeats)
     itemsize = 8 if backend == "numpy" else np.dtype(dtype).itemsize
     bpv = bytes_per_vertex_iteration(itemsize)
     rec["bytes_per_vertex_iter"] = bpv
     rec["apg_gbps"] = bpv * n / (rec["apg_iter_ms"] / 1e3) / 1e9
     rec["vertex_iters_per_s"] = n / (rec["apg_iter_ms"] / 1e3)
     rec["host_rss_delta_mb"] = rss_mb() - rss0
-    if hasattr(st, "device_bytes"):
+    if backend != "numpy":
         rec["device_bytes_per_vertex"] = st.device_bytes() / n
     if full_iters and not (backend == "numpy" and n > 200_000):
-        from .solver import Schedule, solve
-
         sched = Schedule("bench", sigma0=1.0, growth=1.5, step=0.0, inner_iters=10, sigma_max=200.0)
+        opts = Options(**BENCH_MODEL, backend=backend, device=device, dtype=dtype, tol=1e-30,
+                       max_outer=full_iters // 10, schedule=sched, normalize=False)
         t = time.perf_counter()
-        solve(topo, V, lam=100.0, nu=2.0, fidelity="l1+l2", group="coordinate", backend=backend, device=device,
-              dtype=dtype, tol=1e-30, max_outer=full_iters // 10, schedule=sched)
+        Denoiser(topo, opts).denoise_field(V)  # one-shot: tables, power iteration and solve
         rec["denoise_fixed_s"] = time.perf_counter() - t
         rec["denoise_fixed_iters"] = full_iters
     del st
     return rec
-
-
-def _operator_timers(backend, st):
-    """Device-resident W and Wᵀ launches of a solver state."""
-    if backend == "numpy":
-        ops = st.ops
-        X = st.X
-        a = ops.high(X)
-        return {"analysis_ms": lambda: ops.high(X), "adjoint_ms": lambda: ops.high_adjoint(a)}
-    if backend == "warp":
-        wp, k, m = st.wp, st.k, st.mesh
-        scratch = wp.zeros(st.y2.shape, dtype=st.y2.dtype, device=st.device)
-
-        def ana():
-            wp.launch(k.high_pass, dim=st.n, inputs=[st.X, m.offsets, m.nbrs, m.regular, scratch], device=st.device)
-            wp.synchronize_device(st.device)
-
-        def adj():
-            wp.launch(k.high_pass_adjoint, dim=st.n, inputs=[scratch, m.MT, m.offsets, m.nbrs, m.rcode, st.Yb], device=st.device)
-            wp.synchronize_device(st.device)
-
-        return {"analysis_ms": ana, "adjoint_ms": adj}
-    from .backends.opencl import _zeros
-
-    K, m = st.K, st.mesh
-    N, Q = np.int32(st.n), np.int32(st.q)
-    scratch = _zeros(st.ctx, (st.n, st.q, 6, 3), st.np_dtype)
-    st.bench_scratch = scratch  # set_args keeps no reference: the buffer must outlive the launches
-    K["high_pass"].set_args(N, Q, st.X, m.offsets, m.nbrs, m.regular, m.MT, scratch)
-    K["adjoint"].set_args(N, Q, np.int32(6), scratch, m.MT, m.offsets, m.nbrs, m.rcode, st.Yb)
-
-    def ana():
-        st._run(K["high_pass"])
-        st.queue.finish()
-
-    def adj():
-        st._run(K["adjoint"])
-        st.queue.finish()
-
-    return {"analysis_ms": ana, "adjoint_ms": adj}
 
 
 def compile_times() -> dict:
@@ -272,10 +231,10 @@ def compile_times() -> dict:
 
     out = {}
     code_warp = ("import time, numpy as np; t=time.perf_counter();"
-                 "from warpframe.backends import warp as wb; wp,k=wb._warp(); wp.load_module(k, device='cpu');"
+                 "from warpframe.backends import warp as wb; wb.open_device('cpu', np.float32).load();"
                  "print(time.perf_counter()-t)")
-    code_cl = ("import time, numpy as np; from warpframe.backends import opencl as ob; ctx,q,dev=ob._context(None);"
-               "t=time.perf_counter(); [ob._program(ctx, dev, dt) for dt in (np.float32, np.float64)];"
+    code_cl = ("import time, numpy as np; from warpframe.backends import opencl as ob; ob.context(None);"
+               "t=time.perf_counter(); [ob.open_device(None, dt) for dt in (np.float32, np.float64)];"
                "print(time.perf_counter()-t)")
     with tempfile.TemporaryDirectory() as d:
         for key, code, var in [("warp_cpu", code_warp, "WARP_CACHE_PATH"), ("opencl", code_cl, "POCL_CACHE_DIR")]:
@@ -301,23 +260,16 @@ def ordering(backend, device, dtype, V, F, repeats):
     for label, VV, FF, reorder in [("generated order", V, F, False), ("random order, RCM renumbering (default)", V[perm], inv[F], True),
                                    ("random order, no renumbering", V[perm], inv[F], False)]:
         topo = build_topology(FF, n)
-        st = _state(backend, topo, VV, dtype, device, reorder=reorder)
-        st.apg(1.0, 0.2, 2)
-        _sync(st)
-
-        def run():
-            st.apg(1.0, 0.2, 10)
-            _sync(st)
-
-        rows[label] = 1e3 * _median_time(run, repeats) / 10
+        st = bench_state(backend, topo, VV, dtype, device, reorder=reorder)
+        _timed(lambda: st.apg(1.0, 0.2, 2), st)()
+        rows[label] = 1e3 * _median_time(_timed(lambda: st.apg(1.0, 0.2, 10), st), repeats) / 10
         del st
     return rows
 
 
-#: The models whose schedules are measured: the paper's (λ = 11, ν = 2, ω = 1) and the surface
-#: defaults (λ = 100, ν = 6, ω = 0); the refine stages do not touch the solve.
-SCHEDULE_MODELS = {"paper model": {"lam": 11.0, "nu": 2.0, "odd_weight": 1.0},
-                   "defaults": {"lam": 100.0, "nu": 6.0, "odd_weight": 0.0}}
+#: The models whose schedules are measured: the paper's and the surface defaults (see
+#: :mod:`warpframe.options`); the refine stages do not touch the solve.
+SCHEDULE_MODELS = {"paper model": PAPER.keywords(), "defaults": SURFACE.keywords()}
 
 
 def schedule_efficiency(meshes_dir: Path | None, quick: bool, schedules=None) -> list[dict]:
@@ -328,7 +280,6 @@ def schedule_efficiency(meshes_dir: Path | None, quick: bool, schedules=None) ->
 
     from . import add_mixed_noise
     from .model import bbox_normalization, normalize
-    from .solver import SCHEDULES, Schedule, solve
 
     schedules = schedules or {"fast": SCHEDULES["fast"], "paper": SCHEDULES["paper"]}
     cases = []
@@ -346,16 +297,17 @@ def schedule_efficiency(meshes_dir: Path | None, quick: bool, schedules=None) ->
         noisy, _ = add_mixed_noise(V, F, impulse_ratio=0.2, sigma=0.2, amplitude=1.0, seed=0)
         c, s = bbox_normalization(noisy)
         Sn = normalize(noisy, c, s)
-        topo = build_topology(F, len(V))
+        # the normalised coordinates, solved as they are: a field with no normalisation of its own
+        dn = Denoiser(build_topology(F, len(V)), **common, normalize=False)
         for model, mkw in SCHEDULE_MODELS.items():
             # a long, tight reference run: 20 APG steps per outer iteration, σ up to 1e4
-            ref = solve(topo, Sn, **mkw, **common, tol=1e-9, max_outer=2000,
-                        schedule=Schedule("reference", 1.0, 1.3, 0.0, 20, 1e4))
+            ref = dn.denoise_field(Sn, **mkw, tol=1e-9, max_outer=2000,
+                                   schedule=Schedule("reference", 1.0, 1.3, 0.0, 20, 1e4))
             e_ref = min(ref.energy)
             for sname, sched in schedules.items():
                 hist = []
-                solve(topo, Sn, **mkw, **common, tol=1e-30, max_outer=400 if sched.growth > 1 else 200, schedule=sched,
-                      callback=lambda info: hist.append(info["energy"]) or (info["energy"] - e_ref) / e_ref < 1e-3)
+                dn.denoise_field(Sn, **mkw, tol=1e-30, max_outer=400 if sched.growth > 1 else 200, schedule=sched,
+                                 callback=lambda info: hist.append(info["energy"]) or (info["energy"] - e_ref) / e_ref < 1e-3)
                 gaps = [(e - e_ref) / e_ref for e in hist]
                 k = next((i for i, g in enumerate(gaps) if g < 1e-3), None)
                 out.append({"mesh": name, "n": len(V), "model": model, "schedule": sname, "reference_energy": e_ref,

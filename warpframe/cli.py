@@ -38,42 +38,47 @@ def _device(s: str):
 
 
 def _add_solver_options(p):
+    from .options import (BACKEND_CHOICES, DISPLACEMENTS, DTYPE_CHOICES, FIDELITIES, GROUPS, PAPER, SCHEDULES,
+                          SURFACE, Options)
+
+    o = Options()
     g = p.add_argument_group("model and solver")
-    g.add_argument("--lam", type=_number, default=None, help="quadratic fidelity weight λ (default: measured)")
-    g.add_argument("--nu", type=_number, default=None, help="regulariser weight ν (default: measured, per fidelity)")
-    g.add_argument("--fidelity", default="l1+l2", choices=["l1+l2", "l1", "l2"])
-    g.add_argument("--group", default="coordinate", choices=["coordinate", "vertex", "none"])
+    g.add_argument("--lam", type=_number, default=None,
+                   help=f"quadratic fidelity weight λ (default {SURFACE.lam:g} for l1+l2, else {PAPER.lam:g})")
+    g.add_argument("--nu", type=_number, default=None,
+                   help="regulariser weight ν (default " + ", ".join(f"{v:g} for {k}" for k, v in SURFACE.nu.items()) + ")")
+    g.add_argument("--fidelity", default=o.fidelity, choices=FIDELITIES)
+    g.add_argument("--group", default=o.group, choices=GROUPS)
     g.add_argument("--odd-weight", type=_number, default=None,
-                   help="weight in [0, 1] of the first-difference (odd) high-pass rows; 1 is the paper's model "
-                        "(default: measured)")
-    g.add_argument("--polish", type=int, default=None, help="Taubin iterations after the solve (surfaces; default: measured)")
+                   help=f"weight in [0, 1] of the first-difference (odd) high-pass rows; 1 is the paper's model "
+                        f"(default {SURFACE.odd_weight:g})")
+    g.add_argument("--polish", type=int, default=None, help=f"Taubin iterations after the solve (default {SURFACE.polish})")
     g.add_argument("--sharpness", type=_number, default=None,
-                   help="exponent p of the polish's neighbour weights max(n_i.n_j, 0)^p; 0 is uniform (default: measured)")
-    g.add_argument("--displacement", default=None, choices=["normal", "free"],
+                   help="exponent p of the polish's neighbour weights max(n_i.n_j, 0)^p; 0 is uniform "
+                        f"(default {SURFACE.sharpness:g})")
+    g.add_argument("--displacement", default=None, choices=DISPLACEMENTS,
                    help="'normal': vertices move only along the denoised normals, keeping the input's sampling "
-                        "(surfaces; default: normal)")
-    g.add_argument("--backend", default="auto", choices=["auto", "warp", "opencl", "numpy"])
+                        f"(default {SURFACE.displacement})")
+    g.add_argument("--backend", default=o.backend, choices=BACKEND_CHOICES)
     g.add_argument("--device", type=_device, default=None, help="'cpu', 'cuda:0', or an OpenCL device index/name")
-    g.add_argument("--dtype", default=None, choices=["float32", "float64"], help="working precision of the fast backends")
-    g.add_argument("--tol", type=_number, default=None, help="RMS constraint residual to stop at")
-    g.add_argument("--max-outer", type=int, default=None, help="maximum outer (ALM) iterations")
-    g.add_argument("--inner-iters", type=int, default=None, help="APG iterations per outer iteration")
-    g.add_argument("--schedule", default="fast", choices=["fast", "paper"], help="σ schedule")
+    g.add_argument("--dtype", default=None, choices=DTYPE_CHOICES,
+                   help="working precision of the fast backends (default float32)")
+    g.add_argument("--tol", type=_number, default=o.tol, help=f"RMS constraint residual to stop at (default {o.tol:g})")
+    g.add_argument("--max-outer", type=int, default=o.max_outer,
+                   help=f"maximum outer (ALM) iterations (default {o.max_outer})")
+    g.add_argument("--inner-iters", type=int, default=None,
+                   help=f"APG iterations per outer iteration (default {SCHEDULES[o.schedule].inner_iters})")
+    g.add_argument("--schedule", default=o.schedule, choices=tuple(SCHEDULES), help="σ schedule")
+
+
+#: The command-line options that are fields of warpframe.Options.
+_OPTION_ARGS = ("lam", "nu", "fidelity", "group", "odd_weight", "polish", "sharpness", "displacement", "backend",
+                "device", "dtype", "tol", "max_outer", "inner_iters", "schedule")
 
 
 def _solver_kwargs(args) -> dict:
-    kw = {"lam": args.lam, "nu": args.nu, "fidelity": args.fidelity, "group": args.group, "backend": args.backend,
-          "device": args.device, "schedule": args.schedule, "inner_iters": args.inner_iters}
-    for name in ("odd_weight", "polish", "sharpness", "displacement"):
-        if getattr(args, name) is not None:
-            kw[name] = getattr(args, name)
-    if args.dtype:
-        kw["dtype"] = args.dtype
-    if args.tol is not None:
-        kw["tol"] = args.tol
-    if args.max_outer is not None:
-        kw["max_outer"] = args.max_outer
-    return kw
+    """The Options overrides the command line gives (None: the measured default)."""
+    return {name: getattr(args, name) for name in _OPTION_ARGS if getattr(args, name) is not None}
 
 
 def _notice(msg: str, args) -> None:
@@ -231,6 +236,9 @@ def cmd_bench(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .noise import SCALES
+    from .options import BACKEND_CHOICES
+
     p = _Parser(prog="warpframe", description="Feature-preserving denoising of meshes under mixed Gaussian and impulse noise.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
@@ -250,7 +258,7 @@ def build_parser() -> argparse.ArgumentParser:
     n.add_argument("--sigma", type=float, default=0.2, help="Gaussian σ, in units of --scale")
     n.add_argument("--mu", type=float, default=0.0)
     n.add_argument("--amplitude", type=float, default=1.0, help="impulses are uniform in ±amplitude")
-    n.add_argument("--scale", default="edge", choices=["edge", "bbox"])
+    n.add_argument("--scale", default="edge", choices=SCALES)
     n.add_argument("--seed", type=int, default=None)
     n.add_argument("--force", action="store_true")
     n.add_argument("--quiet", action="store_true")
@@ -274,7 +282,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     m = sub.add_parser("demo", help="run the built-in demo (no input files needed)")
     m.add_argument("-o", "--output", default="warpframe_demo", help="output folder (default: warpframe_demo)")
-    m.add_argument("--backend", default="auto", choices=["auto", "warp", "opencl", "numpy"])
+    m.add_argument("--backend", default="auto", choices=BACKEND_CHOICES)
     m.add_argument("--device", type=_device, default=None)
     m.add_argument("--force", action="store_true", help="overwrite the demo's files in the folder")
     m.add_argument("--json", action="store_true")

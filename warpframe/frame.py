@@ -1,4 +1,4 @@
-"""The undecimated one-level tight wavelet frame on a triangle mesh (DESIGN §1).
+"""The undecimated one-level tight wavelet frame on a triangle mesh (docs/design.md §1).
 
 ``W`` maps a function ``S (n, d)`` to coefficients ``alpha (n, 7, d)``: for every vertex, the
 filter matrix :data:`FILTERS` applied to the data column ``[S(v), S(P1), ..., S(P6)]``. A
@@ -107,7 +107,7 @@ class Frame:
         return out[:, 0] if squeeze else out
 
     def high_pass(self, S, **kw) -> np.ndarray:
-        """Rows 2-7 of W S, shape (n, 6) or (n, 6, d): the regulariser's coefficients."""
+        """Rows 1-6 of W S, shape (n, 6) or (n, 6, d): the regulariser's coefficients."""
         return self.analysis(S, **kw)[:, 1:]
 
     def _coeffs(self, alpha) -> tuple[np.ndarray, bool]:

@@ -1,4 +1,6 @@
-"""The variational model (paper eq. 6, DESIGN §2) and the normalised frame it is solved in.
+"""The variational model (paper eq. 6, docs/design.md §2), the float64 frame operator it is
+built on, and the normalised frame it is solved in. This is the maths every backend shares:
+the NumPy oracle solves with it, and the solver evaluates the initial energy with it.
 
 .. math::
 
@@ -8,65 +10,130 @@
 with ``(w1, λ) = (1, lam)`` for ``"l1+l2"``, ``(1, 0)`` for ``"l1"`` and ``(0, 1)`` for ``"l2"``
 (the last is ``½‖S − S̃‖²``, the paper's §3.3 ℓ2 model).
 
-``D = diag(1, 1, 1, ω, ω, ω)`` weights the high-pass rows: rows 2-4 are even (symmetric)
-second differences, which vanish on locally linear functions; rows 5-7 are odd (antisymmetric)
-first differences. The paper's model is ``ω = 1``. Its ℓ1 norm of the first differences is a
-total variation of the coordinates, which is never small on a curved surface and pulls it
-inwards; ``ω = 0`` keeps only the second differences (an ℓ1 curvature penalty), which is what
-warpframe uses by default (bench/results/defaults.md).
+``D = diag(1, 1, 1, ω, ω, ω)`` weights the high-pass rows 1-6 (0-based filter rows): rows 1-3
+are even (symmetric) second differences, which vanish on locally linear functions; rows 4-6
+are odd (antisymmetric) first differences. The paper's model is ``ω = 1``. Its ℓ1 norm of the
+first differences is a total variation of the coordinates, which is never small on a curved
+surface and pulls it inwards; ``ω = 0`` keeps only the second differences (an ℓ1 curvature
+penalty), which is what warpframe uses on surfaces by default (bench/results/defaults.md).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .backends.numpy_ref import FrameOps, group_norm_sum, odd_weights
-from .topology import Topology, build_topology, validate_vertices
+from .kernels.filterbank import FILTERS, N_HIGH
+from .options import FIDELITIES, GROUPS, check_choice, check_odd_weight, fidelity_weights
+from .topology import ISOLATED, Topology, build_topology, validate_vertices
 
-FIDELITIES = ("l1+l2", "l1", "l2")
-GROUPS = ("coordinate", "vertex", "none")
-#: Weight ω of the odd high-pass rows 5-7 in the regulariser (1 is the paper's model).
-DEFAULT_ODD_WEIGHT = 1.0
+__all__ = ["FrameOps", "energy", "energy_terms", "group_norm_sum", "odd_weights", "project", "shrink"]
 
 
-def check_choice(value, allowed, what: str) -> str:
-    if not isinstance(value, str):
-        raise TypeError(f"Expected a string for '{what}', but got {type(value).__name__}.")
-    if value not in allowed:
-        raise ValueError(f"Unknown {what} {value!r}; expected one of {', '.join(map(repr, allowed))}.")
-    return value
+class FrameOps:
+    """W, Wᵀ and the high-pass part on one topology, in float64, written to be obviously
+    correct rather than fast (docs/design.md §1).
+
+    The analysis builds the paper's data columns explicitly and multiplies by the filter
+    matrix; the adjoint is the literal transpose of that construction, done as a scatter with
+    ``np.add.at`` (the fast backends use a gather, so the two are independent implementations).
+    """
+
+    def __init__(self, topo: Topology):
+        self.topo = topo
+        self.n = topo.n_vertices
+        self.reg = np.flatnonzero(topo.regular)
+        self.rings = topo.regular_rings()
+        self.rows = topo.row_of_entries()
+        self.nbrs = topo.neighbors.astype(np.int64)
+        other = ~topo.regular & (topo.kind != ISOLATED)
+        self.other = np.flatnonzero(other)
+        self.other_entry = other[self.rows]
+        self.isolated = np.flatnonzero(topo.kind == ISOLATED)
+        self.valence = topo.valence.astype(np.float64)
+
+    def columns(self, S: np.ndarray) -> np.ndarray:
+        """(n, 7, d): the data column [S(v), S(P1), ..., S(P6)] of every vertex."""
+        n, d = S.shape
+        cols = np.empty((n, 7, d))
+        cols[:, 0] = S
+        cols[self.reg, 1:] = S[self.rings]
+        sums = np.zeros((n, d))
+        np.add.at(sums, self.rows[self.other_entry], S[self.nbrs[self.other_entry]])
+        mean = sums[self.other] / self.valence[self.other, None]
+        cols[self.other, 1:] = mean[:, None, :]
+        cols[self.isolated, 1:] = S[self.isolated, None, :]
+        return cols
+
+    def analysis(self, S: np.ndarray) -> np.ndarray:
+        """(n, 7, d): all seven rows of W S."""
+        return np.einsum("rj,njd->nrd", FILTERS, self.columns(S))
+
+    def adjoint(self, alpha: np.ndarray) -> np.ndarray:
+        """(n, d): Wᵀ alpha for (n, 7, d) coefficients."""
+        n, _, d = alpha.shape
+        cb = np.einsum("rj,nrd->njd", FILTERS[: alpha.shape[1]], alpha)
+        out = cb[:, 0].copy()
+        np.add.at(out, self.rings, cb[self.reg, 1:])
+        share = cb[:, 1:].sum(axis=1)
+        contrib = share[self.rows[self.other_entry]] / self.valence[self.rows[self.other_entry], None]
+        np.add.at(out, self.nbrs[self.other_entry], contrib)
+        out[self.isolated] += share[self.isolated]
+        return out
+
+    def high(self, S: np.ndarray) -> np.ndarray:
+        """(n, 6, d): high-pass rows 1-6 only."""
+        return self.analysis(S)[:, 1:]
+
+    def high_adjoint(self, a: np.ndarray) -> np.ndarray:
+        """(n, d): W_highᵀ a for (n, 6, d) coefficients."""
+        full = np.zeros((a.shape[0], 7, a.shape[2]))
+        full[:, 1:] = a
+        return self.adjoint(full)
 
 
-def check_positive(value, what: str, *, allow_zero: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise TypeError(f"Expected a number for '{what}', but got {type(value).__name__}.")
-    v = float(value)
-    if not np.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
-        raise ValueError(f"'{what}' must be a finite {'non-negative' if allow_zero else 'positive'} number, got {value!r}.")
-    return v
+def odd_weights(odd_weight: float) -> np.ndarray:
+    """(6, 1) row weights D of the regulariser's operator D W_high: 1 for the even rows 1-3,
+    ``odd_weight`` for the odd (antisymmetric, first-difference) rows 4-6."""
+    return np.array([1.0, 1.0, 1.0, odd_weight, odd_weight, odd_weight])[:, None]
 
 
-def check_odd_weight(value) -> float:
-    """ω must be a number in [0, 1]."""
-    w = check_positive(value, "odd_weight", allow_zero=True)
-    if w > 1.0:
-        raise ValueError(f"'odd_weight' must lie in [0, 1], got {value!r}.")
-    return w
+def project(eta: np.ndarray, radius: float, group: str) -> np.ndarray:
+    """Projection of (n, 6, d) coefficients onto the dual ball of the group norm."""
+    if group == "none":
+        return np.clip(eta, -radius, radius)
+    if group == "coordinate":
+        norm = np.sqrt(np.sum(eta * eta, axis=1, keepdims=True))
+    elif group == "vertex":
+        norm = np.sqrt(np.sum(eta * eta, axis=(1, 2), keepdims=True))
+    else:
+        raise ValueError(f"unknown group {group!r}")
+    scale = np.where(norm > radius, radius / np.where(norm > 0, norm, 1.0), 1.0)
+    return eta * scale
 
 
-def fidelity_weights(fidelity: str, lam: float) -> tuple[float, float]:
-    """(w1, λ_eff): the ℓ1 weight and the quadratic weight of a fidelity variant."""
-    check_choice(fidelity, FIDELITIES, "fidelity")
-    if fidelity == "l1+l2":
-        return 1.0, float(lam)
-    if fidelity == "l1":
-        return 1.0, 0.0
-    return 0.0, 1.0
+def shrink(eta: np.ndarray, radius: float, group: str) -> np.ndarray:
+    """The group soft-threshold T(eta) = eta - project(eta)."""
+    return eta - project(eta, radius, group)
 
 
-def energy_terms(S, S_noisy, topo: Topology, *, lam, nu, fidelity="l1+l2", group="coordinate",
-                 odd_weight=DEFAULT_ODD_WEIGHT) -> dict:
-    """The three terms of E(S) in float64: ``{"l1", "l2", "reg", "total"}``."""
+def group_norm_sum(alpha: np.ndarray, group: str) -> float:
+    """Σ over groups of ‖alpha_group‖₂ for (n, 6, d) coefficients."""
+    if group == "none":
+        return float(np.sum(np.abs(alpha)))
+    if group == "coordinate":
+        return float(np.sum(np.sqrt(np.sum(alpha * alpha, axis=1))))
+    if group == "vertex":
+        return float(np.sum(np.sqrt(np.sum(alpha * alpha, axis=(1, 2)))))
+    raise ValueError(f"unknown group {group!r}")
+
+
+def huber_grad(x: np.ndarray, beta: float) -> np.ndarray:
+    """Derivative of the Huber function: the clip to [-beta, beta]."""
+    return np.clip(x, -beta, beta)
+
+
+def energy_terms(S, S_noisy, topo: Topology, *, lam, nu, fidelity="l1+l2", group="coordinate", odd_weight) -> dict:
+    """The three terms of E(S) in float64, on the coordinates as given: ``{"l1", "l2", "reg", "total"}``."""
     w1, lam_eff = fidelity_weights(fidelity, lam)
     check_choice(group, GROUPS, "group")
     D = odd_weights(check_odd_weight(odd_weight))
@@ -82,8 +149,12 @@ def energy_terms(S, S_noisy, topo: Topology, *, lam, nu, fidelity="l1+l2", group
     return {"l1": l1, "l2": l2, "reg": reg, "total": l1 + l2 + reg}
 
 
-def energy(S, S_noisy, faces, *, lam, nu, fidelity="l1+l2", group="coordinate", odd_weight=DEFAULT_ODD_WEIGHT) -> float:
-    """E(S) of eq. 6 on the coordinates as given (no normalisation).
+def energy(S, S_noisy, faces, *, lam, nu, odd_weight, fidelity="l1+l2", group="coordinate", frame=None) -> float:
+    """E(S) of eq. 6 (docs/design.md §2).
+
+    ``wf.energy(S, S_noisy, faces, **result.model)`` evaluates the model that a
+    :class:`~warpframe.DenoiseResult` came from, in the frame it was solved in; for a result
+    without refine stages (``polish=0, displacement="free"``) that is ``result.energy[-1]``.
 
     Parameters
     ----------
@@ -92,10 +163,13 @@ def energy(S, S_noisy, faces, *, lam, nu, fidelity="l1+l2", group="coordinate", 
     faces : (m, 3) int or Topology
     lam, nu : float
         Weights of the quadratic fidelity and of the frame regulariser.
+    odd_weight : float in [0, 1]
+        Weight ω of the odd high-pass rows (see the module docstring; 1 is the paper's model).
     fidelity : {"l1+l2", "l1", "l2"}
     group : {"coordinate", "vertex", "none"}
-    odd_weight : float in [0, 1]
-        Weight ω of the odd high-pass rows (see the module docstring).
+    frame : (centre, scale), optional
+        Evaluate on ``(S − centre) / scale`` and ``(S_noisy − centre) / scale``: the normalised
+        frame that λ and ν are defined in. None: the coordinates as given.
 
     Returns
     -------
@@ -108,6 +182,10 @@ def energy(S, S_noisy, faces, *, lam, nu, fidelity="l1+l2", group="coordinate", 
     topo = faces if isinstance(faces, Topology) else build_topology(faces, S.shape[0])
     if topo.n_vertices != S.shape[0]:
         raise ValueError(f"S has {S.shape[0]} rows, but the mesh has {topo.n_vertices} vertices.")
+    if frame is not None:
+        centre, scale = frame
+        centre = np.asarray(centre, dtype=np.float64)
+        S, St = normalize(S, centre, scale), normalize(St, centre, scale)
     return energy_terms(S, St, topo, lam=lam, nu=nu, fidelity=fidelity, group=group, odd_weight=odd_weight)["total"]
 
 

@@ -1,12 +1,15 @@
-"""The paper's mixed Gaussian + impulse noise (§3, DESIGN §4)."""
+"""The paper's mixed Gaussian + impulse noise (§3, docs/design.md §4)."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from .metrics import mean_edge_length, vertex_normals
-from .model import check_choice, check_positive
+from .options import check_choice, check_positive
 from .topology import validate_faces, validate_vertices
+
+#: Units of the noise levels: the mean edge length, or the bounding-box diagonal.
+SCALES = ("edge", "bbox")
 
 
 def _rng(seed):
@@ -52,7 +55,7 @@ def add_mixed_noise(
         raise ValueError(f"'impulse_ratio' must be in [0, 1], got {impulse_ratio!r}.")
     check_positive(sigma, "sigma", allow_zero=True)
     check_positive(amplitude, "amplitude", allow_zero=True)
-    check_choice(scale, ("edge", "bbox"), "scale")
+    check_choice(scale, SCALES, "scale")
     unit = mean_edge_length(V, F) if scale == "edge" else float(np.linalg.norm(V.max(0) - V.min(0)))
     rng = _rng(seed)
     n = V.shape[0]

@@ -23,11 +23,11 @@ import numpy as np
 import scipy.sparse as sp
 
 from .metrics import vertex_normals
+from .options import DISPLACEMENTS
 from .topology import Topology
 
 TAUBIN_LAMBDA = 0.5
 TAUBIN_MU = -0.53
-DISPLACEMENTS = ("normal", "free")
 
 
 def umbrella(topo: Topology, normals: np.ndarray | None = None, sharpness: float = 0.0) -> sp.csr_matrix:

@@ -1,4 +1,4 @@
-"""ALM-APG for the wavelet-frame model (paper Algorithm 3, corrected as in DESIGN §3).
+"""ALM-APG for the wavelet-frame model (paper Algorithm 3, corrected as in docs/design.md §3).
 
 Splitting ``A = [I; W]``, ``C = [S̃; 0]``, ``β = [1; ν]``, ``η = σ(C − A S) + y``:
 
@@ -8,12 +8,15 @@ Splitting ``A = [I; W]``, ``C = [S̃; 0]``, ``β = [1; ν]``, ``η = σ(C − A 
   then σ grows by the schedule;
 - stop when the RMS of the constraint residual ``C − AS − Z`` is below ``tol``.
 
-The driver is written once against the backend interface of :mod:`warpframe.backends`.
+The driver is written once against the :class:`~warpframe.backends.core.SolverState`
+interface. :class:`Denoiser` holds one connectivity: its topology, and the device tables and
+operator norm per backend, device and precision, so that many inputs on one mesh (an animation,
+a parameter sweep, the fields of a simulation) pay for them once. :func:`denoise` and
+:func:`denoise_field` are one-shot wrappers around it.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -21,69 +24,20 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import backends
-from .model import (
-    DEFAULT_ODD_WEIGHT,
-    FIDELITIES,
-    GROUPS,
-    bbox_normalization,
-    check_choice,
-    check_odd_weight,
-    check_positive,
-    denormalize,
-    field_normalization,
-    fidelity_weights,
-    normalize,
-)
-from .refine import DISPLACEMENTS, refine
+from .model import bbox_normalization, denormalize, energy_terms, field_normalization, normalize
+from .options import SCHEDULES, Options, Schedule, fidelity_weights
+from .refine import refine
 from .topology import Topology, build_topology, validate_vertices
 
-#: Defaults of the paper's model (ω = 1), measured for it on surfaces before the options beyond
-#: the paper existed; denoise_field uses them, and denoise for the "l1" and "l2" fidelities.
-DEFAULT_LAM = 11.0
-DEFAULT_NU = {"l1+l2": 2.0, "l1": 2.0, "l2": 0.005}
-DEFAULT_TOL = 3e-7
-DEFAULT_MAX_OUTER = 200
-#: Surface defaults of denoise, measured with every option (bench/results/defaults.md): the odd
-#: rows dropped, λ = 100 and ν = 6 for "l1+l2", 8 Taubin polish steps over feature weights of
-#: sharpness 8, normal-only displacement.
-DEFAULT_ODD_WEIGHT_SURFACE = 0.0
-DEFAULT_LAM_SURFACE = 100.0
-DEFAULT_NU_SURFACE = 6.0
-DEFAULT_POLISH = 8
-DEFAULT_SHARPNESS = 8.0
-DEFAULT_DISPLACEMENT = "normal"
-#: Safety factor on the power-iteration estimate of ‖W_high‖².
+__all__ = ["DenoiseResult", "Denoiser", "DivergenceError", "SCHEDULES", "Schedule", "denoise", "denoise_field"]
+
+#: Safety factor on the power-iteration estimate of ‖W_high‖², and its iteration count.
 LIPSCHITZ_SAFETY = 1.05
 POWER_ITERS = 30
 
 
 class DivergenceError(FloatingPointError):
     """The iteration produced a non-finite value or blew up; no result is returned."""
-
-
-@dataclass(frozen=True)
-class Schedule:
-    """Penalty schedule: σ₀, the update ``σ ← σ·growth + step`` (capped at ``sigma_max``), and
-    the number of APG iterations per outer iteration."""
-
-    name: str
-    sigma0: float
-    growth: float
-    step: float
-    inner_iters: int
-    sigma_max: float = math.inf
-    #: Fixed APG step; None (the default) uses τ = 1/L. The paper's τ = 1 diverges for L > 2.
-    tau: float | None = None
-
-    def next(self, sigma: float) -> float:
-        return min(sigma * self.growth + self.step, self.sigma_max)
-
-
-SCHEDULES = {
-    "paper": Schedule("paper", sigma0=1.0, growth=1.0, step=1.0, inner_iters=25),
-    "fast": Schedule("fast", sigma0=1.0, growth=1.5, step=0.0, inner_iters=5, sigma_max=1e4),
-}
-DEFAULT_SCHEDULE = "fast"
 
 
 @dataclass
@@ -102,7 +56,12 @@ class DenoiseResult:
     converged : bool
         Whether the residual reached ``tol`` within ``max_outer``.
     seconds : float
-        Wall time of the solve (tables, upload, iterations, download).
+        Wall time of the denoise (tables on first use, upload, iterations, download, refine).
+    model : dict
+        The keywords of :func:`warpframe.energy` for the minimised model, including the
+        normalised ``frame``: ``wf.energy(S, S_noisy, faces, **result.model)``.
+    params : dict
+        Every resolved option (JSON-ready).
     """
 
     vertices: np.ndarray
@@ -116,6 +75,7 @@ class DenoiseResult:
     lipschitz_w: float = float("nan")
     backend: str = ""
     device: str = ""
+    model: dict = field(default_factory=dict)
     params: dict = field(default_factory=dict)
 
     def stats(self) -> dict:
@@ -135,116 +95,71 @@ class DenoiseResult:
         }
 
 
-def _check_params(lam, nu, fidelity, group, tol, max_outer, inner_iters, schedule, surface=False):
-    check_choice(fidelity, FIDELITIES, "fidelity")
-    check_choice(group, GROUPS, "group")
-    surface_defaults = surface and fidelity == "l1+l2"  # measured for that fidelity only
-    if lam is None:
-        lam = DEFAULT_LAM_SURFACE if surface_defaults else DEFAULT_LAM
-    lam = check_positive(lam, "lam")
-    if nu is None:
-        nu = DEFAULT_NU_SURFACE if surface_defaults else DEFAULT_NU[fidelity]
-    nu = check_positive(nu, "nu")
-    tol = check_positive(tol, "tol")
-    if isinstance(max_outer, bool) or not isinstance(max_outer, (int, np.integer)) or max_outer < 1:
-        raise ValueError(f"'max_outer' must be a positive integer, got {max_outer!r}.")
-    if isinstance(schedule, str):
-        check_choice(schedule, tuple(SCHEDULES), "schedule")
-        schedule = SCHEDULES[schedule]
-    elif not isinstance(schedule, Schedule):
-        raise TypeError(f"Expected a schedule name or Schedule, but got {type(schedule).__name__}.")
-    if inner_iters is not None:
-        if isinstance(inner_iters, bool) or not isinstance(inner_iters, (int, np.integer)) or inner_iters < 1:
-            raise ValueError(f"'inner_iters' must be a positive integer, got {inner_iters!r}.")
-        schedule = dataclasses.replace(schedule, inner_iters=int(inner_iters))
-    return lam, nu, tol, int(max_outer), schedule
+def _params(opts: Options, kind: str) -> dict:
+    """The resolved options as a JSON-ready record."""
+    out = {**opts.model(), "tol": opts.tol, "max_outer": opts.max_outer, "schedule": opts.schedule.name,
+           "inner_iters": opts.schedule.inner_iters}
+    if kind == "surface":
+        out.update(polish=opts.polish, sharpness=opts.sharpness, displacement=opts.displacement)
+    return out
 
 
-def solve(
-    topo: Topology,
-    S_noisy: np.ndarray,
-    *,
-    lam: float,
-    nu: float,
-    fidelity: str,
-    group: str,
-    backend: str,
-    device,
-    dtype,
-    tol: float,
-    max_outer: int,
-    schedule: Schedule,
-    odd_weight: float = DEFAULT_ODD_WEIGHT,
-    progress: bool = False,
-    callback=None,
-) -> DenoiseResult:
-    """Run ALM-APG on an already normalised (n, d) float64 ``S_noisy``; returns normalised output."""
-    t0 = time.perf_counter()
-    w1, lam_eff = fidelity_weights(fidelity, lam)
-    mod = backends.get(backend, device)
-    state = mod.make_solver(topo, S_noisy, lam=lam_eff, nu=nu, w1=w1, group=group, odd_weight=odd_weight,
-                            device=device, dtype=dtype)
-    # ‖D W_high‖ ≤ ‖W_high‖ for ω ≤ 1, so the full operator's norm is a safe Lipschitz bound
-    # (for ω = 0 it is 1-30 % above the exact one on fandisk, rockerarm and twelve).
-    Lw = state.op_norm_sq(POWER_ITERS, 0) * LIPSCHITZ_SAFETY
-    n_entries = S_noisy.size * (6 + (1 if w1 > 0 else 0))
-    from .backends.numpy_ref import FrameOps, group_norm_sum, odd_weights
+# --------------------------------------------------------------------------- the outer loop
 
-    E0 = nu * group_norm_sum(odd_weights(odd_weight) * FrameOps(topo).high(S_noisy), group)
+
+def iterate(state, Sn: np.ndarray, opts: Options, result: DenoiseResult, *, progress=False, callback=None) -> np.ndarray:
+    """Run ALM-APG on a solver state until the residual reaches ``opts.tol`` or ``max_outer``
+    outer iterations; fills ``result``'s histories and returns the (normalised) solution."""
+    sched: Schedule = opts.schedule
+    w1, lam_eff = fidelity_weights(opts.fidelity, opts.lam)
+    Lw = result.lipschitz_w
+    n_entries = Sn.size * (6 + (1 if w1 > 0 else 0))
     # Any sane iterate has an energy of the order of E(S̃) or E(0); far above that is a blow-up.
-    blowup = 1e3 * (E0 + w1 * float(np.abs(S_noisy).sum()) + 0.5 * lam_eff * float(np.square(S_noisy).sum()) + 1.0)
-    result = DenoiseResult(
-        vertices=S_noisy,
-        initial_energy=E0,
-        lipschitz_w=Lw,
-        backend=mod.name,
-        device=str(getattr(state, "device_name", "cpu")),
-        params={"lam": lam, "nu": nu, "fidelity": fidelity, "group": group, "odd_weight": odd_weight, "tol": tol,
-                "max_outer": max_outer, "schedule": schedule.name, "inner_iters": schedule.inner_iters},
-    )
+    blowup = 1e3 * (result.initial_energy + w1 * float(np.abs(Sn).sum()) + 0.5 * lam_eff * float(np.square(Sn).sum())
+                    + 1.0)
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=max_outer, desc="warpframe", unit="outer", leave=False)
-    sigma = schedule.sigma0
+        bar = tqdm(total=opts.max_outer, desc="warpframe", unit="outer", leave=False)
+    sigma = sched.sigma0
     try:
-        for k in range(max_outer):
-            tau = schedule.tau if schedule.tau is not None else 1.0 / (sigma * (w1 + Lw) + lam_eff)
-            state.apg(sigma, tau, schedule.inner_iters)
+        for k in range(opts.max_outer):
+            tau = sched.tau if sched.tau is not None else 1.0 / (sigma * (w1 + Lw) + lam_eff)
+            state.apg(sigma, tau, sched.inner_iters)
             res_sumsq, E = state.dual_update(sigma)
             rms = math.sqrt(res_sumsq / n_entries) if res_sumsq >= 0 else float("nan")
             result.energy.append(E)
             result.residual.append(rms)
             result.outer_iterations = k + 1
-            result.inner_iterations += schedule.inner_iters
-            if not (math.isfinite(E) and math.isfinite(rms)):
-                raise DivergenceError(
-                    f"ALM-APG produced a non-finite value at outer iteration {k + 1} "
-                    f"(energy {E}, residual {rms}); no result is returned."
-                )
-            if E > blowup:
-                raise DivergenceError(
-                    f"ALM-APG blew up at outer iteration {k + 1} (energy {E:.3g}); no result is returned."
-                )
+            result.inner_iterations += sched.inner_iters
+            _check_finite(k, E, rms, blowup)
             if bar is not None:
                 bar.set_postfix(residual=f"{rms:.2e}", energy=f"{E:.5g}")
                 bar.update(1)
             if callback is not None and callback({"outer": k + 1, "energy": E, "residual": rms, "sigma": sigma}):
                 break
-            if rms < tol:
+            if rms < opts.tol:
                 result.converged = True
                 break
-            sigma = schedule.next(sigma)
+            sigma = sched.next(sigma)
         out = state.result()
     finally:
         if bar is not None:
             bar.close()
     if not np.all(np.isfinite(out)):
         raise DivergenceError("ALM-APG returned non-finite values; no result is returned.")
-    result.vertices = out
-    result.seconds = time.perf_counter() - t0
-    return result
+    return out
+
+
+def _check_finite(k: int, E: float, rms: float, blowup: float) -> None:
+    if not (math.isfinite(E) and math.isfinite(rms)):
+        raise DivergenceError(
+            f"ALM-APG produced a non-finite value at outer iteration {k + 1} "
+            f"(energy {E}, residual {rms}); no result is returned."
+        )
+    if E > blowup:
+        raise DivergenceError(f"ALM-APG blew up at outer iteration {k + 1} (energy {E:.3g}); no result is returned.")
 
 
 def _output_dtype(original) -> np.dtype:
@@ -253,47 +168,122 @@ def _output_dtype(original) -> np.dtype:
     return dt if np.issubdtype(dt, np.floating) else np.dtype(np.float64)
 
 
-def _run(S, topo, normalization, *, lam, nu, fidelity, group, odd_weight, backend, device, dtype, tol,
-         max_outer, inner_iters, schedule, normalize_input, progress, callback, out_dtype, surface=False):
-    lam, nu, tol, max_outer, sched = _check_params(lam, nu, fidelity, group, tol, max_outer, inner_iters, schedule,
-                                                   surface)
-    odd_weight = check_odd_weight(odd_weight)
-    backends.check_name(backend)
-    if normalize_input:
-        centre, scale = normalization(S)
-    else:
-        centre, scale = np.zeros(S.shape[1]), 1.0
-    Sn = normalize(S, centre, scale)
-    res = solve(topo, Sn, lam=lam, nu=nu, fidelity=fidelity, group=group, odd_weight=odd_weight, backend=backend,
-                device=device, dtype=dtype, tol=tol, max_outer=max_outer, schedule=sched,
-                progress=progress, callback=callback)
-    res.vertices = denormalize(res.vertices, centre, scale).astype(out_dtype, copy=False)
-    return res
+def _merge(options: Options | None, overrides: dict) -> Options:
+    if options is not None and not isinstance(options, Options):
+        raise TypeError(f"Expected warpframe.Options for 'options', but got {type(options).__name__}.")
+    return (options or Options()).replace(**overrides)
 
 
-def denoise(
-    vertices,
-    faces,
-    *,
-    lam: float | None = None,
-    nu: float | None = None,
-    fidelity: str = "l1+l2",
-    group: str = "coordinate",
-    odd_weight: float = DEFAULT_ODD_WEIGHT_SURFACE,
-    polish: int = DEFAULT_POLISH,
-    sharpness: float = DEFAULT_SHARPNESS,
-    displacement: str = DEFAULT_DISPLACEMENT,
-    backend: str = "auto",
-    device=None,
-    dtype=None,
-    tol: float = DEFAULT_TOL,
-    max_outer: int = DEFAULT_MAX_OUTER,
-    inner_iters: int | None = None,
-    schedule: str | Schedule = DEFAULT_SCHEDULE,
-    normalize: bool = True,
-    progress: bool = False,
-    callback=None,
-) -> DenoiseResult:
+# --------------------------------------------------------------------------- one connectivity
+
+
+class Denoiser:
+    """Denoise many inputs that share one triangle connectivity.
+
+    The topology is built once; the device tables (renumbered CSR tables on the device) and the
+    operator norm ‖W_high‖² are built once per backend, device and precision, on first use.
+
+    Parameters
+    ----------
+    faces : (m, 3) int or Topology
+    n_vertices : int, optional
+        Number of vertices (defaults to ``faces.max() + 1``).
+    options : Options, optional
+        Defaults for every call; keywords of :class:`~warpframe.Options` override them.
+
+    Examples
+    --------
+    >>> dn = wf.Denoiser(faces, len(frames[0]), backend="opencl")
+    >>> clean = [dn.denoise(V).vertices for V in frames]
+    """
+
+    def __init__(self, faces, n_vertices: int | None = None, options: Options | None = None, **overrides):
+        self.topology = faces if isinstance(faces, Topology) else build_topology(faces, n_vertices)
+        self.options = _merge(options, overrides)
+        self.options.resolve("surface")  # fail early on a bad option
+        self._meshes: dict = {}
+
+    @property
+    def n_vertices(self) -> int:
+        return self.topology.n_vertices
+
+    @property
+    def built_for(self) -> tuple:
+        """The (backend, device, dtype) keys whose device tables this Denoiser has built."""
+        return tuple(self._meshes)
+
+    def denoise(self, vertices, options: Options | None = None, *, progress: bool = False, callback=None,
+                **overrides) -> DenoiseResult:
+        """Denoise vertex positions on this mesh: the surface model and the refine stages.
+        Parameters as in :func:`warpframe.denoise`."""
+        t0 = time.perf_counter()
+        V = self._check_rows(validate_vertices(vertices), "vertices")
+        opts = _merge(options or self.options, overrides).resolve("surface")
+        res = self._solve(V, opts, bbox_normalization, "surface", progress, callback)
+        out = refine(V, res.vertices, self.topology, polish=opts.polish, sharpness=opts.sharpness,
+                     displacement=opts.displacement)
+        res.vertices = out.astype(_output_dtype(vertices), copy=False)
+        res.seconds = time.perf_counter() - t0
+        return res
+
+    def denoise_field(self, values, options: Options | None = None, *, progress: bool = False, callback=None,
+                      **overrides) -> DenoiseResult:
+        """Denoise a function on this mesh, ``values`` of shape (n,) or (n, d). Parameters as in
+        :func:`warpframe.denoise_field`."""
+        t0 = time.perf_counter()
+        arr = np.asarray(values)
+        F = self._check_rows(validate_vertices(arr, name="values", ncols=None), "values")
+        F2 = F[:, None] if arr.ndim == 1 else F
+        opts = _merge(options or self.options, overrides).resolve("field")
+        res = self._solve(F2, opts, field_normalization, "field", progress, callback)
+        res.vertices = res.vertices.astype(_output_dtype(arr), copy=False)
+        if arr.ndim == 1:
+            res.vertices = res.vertices[:, 0]
+        res.seconds = time.perf_counter() - t0
+        return res
+
+    def _check_rows(self, arr: np.ndarray, name: str) -> np.ndarray:
+        if arr.shape[0] != self.n_vertices:
+            raise ValueError(f"'{name}' has {arr.shape[0]} rows, but the mesh has {self.n_vertices} vertices.")
+        return arr
+
+    def _mesh(self, opts: Options):
+        """(backend, device tables, ‖W_high‖² with its safety factor) for the options' backend,
+        device and precision, built on first use."""
+        name = backends.resolve(opts.backend, opts.device)
+        key = (name, str(opts.device), None if opts.dtype is None else np.dtype(opts.dtype).name)
+        if key not in self._meshes:
+            be = backends.get(name)
+            mesh = be.mesh(self.topology, device=opts.device, dtype=opts.dtype)
+            self._meshes[key] = [be, mesh, None]
+        return self._meshes[key]
+
+    def _solve(self, S, opts: Options, normalization, kind: str, progress, callback) -> DenoiseResult:
+        centre, scale = normalization(S) if opts.normalize else (np.zeros(S.shape[1]), 1.0)
+        Sn = normalize(S, centre, scale)
+        entry = self._mesh(opts)
+        be, mesh = entry[0], entry[1]
+        w1, lam_eff = fidelity_weights(opts.fidelity, opts.lam)
+        state = be.solver(mesh, Sn, lam=lam_eff, nu=opts.nu, w1=w1, group=opts.group, odd_weight=opts.odd_weight)
+        if entry[2] is None:
+            # ‖D W_high‖ ≤ ‖W_high‖ for ω ≤ 1, so the full operator's norm is a safe Lipschitz bound
+            # (for ω = 0 it is 1-30 % above the exact one on fandisk, rockerarm and twelve).
+            entry[2] = state.op_norm_sq(POWER_ITERS, 0) * LIPSCHITZ_SAFETY
+        E0 = energy_terms(Sn, Sn, self.topology, **opts.model())["total"]
+        res = DenoiseResult(vertices=S, initial_energy=E0, lipschitz_w=entry[2], backend=be.name,
+                            device=state.device_name, params=_params(opts, kind),
+                            model={**opts.model(), "frame": (np.asarray(centre, dtype=np.float64).tolist(),
+                                                             float(scale))})
+        out = iterate(state, Sn, opts, res, progress=progress, callback=callback)
+        res.vertices = denormalize(out, centre, scale)
+        return res
+
+
+# --------------------------------------------------------------------------- one-shot wrappers
+
+
+def denoise(vertices, faces, options: Options | None = None, *, progress: bool = False, callback=None,
+            **overrides) -> DenoiseResult:
     """Denoise vertex positions with the ℓ1+ℓ2 wavelet-frame model (paper eq. 6), by default
     without its first-difference rows and followed by the refine stages (measured defaults;
     ``odd_weight=1, lam=11, nu=2, polish=0, displacement="free"`` is the paper's model).
@@ -309,106 +299,36 @@ def denoise(
         Noisy vertex positions S̃.
     faces : (m, 3) int
         Triangles.
-    lam : float, optional
-        Quadratic fidelity weight λ (normalised frame; ignored by ``"l1"`` and ``"l2"``).
-        Default 100 for ``"l1+l2"``.
-    nu : float, optional
-        Regulariser weight ν (normalised frame). Default 6 for ``"l1+l2"``; the other
-        fidelities keep the paper model's measured values (2 for ``"l1"``, 0.005 for ``"l2"``).
-    fidelity : {"l1+l2", "l1", "l2"}
-    group : {"coordinate", "vertex", "none"}
-    odd_weight : float in [0, 1]
-        Weight ω of the odd (first-difference) high-pass rows 5-7 in the regulariser; the
-        paper's model is 1. See :mod:`warpframe.model`. Default measured
-        (bench/results/defaults.md).
-    polish : int
-        Taubin λ|μ iterations after the solve (0: none). See :mod:`warpframe.refine`.
-    sharpness : float ≥ 0
-        Exponent p of the polish's neighbour weights ``max(n_i·n_j, 0)^p`` (0: uniform).
-    displacement : {"normal", "free"}
-        ``"normal"`` keeps only each vertex's motion along the normal of the denoised surface
-        (the input's sampling is kept); ``"free"`` returns the minimiser as it is.
-    backend : {"numpy", "warp", "opencl", "auto"}
-    device : str or int, optional
-        ``"cpu"``/``"cuda:0"`` for Warp, an index or name for OpenCL.
-    dtype : {numpy.float32, numpy.float64}, optional
-        Working precision of the fast backends (default float32 on CUDA, float64 on CPU).
-    tol : float
-        Stop when the RMS constraint residual falls below this.
-    max_outer : int
-    inner_iters : int, optional
-        APG iterations per outer iteration (default from the schedule).
-    schedule : {"fast", "paper"} or Schedule
-    normalize : bool
-        Solve in the frame centred on the bounding box and scaled by its diagonal.
+    options : Options, optional
+        All parameters at once; the keywords below override them.
     progress : bool
         Show a tqdm bar over outer iterations.
     callback : callable, optional
         Called with a dict after each outer iteration; returning True stops.
+    **overrides
+        Any field of :class:`~warpframe.Options`: ``lam`` (default 100 for ``"l1+l2"``), ``nu``
+        (default 6 for ``"l1+l2"``; 2 for ``"l1"``, 0.005 for ``"l2"``), ``fidelity``,
+        ``group``, ``odd_weight`` (default 0), ``polish`` (8), ``sharpness`` (8),
+        ``displacement`` (``"normal"``), ``backend``, ``device``, ``dtype`` (working precision
+        of the fast backends, default float32; NumPy is float64), ``tol``, ``max_outer``,
+        ``inner_iters``, ``schedule``, ``normalize``.
 
     Returns
     -------
     DenoiseResult
     """
-    V = validate_vertices(vertices)
-    topo = build_topology(faces, V.shape[0])
-    polish = _check_polish(polish)
-    sharpness = check_positive(sharpness, "sharpness", allow_zero=True)
-    check_choice(displacement, DISPLACEMENTS, "displacement")
-    res = _run(V, topo, bbox_normalization, lam=lam, nu=nu, fidelity=fidelity, group=group, odd_weight=odd_weight,
-               backend=backend, device=device, dtype=dtype, tol=tol, max_outer=max_outer,
-               inner_iters=inner_iters, schedule=schedule, normalize_input=normalize,
-               progress=progress, callback=callback, out_dtype=np.float64, surface=True)
-    t0 = time.perf_counter()
-    out = refine(V, res.vertices, topo, polish=polish, sharpness=sharpness, displacement=displacement)
-    res.vertices = out.astype(_output_dtype(vertices), copy=False)
-    res.seconds += time.perf_counter() - t0
-    res.params.update(polish=polish, sharpness=sharpness, displacement=displacement)
-    return res
+    n = validate_vertices(vertices).shape[0]
+    return Denoiser(faces, n, options, **overrides).denoise(vertices, progress=progress, callback=callback)
 
 
-def _check_polish(polish) -> int:
-    if isinstance(polish, bool) or not isinstance(polish, (int, np.integer)) or polish < 0:
-        raise ValueError(f"'polish' must be a non-negative integer, got {polish!r}.")
-    return int(polish)
-
-
-def denoise_field(
-    values,
-    faces,
-    *,
-    lam: float | None = None,
-    nu: float | None = None,
-    fidelity: str = "l1+l2",
-    group: str = "coordinate",
-    odd_weight: float = DEFAULT_ODD_WEIGHT,
-    backend: str = "auto",
-    device=None,
-    dtype=None,
-    tol: float = DEFAULT_TOL,
-    max_outer: int = DEFAULT_MAX_OUTER,
-    inner_iters: int | None = None,
-    schedule: str | Schedule = DEFAULT_SCHEDULE,
-    normalize: bool = True,
-    progress: bool = False,
-    callback=None,
-) -> DenoiseResult:
+def denoise_field(values, faces, options: Options | None = None, *, progress: bool = False, callback=None,
+                  **overrides) -> DenoiseResult:
     """Denoise a function on a mesh: ``values`` of shape (n,) or (n, d).
 
-    The field is normalised by its own midrange and range (its largest column range). Other
-    parameters as in :func:`denoise`. ``result.vertices`` holds the denoised values, with the
-    shape of ``values``.
+    The field is normalised by its own midrange and range (its largest column range), and the
+    paper model's defaults apply (λ = 11, ν = 2, ω = 1; no refine stages). Other parameters as
+    in :func:`denoise`. ``result.vertices`` holds the denoised values, with the shape of
+    ``values``.
     """
-    arr = np.asarray(values)
-    squeeze = arr.ndim == 1
-    F = validate_vertices(arr, name="values", ncols=None)
-    if squeeze:
-        F = F[:, None]
-    topo = build_topology(faces, F.shape[0])
-    res = _run(F, topo, field_normalization, lam=lam, nu=nu, fidelity=fidelity, group=group, odd_weight=odd_weight,
-               backend=backend, device=device, dtype=dtype, tol=tol, max_outer=max_outer,
-               inner_iters=inner_iters, schedule=schedule, normalize_input=normalize,
-               progress=progress, callback=callback, out_dtype=_output_dtype(arr))
-    if squeeze:
-        res.vertices = res.vertices[:, 0]
-    return res
+    n = validate_vertices(values, name="values", ncols=None).shape[0]
+    return Denoiser(faces, n, options, **overrides).denoise_field(values, progress=progress, callback=callback)

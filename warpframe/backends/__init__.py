@@ -1,35 +1,30 @@
-"""Backends: one module each, all behind the same small interface.
+"""Backends: the NumPy oracle and the two device backends, all behind one interface.
 
-A backend module provides
-
-- ``name``: its name;
-- ``analysis(topo, S, *, device, dtype) -> (n, 7, d)`` and
-  ``adjoint(topo, alpha, *, device, dtype) -> (n, d)``, as NumPy arrays;
-- ``make_solver(topo, S_noisy, *, lam, nu, w1, group, odd_weight, device, dtype)``, returning a state with
-  ``op_norm_sq(iters, seed)``, ``apg(sigma, tau, iters)``, ``dual_update(sigma) ->
-  (residual_sumsq, energy)`` and ``result() -> (n, d)``.
-
-The solver (:mod:`warpframe.solver`) is written once against that interface.
+:func:`get` returns a :class:`~warpframe.backends.core.Backend`: the one-shot operators
+``analysis``/``adjoint`` (for :class:`warpframe.Frame`), ``mesh(topo, device, dtype)`` (the
+tables of one connectivity on one device) and ``solver(mesh, S_noisy, ...)`` (a
+:class:`~warpframe.backends.core.SolverState`). The device backends share their solver, written
+once in :mod:`.core`; :mod:`.warp` and :mod:`.opencl` only open devices and launch kernels.
+The ALM-APG driver (:mod:`warpframe.solver`) is written once against that interface.
 """
 
 from __future__ import annotations
 
 import importlib
 
-BACKENDS = ("numpy", "warp", "opencl")
+from ..options import BACKEND_CHOICES, check_choice
+
+BACKENDS = tuple(b for b in BACKEND_CHOICES if b != "auto")
 #: The CPU backend "auto" picks when an OpenCL platform is present: PoCL on two cores measured
 #: faster per APG iteration than Warp's single-threaded CPU kernels from 100k vertices up
-#: (bench/results/throughput_full.md); without OpenCL, "auto" uses Warp on the CPU.
+#: (bench/results/throughput_full.md); without OpenCL, "auto" uses Warp on the CPU. An explicit
+#: Warp device ("cpu", "cuda:N") always selects Warp.
 AUTO_CPU = "opencl"
 _MODULES = {"numpy": "numpy_ref", "warp": "warp", "opencl": "opencl"}
 
 
 def check_name(backend) -> str:
-    if not isinstance(backend, str):
-        raise TypeError(f"Expected a backend name (str), but got {type(backend).__name__}.")
-    if backend not in BACKENDS and backend != "auto":
-        raise ValueError(f"Unknown backend {backend!r}; expected one of {', '.join(BACKENDS + ('auto',))}.")
-    return backend
+    return check_choice(backend, BACKEND_CHOICES, "backend")
 
 
 def resolve(backend: str = "auto", device=None) -> str:
@@ -37,7 +32,7 @@ def resolve(backend: str = "auto", device=None) -> str:
     backend = check_name(backend)
     if backend != "auto":
         return backend
-    if isinstance(device, str) and device.startswith("cuda"):
+    if isinstance(device, str) and (device == "cpu" or device.startswith("cuda")):
         return "warp"
     from . import warp as wb
 
@@ -52,6 +47,7 @@ def resolve(backend: str = "auto", device=None) -> str:
 
 
 def get(backend: str = "numpy", device=None):
-    """Import and return the backend module for ``backend``."""
+    """The :class:`~warpframe.backends.core.Backend` for ``backend`` (and ``device``, which
+    ``"auto"`` looks at)."""
     name = resolve(backend, device)
-    return importlib.import_module(f".{_MODULES[name]}", __name__)
+    return importlib.import_module(f".{_MODULES[name]}", __name__).backend

@@ -1,0 +1,27 @@
+"""The constants that the host and both kernel sources must agree on, defined once.
+
+- :data:`PARAMS`: the order of the solver's device parameter vector. The host writes it
+  (``warpframe.backends.core``); the Warp kernels read it through ``wp.constant`` indices and the
+  OpenCL kernels through ``-DP_<NAME>=<index>`` build options made by :func:`cl_defines`.
+- :data:`GROUP_CODES`: the integer code of each grouping of the regulariser's coefficients.
+
+The regulariser's operator is ``D W_high`` with ``D = diag(1, 1, 1, wodd, wodd, wodd)`` over the
+high-pass rows 1-6 of the filter bank (0-based, as everywhere in the code): ``wodd`` weights
+the odd rows 4-6.
+"""
+
+#: Device parameter vector, in order: the ALM penalty σ, the APG step τ, the regulariser
+#: weight ν, the quadratic fidelity weight λ, the ℓ1 fidelity weight w1 and the odd-row weight.
+PARAMS = ("sigma", "tau", "nu", "lam", "w1", "wodd")
+PARAM_INDEX = {name: i for i, name in enumerate(PARAMS)}
+
+#: "none": elementwise |·|; "coordinate": the 6 high-pass coefficients of one vertex and one
+#: coordinate; "vertex": all 6·d coefficients of one vertex.
+GROUP_CODES = {"none": 0, "coordinate": 1, "vertex": 2}
+
+
+def cl_defines() -> list[str]:
+    """OpenCL build options that define ``P_SIGMA`` ... and ``GROUP_NONE`` ... for ``frame.cl``."""
+    opts = [f"-DP_{name.upper()}={i}" for name, i in PARAM_INDEX.items()]
+    opts += [f"-DGROUP_{name.upper()}={code}" for name, code in GROUP_CODES.items()]
+    return opts

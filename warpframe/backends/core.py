@@ -1,0 +1,411 @@
+"""The device-solver core: the host side of ALM-APG on a device, written once for every device
+backend (docs/design.md §3, §6).
+
+A device backend (:mod:`.warp`, :mod:`.opencl`) only opens a :class:`Device`: an object with the
+handful of primitives below (upload, download, launch, copy, capture, synchronise) over one
+compiled kernel program. Everything else is here, once:
+
+- :class:`DeviceMesh`: the renumbered CSR tables of one topology on one device;
+- :class:`DeviceSolver`: the solver state (parameter vector, momentum, power iteration, the
+  fused APG launches, the dual step, reductions, inspection in the caller's order);
+- :class:`DeviceBackend`: the :class:`Backend` interface (one-shot operators, meshes, solvers)
+  on top of a device factory.
+
+The kernels of both sources have the same names and the same parameter lists, so a launch is
+written once: ``dev.bind("prox_cols", n, [n, q, Yb, y2, ...])``. The parameter layout and the
+group codes come from ``kernels/layout.py``, which both kernel sources read.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from ..kernels.filterbank import N_HIGH, N_ROWS, transposed_table
+from ..kernels.layout import GROUP_CODES, PARAM_INDEX, PARAMS
+from ..topology import REGULAR, Topology, locality_permutation
+
+#: Entries per block of the fixed-order partial sums.
+BLOCK = 1024
+#: Largest index a 32-bit signed kernel index can hold.
+INT32_MAX = 2**31 - 1
+
+
+# --------------------------------------------------------------------------- interfaces
+
+
+@runtime_checkable
+class Launch(Protocol):
+    """A kernel launch bound to its arguments, replayed cheaply."""
+
+    def set(self, index: int, value) -> None: ...
+
+    def run(self) -> None: ...
+
+
+@runtime_checkable
+class Device(Protocol):
+    """The primitives a device backend implements over one compiled program and one precision.
+
+    Arrays are opaque handles. Lane arrays hold 3-vectors: their host form is ``(..., 3)`` of
+    :attr:`real`. Kernel arguments are handles, Python ints (32-bit in the kernels) and
+    floats of the working precision.
+    """
+
+    name: str  #: e.g. "cpu", "cuda:0", "opencl:<device name>"
+    real: type  #: working precision, np.float32 or np.float64
+    acc: type  #: precision of the reductions' partial sums
+
+    def array(self, a: np.ndarray) -> Any: ...  # upload as it is (tables, parameters)
+
+    def lanes(self, a: np.ndarray) -> Any: ...  # upload (..., 3) lanes of `real`
+
+    def zeros(self, shape: tuple, dtype, *, lanes: bool = False) -> Any: ...
+
+    def read(self, h) -> np.ndarray: ...  # download (lanes come back as (..., 3))
+
+    def write(self, h, a: np.ndarray) -> None: ...  # host -> an existing device array
+
+    def copy(self, dst, src) -> None: ...
+
+    def bind(self, kernel: str, size: int, args: list) -> Launch: ...
+
+    def captured(self, key, fn) -> None: ...  # run fn; a graph-capable device captures it once and replays
+
+    def synchronize(self) -> None: ...
+
+    def nbytes(self, h) -> int: ...
+
+
+class SolverState(Protocol):
+    """The interface :mod:`warpframe.solver` drives, implemented by :class:`DeviceSolver` and
+    by the NumPy oracle (:class:`warpframe.backends.numpy_ref.SolverState`).
+
+    Host arrays are float64 in the caller's vertex order.
+    """
+
+    device_name: str
+
+    def op_norm_sq(self, iters: int = 30, seed: int = 0) -> float: ...
+
+    def apg(self, sigma: float, tau: float, iters: int) -> None: ...
+
+    def dual_update(self, sigma: float) -> tuple[float, float]: ...  # (Σ residual², energy)
+
+    def result(self) -> np.ndarray: ...  # (n, d)
+
+    def dual(self) -> tuple[np.ndarray, np.ndarray]: ...  # (y1 (n, d), y2 (n, 6, d))
+
+    def set_dual(self, y1: np.ndarray, y2: np.ndarray) -> None: ...
+
+    def high_pass(self) -> None: ...  # W_high of the current iterate, on the device (benchmarks)
+
+    def high_pass_adjoint(self) -> None: ...  # W_highᵀ of the last high_pass (benchmarks)
+
+    def synchronize(self) -> None: ...
+
+    def device_bytes(self) -> int: ...
+
+
+class Backend(Protocol):
+    """What :func:`warpframe.backends.get` returns."""
+
+    name: str
+
+    def analysis(self, topo: Topology, S: np.ndarray, *, device=None, dtype=None) -> np.ndarray: ...
+
+    def adjoint(self, topo: Topology, alpha: np.ndarray, *, device=None, dtype=None) -> np.ndarray: ...
+
+    def mesh(self, topo: Topology, *, device=None, dtype=None, reorder: bool = True) -> Any: ...
+
+    def solver(self, mesh, S_noisy: np.ndarray, *, lam, nu, w1, group, odd_weight) -> SolverState: ...
+
+
+# --------------------------------------------------------------------------- host-side helpers
+
+
+def lanes(d: int) -> int:
+    """Number of 3-vector lanes that hold d columns."""
+    return (int(d) + 2) // 3
+
+
+def to_lanes(A: np.ndarray, np_dtype) -> np.ndarray:
+    """(n, d) -> (n, q, 3), zero-padded; (n, R, d) -> (n, q, R, 3)."""
+    d = A.shape[-1]
+    q = lanes(d)
+    pad = np.zeros(A.shape[:-1] + (3 * q,), dtype=np_dtype)
+    pad[..., :d] = A
+    if A.ndim == 2:
+        return pad.reshape(A.shape[0], q, 3)
+    return np.ascontiguousarray(pad.reshape(A.shape[0], A.shape[1], q, 3).transpose(0, 2, 1, 3))
+
+
+def from_lanes(L: np.ndarray, d: int) -> np.ndarray:
+    """The inverse of :func:`to_lanes`, in float64."""
+    if L.ndim == 3:
+        return L.reshape(L.shape[0], -1)[:, :d].astype(np.float64)
+    n, q, R, _ = L.shape
+    return L.transpose(0, 2, 1, 3).reshape(n, R, 3 * q)[:, :, :d].astype(np.float64)
+
+
+def reverse_codes(topo: Topology) -> np.ndarray:
+    """(2E,) int32: for entry p of m with neighbour k, m's slot in k's ring if k is regular,
+    else ``-valence(k)``. One integer tells the adjoint gather which filter column to use."""
+    nb = topo.neighbors.astype(np.int64)
+    slot = topo.reverse.astype(np.int64) - topo.offsets[nb]
+    reg = topo.kind[nb] == REGULAR
+    return np.where(reg, slot, -topo.valence[nb].astype(np.int64)).astype(np.int32)
+
+
+def momentum_coefficients(iters: int) -> np.ndarray:
+    """β_j = (t_{j+1} − 1)/t_{j+2}, the extrapolation weight after APG step j (t_1 = 1)."""
+    t = [1.0, 1.0]
+    for _ in range(iters + 1):
+        t.append((1.0 + np.sqrt(1.0 + 4.0 * t[-1] ** 2)) / 2.0)
+    # t[1] = t_1 = 1 (t[0] is a placeholder)
+    return np.array([(t[j + 1] - 1.0) / t[j + 2] for j in range(iters)])
+
+
+def check_index_range(topo: Topology, d: int) -> None:
+    """The kernels index tables and lanes with 32-bit ints: refuse a mesh whose indices overflow."""
+    largest = max(topo.n_entries, topo.n_vertices * lanes(d) * N_ROWS)
+    if largest >= INT32_MAX:
+        raise ValueError(
+            f"Mesh too large for 32-bit kernel indices ({topo.n_vertices} vertices, {topo.n_entries} "
+            f"neighbour entries, {d} columns)."
+        )
+
+
+# --------------------------------------------------------------------------- the mesh on a device
+
+
+class DeviceMesh:
+    """The CSR tables of one topology on one device, renumbered for locality (reverse
+    Cuthill–McKee) unless ``reorder`` is False; ``perm[new] = old``."""
+
+    def __init__(self, dev: Device, topo: Topology, *, reorder: bool = True):
+        check_index_range(topo, 1)
+        self.dev = dev
+        self.topo = topo
+        self.perm = locality_permutation(topo)[0] if reorder else None
+        t = topo if self.perm is None else topo.permuted(self.perm)
+        self.n = t.n_vertices
+        self.offsets = dev.array(t.offsets.astype(np.int32))
+        self.nbrs = dev.array(t.neighbors.astype(np.int32))
+        self.rcode = dev.array(reverse_codes(t))
+        self.regular = dev.array((t.kind == REGULAR).astype(np.int32))
+        self.MT = dev.array(transposed_table(dev.real))
+
+    def to_device_order(self, a: np.ndarray) -> np.ndarray:
+        return a if self.perm is None else a[self.perm]
+
+    def to_caller_order(self, a: np.ndarray) -> np.ndarray:
+        if self.perm is None:
+            return a
+        out = np.empty_like(a)
+        out[self.perm] = a
+        return out
+
+    def upload(self, A: np.ndarray):
+        """(n, d) or (n, R, d) host values in the caller's order -> device lanes."""
+        return self.dev.lanes(to_lanes(self.to_device_order(A), self.dev.real))
+
+    def download(self, h, d: int) -> np.ndarray:
+        """Device lanes -> (n, d) or (n, R, d) float64 in the caller's order."""
+        return self.to_caller_order(from_lanes(self.dev.read(h), d))
+
+    def nbytes(self) -> int:
+        return sum(self.dev.nbytes(h) for h in (self.offsets, self.nbrs, self.rcode, self.regular, self.MT))
+
+    # one-shot operators (Frame): W and Wᵀ with all seven rows
+    def analysis(self, S: np.ndarray) -> np.ndarray:
+        n, d = S.shape
+        check_index_range(self.topo, d)
+        out = self.dev.zeros((n, lanes(d), N_ROWS), self.dev.real, lanes=True)
+        self.dev.bind("analysis", n, [n, lanes(d), self.upload(S), self.offsets, self.nbrs, self.regular, out]).run()
+        return self.download(out, d)
+
+    def adjoint(self, alpha: np.ndarray) -> np.ndarray:
+        n, _, d = alpha.shape
+        check_index_range(self.topo, d)
+        out = self.dev.zeros((n, lanes(d)), self.dev.real, lanes=True)
+        self.dev.bind("adjoint", n, [n, lanes(d), self.upload(alpha), self.MT, self.offsets, self.nbrs, self.rcode,
+                                     out]).run()
+        return self.download(out, d)
+
+    def op_norm_sq(self, iters: int = 30, seed: int = 0) -> float:
+        """‖W_high‖² by the power iteration on W_highᵀ W_high. Three independent columns share
+        one lane at no extra cost, so the estimate is the largest over the three starts."""
+        dev, n = self.dev, self.n
+        x0 = np.random.default_rng(seed).standard_normal((n, 1, 3))
+        x = dev.lanes((x0 / np.linalg.norm(x0)).astype(dev.real))
+        a = dev.zeros((n, 1, N_HIGH), dev.real, lanes=True)
+        sq = dev.zeros(n, dev.acc)
+        reduce = Reduction(dev, n)
+        W = dev.bind("high_pass", n, [n, 1, x, self.offsets, self.nbrs, self.regular, a])
+        Wt = dev.bind("high_pass_adjoint", n, [n, 1, a, self.MT, self.offsets, self.nbrs, self.rcode, x])
+        norm = dev.bind("sumsq_rows", n, [n, 1, x, sq])
+        val = 0.0
+        for _ in range(iters):
+            W.run()
+            Wt.run()
+            norm.run()
+            val = float(np.sqrt(reduce(sq)))
+            if val == 0.0:
+                return 0.0
+            dev.bind("scale_rows", n, [n, 1, x, dev.real(1.0 / val)]).run()
+        return val
+
+
+class Reduction:
+    """Σ of a per-vertex accumulator array: fixed blocks on the device, then the host."""
+
+    def __init__(self, dev: Device, n: int):
+        self.dev, self.n = dev, n
+        self.partial = dev.zeros((n + BLOCK - 1) // BLOCK, dev.acc)
+
+    def __call__(self, per_vertex) -> float:
+        nblocks = (self.n + BLOCK - 1) // BLOCK
+        self.dev.bind("block_sum", nblocks, [self.n, BLOCK, per_vertex, self.partial]).run()
+        return float(np.sum(self.dev.read(self.partial)))
+
+
+# --------------------------------------------------------------------------- the solver state
+
+
+class DeviceSolver:
+    """ALM-APG state of one solve on a :class:`DeviceMesh` (docs/design.md §3, §6).
+
+    Device arrays are allocated once; the inner loop launches two fused kernels per APG
+    iteration and never synchronises with the host (on CUDA it is captured once as a graph and
+    replayed). The host reads two small partial-sum arrays once per outer iteration.
+    """
+
+    def __init__(self, mesh: DeviceMesh, S_noisy: np.ndarray, *, lam, nu, w1, group, odd_weight):
+        dev = self.dev = mesh.dev
+        self.mesh, self.device_name = mesh, dev.name
+        n, d = S_noisy.shape
+        check_index_range(mesh.topo, d)
+        self.n, self.d, self.q = n, d, lanes(d)
+        self.St = mesh.upload(S_noisy)
+        self.X = mesh.upload(S_noisy)
+        self.Yb = dev.zeros((n, self.q), dev.real, lanes=True)
+        self.y1 = dev.zeros((n, self.q), dev.real, lanes=True)
+        self.y2 = dev.zeros((n, self.q, N_HIGH), dev.real, lanes=True)
+        self.cb = dev.zeros((n, self.q, N_ROWS), dev.real, lanes=True)  # per-vertex adjoint columns
+        self.res_v = dev.zeros(n, dev.acc)
+        self.energy_v = dev.zeros(n, dev.acc)
+        self.reduce = Reduction(dev, n)
+        self.params_host = np.zeros(len(PARAMS), dtype=dev.real)
+        for name, value in (("nu", nu), ("lam", lam), ("w1", w1), ("wodd", odd_weight)):
+            self.params_host[PARAM_INDEX[name]] = value
+        self.params = dev.array(self.params_host)
+        self.group = GROUP_CODES[group]
+        self.momentum = None
+        self._scratch = None
+        self._bind_launches()
+
+    def _bind_launches(self) -> None:
+        m, n, q, dev = self.mesh, self.n, self.q, self.dev
+        self.prox_cols = dev.bind("prox_cols", n, [n, q, self.Yb, self.y2, m.offsets, m.nbrs, m.regular, self.params,
+                                                   self.group, self.cb])
+        self.dual_step = dev.bind("dual_step", n, [n, q, self.X, self.St, self.y1, self.y2, m.offsets, m.nbrs,
+                                                   m.regular, self.params, self.group, self.res_v, self.energy_v])
+        self.apg_step = None  # bound once the momentum table exists (apg)
+
+    def _set_params(self, sigma: float, tau: float | None = None) -> None:
+        self.params_host[PARAM_INDEX["sigma"]] = sigma
+        if tau is not None:
+            self.params_host[PARAM_INDEX["tau"]] = tau
+        self.dev.write(self.params, self.params_host)
+
+    def op_norm_sq(self, iters: int = 30, seed: int = 0) -> float:
+        return self.mesh.op_norm_sq(iters, seed)
+
+    def apg(self, sigma: float, tau: float, iters: int) -> None:
+        """``iters`` fused APG iterations on the inner problem at penalty σ and step τ."""
+        if self.momentum is None or self._momentum_len < iters:
+            m, n, q = self.mesh, self.n, self.q
+            self.momentum = self.dev.array(momentum_coefficients(iters).astype(self.dev.real))
+            self._momentum_len = iters
+            self.apg_step = self.dev.bind("apg_step_cols", n, [n, q, self.cb, self.St, self.y1, m.offsets, m.nbrs,
+                                                              m.rcode, self.params, self.momentum, 0, self.X, self.Yb])
+        self._set_params(sigma, tau)
+        self.dev.copy(self.Yb, self.X)
+        self.dev.captured(("apg", iters, self._momentum_len), lambda: self._inner_launches(iters))
+
+    def _inner_launches(self, iters: int) -> None:
+        it_arg = 10  # position of `it` in apg_step_cols's parameter list
+        for it in range(iters):
+            self.prox_cols.run()
+            self.apg_step.set(it_arg, it)
+            self.apg_step.run()
+
+    def dual_update(self, sigma: float) -> tuple[float, float]:
+        """y ← P_β(η); returns (Σ residual², E(S))."""
+        self._set_params(sigma)
+        self.dual_step.run()
+        return self.reduce(self.res_v), self.reduce(self.energy_v)
+
+    def result(self) -> np.ndarray:
+        return self.mesh.download(self.X, self.d)
+
+    def dual(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.mesh.download(self.y1, self.d), self.mesh.download(self.y2, self.d)
+
+    def set_dual(self, y1: np.ndarray, y2: np.ndarray) -> None:
+        self.dev.write(self.y1, to_lanes(self.mesh.to_device_order(y1), self.dev.real))
+        self.dev.write(self.y2, to_lanes(self.mesh.to_device_order(y2), self.dev.real))
+
+    def high_pass(self) -> None:
+        m, n, q = self.mesh, self.n, self.q
+        if self._scratch is None:
+            self._scratch = self.dev.zeros((n, q, N_HIGH), self.dev.real, lanes=True)
+            self._W = self.dev.bind("high_pass", n, [n, q, self.X, m.offsets, m.nbrs, m.regular, self._scratch])
+            self._Wt = self.dev.bind("high_pass_adjoint", n, [n, q, self._scratch, m.MT, m.offsets, m.nbrs, m.rcode,
+                                                              self.Yb])
+        self._W.run()
+
+    def high_pass_adjoint(self) -> None:
+        if self._scratch is None:
+            self.high_pass()
+        self._Wt.run()
+
+    def synchronize(self) -> None:
+        self.dev.synchronize()
+
+    def device_bytes(self) -> int:
+        arrays = [self.St, self.X, self.Yb, self.y1, self.y2, self.cb, self.res_v, self.energy_v, self.reduce.partial]
+        return self.mesh.nbytes() + sum(self.dev.nbytes(a) for a in arrays)
+
+
+# --------------------------------------------------------------------------- the backend
+
+
+class DeviceBackend:
+    """The :class:`Backend` interface over a device factory ``open_device(device, dtype)``.
+
+    ``open_device(device, None)`` opens the most precise type the device has (float64, or
+    float32 without fp64): the one-shot operators (``Frame``) use that by default, while the
+    solver's working precision defaults to float32.
+    """
+
+    def __init__(self, name: str, open_device):
+        self.name = name
+        self.open_device = open_device
+
+    def mesh(self, topo: Topology, *, device=None, dtype=None, reorder: bool = True) -> DeviceMesh:
+        return DeviceMesh(self.open_device(device, np.float32 if dtype is None else dtype), topo, reorder=reorder)
+
+    def solver(self, mesh: DeviceMesh, S_noisy: np.ndarray, *, lam, nu, w1, group, odd_weight) -> DeviceSolver:
+        return DeviceSolver(mesh, S_noisy, lam=lam, nu=nu, w1=w1, group=group, odd_weight=odd_weight)
+
+    def _operator_mesh(self, topo, device, dtype) -> DeviceMesh:
+        return DeviceMesh(self.open_device(device, dtype), topo)
+
+    def analysis(self, topo: Topology, S: np.ndarray, *, device=None, dtype=None) -> np.ndarray:
+        return self._operator_mesh(topo, device, dtype).analysis(S)
+
+    def adjoint(self, topo: Topology, alpha: np.ndarray, *, device=None, dtype=None) -> np.ndarray:
+        return self._operator_mesh(topo, device, dtype).adjoint(alpha)

@@ -1,0 +1,228 @@
+"""Every default and every choice of warpframe, in one place.
+
+:class:`Options` is the frozen set of parameters that :func:`warpframe.denoise`,
+:func:`warpframe.denoise_field`, :class:`warpframe.Denoiser`, the CLI, the batch driver and the
+benchmarks read. A field left ``None`` takes its measured default when the options are
+resolved for a kind of input (:meth:`Options.resolve`):
+
+- **surfaces** (vertex positions, ``"l1+l2"``): ω = 0, λ = 100, ν = 6, 8 polish steps of
+  sharpness 8, normal displacement (``bench/results/defaults.md``, docs/design.md §5);
+- **the paper's model** (fields, and the ``"l1"``/``"l2"`` fidelities on surfaces): λ = 11,
+  ν = 2 (0.005 for ``"l2"``), ω = 1 for fields (docs/design.md §2).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+FIDELITIES = ("l1+l2", "l1", "l2")
+GROUPS = ("coordinate", "vertex", "none")
+DISPLACEMENTS = ("normal", "free")
+BACKEND_CHOICES = ("auto", "warp", "opencl", "numpy")
+DTYPE_CHOICES = ("float32", "float64")
+KINDS = ("surface", "field")
+
+
+@dataclass(frozen=True)
+class ModelDefaults:
+    """Measured defaults of one kind of input."""
+
+    lam: float
+    nu: dict
+    odd_weight: float
+    polish: int = 0
+    sharpness: float = 0.0
+    displacement: str = "free"
+
+    def keywords(self, fidelity: str = "l1+l2") -> dict:
+        """The model keywords ``lam``, ``nu`` and ``odd_weight`` of these defaults."""
+        return {"lam": self.lam, "nu": self.nu[fidelity], "odd_weight": self.odd_weight}
+
+
+#: The paper's model (ω = 1), measured on surfaces before the options beyond the paper existed.
+PAPER = ModelDefaults(lam=11.0, nu={"l1+l2": 2.0, "l1": 2.0, "l2": 0.005}, odd_weight=1.0)
+#: Surfaces, measured with every option (bench/results/defaults.md); λ and ν only for "l1+l2",
+#: the other fidelities keep the paper model's values.
+SURFACE = ModelDefaults(lam=100.0, nu={"l1+l2": 6.0, "l1": 2.0, "l2": 0.005}, odd_weight=0.0, polish=8,
+                        sharpness=8.0, displacement="normal")
+DEFAULTS = {"surface": SURFACE, "field": PAPER}
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """Penalty schedule: σ₀, the update ``σ ← σ·growth + step`` (capped at ``sigma_max``), and
+    the number of APG iterations per outer iteration."""
+
+    name: str
+    sigma0: float
+    growth: float
+    step: float
+    inner_iters: int
+    sigma_max: float = math.inf
+    #: Fixed APG step; None (the default) uses τ = 1/L. The paper's τ = 1 diverges for L > 2.
+    tau: float | None = None
+
+    def next(self, sigma: float) -> float:
+        return min(sigma * self.growth + self.step, self.sigma_max)
+
+
+SCHEDULES = {
+    "fast": Schedule("fast", sigma0=1.0, growth=1.5, step=0.0, inner_iters=5, sigma_max=1e4),
+    "paper": Schedule("paper", sigma0=1.0, growth=1.0, step=1.0, inner_iters=25),
+}
+
+
+# --------------------------------------------------------------------------- checks
+
+
+def check_choice(value, allowed, what: str) -> str:
+    if not isinstance(value, str):
+        raise TypeError(f"Expected a string for '{what}', but got {type(value).__name__}.")
+    if value not in allowed:
+        raise ValueError(f"Unknown {what} {value!r}; expected one of {', '.join(map(repr, allowed))}.")
+    return value
+
+
+def check_positive(value, what: str, *, allow_zero: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise TypeError(f"Expected a number for '{what}', but got {type(value).__name__}.")
+    v = float(value)
+    if not np.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
+        raise ValueError(f"'{what}' must be a finite {'non-negative' if allow_zero else 'positive'} number, got {value!r}.")
+    return v
+
+
+def check_count(value, what: str, *, minimum: int = 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        kind = "positive" if minimum == 1 else "non-negative"
+        raise ValueError(f"'{what}' must be a {kind} integer, got {value!r}.")
+    return int(value)
+
+
+def check_odd_weight(value) -> float:
+    """ω must be a number in [0, 1]."""
+    w = check_positive(value, "odd_weight", allow_zero=True)
+    if w > 1.0:
+        raise ValueError(f"'odd_weight' must lie in [0, 1], got {value!r}.")
+    return w
+
+
+def check_schedule(schedule, inner_iters=None) -> Schedule:
+    if isinstance(schedule, str):
+        schedule = SCHEDULES[check_choice(schedule, tuple(SCHEDULES), "schedule")]
+    elif not isinstance(schedule, Schedule):
+        raise TypeError(f"Expected a schedule name or Schedule, but got {type(schedule).__name__}.")
+    if inner_iters is not None:
+        schedule = dataclasses.replace(schedule, inner_iters=check_count(inner_iters, "inner_iters"))
+    return schedule
+
+
+def fidelity_weights(fidelity: str, lam: float) -> tuple[float, float]:
+    """(w1, λ_eff): the ℓ1 weight and the quadratic weight of a fidelity variant."""
+    check_choice(fidelity, FIDELITIES, "fidelity")
+    if fidelity == "l1+l2":
+        return 1.0, float(lam)
+    if fidelity == "l1":
+        return 1.0, 0.0
+    return 0.0, 1.0
+
+
+# --------------------------------------------------------------------------- options
+
+
+@dataclass(frozen=True)
+class Options:
+    """The parameters of one denoise; ``None`` means "the measured default" (see the module).
+
+    Attributes
+    ----------
+    lam : float, optional
+        Quadratic fidelity weight λ (normalised frame; ignored by ``"l1"`` and ``"l2"``).
+    nu : float, optional
+        Regulariser weight ν (normalised frame).
+    fidelity : {"l1+l2", "l1", "l2"}
+    group : {"coordinate", "vertex", "none"}
+    odd_weight : float in [0, 1], optional
+        Weight ω of the odd (first-difference) high-pass rows 4-6; the paper's model is 1.
+    polish : int ≥ 0, optional
+        Taubin λ|μ iterations after the solve (surfaces only). See :mod:`warpframe.refine`.
+    sharpness : float ≥ 0, optional
+        Exponent p of the polish's neighbour weights ``max(n_i·n_j, 0)^p`` (0: uniform).
+    displacement : {"normal", "free"}, optional
+        ``"normal"`` keeps only each vertex's motion along the denoised normal (surfaces only).
+    backend : {"auto", "warp", "opencl", "numpy"}
+    device : str or int, optional
+        ``"cpu"``/``"cuda:0"`` for Warp, an index or name for OpenCL.
+    dtype : {"float32", "float64"}, optional
+        Working precision of the fast backends (default float32; NumPy is always float64).
+    tol : float
+        Stop when the RMS constraint residual (normalised frame) falls below this.
+    max_outer : int
+    inner_iters : int, optional
+        APG iterations per outer iteration (default from the schedule).
+    schedule : {"fast", "paper"} or Schedule
+    normalize : bool
+        Solve in the normalised frame (docs/design.md §2).
+    """
+
+    lam: float | None = None
+    nu: float | None = None
+    fidelity: str = "l1+l2"
+    group: str = "coordinate"
+    odd_weight: float | None = None
+    polish: int | None = None
+    sharpness: float | None = None
+    displacement: str | None = None
+    backend: str = "auto"
+    device: object = None
+    dtype: object = None
+    tol: float = 3e-7
+    max_outer: int = 200
+    inner_iters: int | None = None
+    schedule: object = "fast"
+    normalize: bool = True
+
+    def replace(self, **changes) -> "Options":
+        """A copy with ``changes``; an unknown name is a TypeError that names it."""
+        names = {f.name for f in dataclasses.fields(self)}
+        unknown = sorted(set(changes) - names)
+        if unknown:
+            raise TypeError(f"Unknown option {unknown[0]!r}; expected one of {', '.join(sorted(names))}.")
+        return dataclasses.replace(self, **changes)
+
+    def resolve(self, kind: str = "surface") -> "Options":
+        """The options with every default filled in for ``kind`` ("surface" or "field") and
+        every value checked (ValueError/TypeError naming the parameter)."""
+        check_choice(kind, KINDS, "kind")
+        d = DEFAULTS[kind]
+        fidelity = check_choice(self.fidelity, FIDELITIES, "fidelity")
+        # the surface λ and ν were measured for "l1+l2" only; the other fidelities keep the paper's
+        model = d if fidelity == "l1+l2" else PAPER
+        pick = lambda value, default: default if value is None else value  # noqa: E731
+        return Options(
+            lam=check_positive(pick(self.lam, model.lam), "lam"),
+            nu=check_positive(pick(self.nu, d.nu[fidelity]), "nu"),
+            fidelity=fidelity,
+            group=check_choice(self.group, GROUPS, "group"),
+            odd_weight=check_odd_weight(pick(self.odd_weight, d.odd_weight)),
+            polish=check_count(pick(self.polish, d.polish), "polish", minimum=0),
+            sharpness=check_positive(pick(self.sharpness, d.sharpness), "sharpness", allow_zero=True),
+            displacement=check_choice(pick(self.displacement, d.displacement), DISPLACEMENTS, "displacement"),
+            backend=check_choice(self.backend, BACKEND_CHOICES, "backend"),
+            device=self.device,
+            dtype=self.dtype,
+            tol=check_positive(self.tol, "tol"),
+            max_outer=check_count(self.max_outer, "max_outer"),
+            inner_iters=None,
+            schedule=check_schedule(self.schedule, self.inner_iters),
+            normalize=bool(self.normalize),
+        )
+
+    def model(self) -> dict:
+        """The keywords of :func:`warpframe.energy` that define the minimised model."""
+        return {"lam": self.lam, "nu": self.nu, "fidelity": self.fidelity, "group": self.group,
+                "odd_weight": self.odd_weight}
