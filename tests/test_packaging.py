@@ -29,5 +29,15 @@ def test_readme_test_command_is_what_ci_runs():
 
 
 def test_public_api_exports():
-    for name in ["denoise", "denoise_field", "Frame", "energy", "add_mixed_noise", "snr", "normal_error"]:
-        assert hasattr(warpframe, name)
+    # __all__ is exactly the documented surface, and every name in it resolves to the object
+    # the submodule defines (no stale re-export)
+    from warpframe import frame, model, noise, options, solver, topology
+
+    expected = {"denoise": solver, "denoise_field": solver, "Denoiser": solver, "DenoiseResult": solver,
+                "DivergenceError": solver, "Options": options, "Schedule": options, "Frame": frame,
+                "energy": model, "add_mixed_noise": noise, "add_mixed_noise_field": noise, "Topology": topology,
+                "build_topology": topology}
+    for name, mod in expected.items():
+        assert getattr(warpframe, name) is getattr(mod, name), name
+    assert set(expected) <= set(warpframe.__all__)
+    assert all(hasattr(warpframe, name) for name in warpframe.__all__)

@@ -158,16 +158,19 @@ def test_partly_flipped_orientation():
 @pytest.mark.parametrize("lam", [1e-8, 1e8])
 @pytest.mark.parametrize("nu", [1e-8, 1e8])
 @pytest.mark.parametrize("backend", ["numpy", "warp"])
-def test_extreme_parameters_work_or_raise(lam, nu, backend):
+def test_extreme_parameters(lam, nu, backend):
+    # τ = 1/L keeps ALM-APG stable at any weights: no DivergenceError, and the iterate either
+    # is the input (no regularisation to speak of) or lowers the energy the solver minimises
     V, F = noisy_grid()
-    try:
-        r = wf.denoise(V, F, lam=lam, nu=nu, backend=backend, max_outer=60, polish=0)
-    except wf.DivergenceError as exc:
-        assert "no result" in str(exc)
-        return
+    r = wf.denoise(V, F, lam=lam, nu=nu, backend=backend, max_outer=60, polish=0, displacement="free")
     assert np.all(np.isfinite(r.vertices))
     if nu == 1e-8:  # no regularisation: the input comes back
         np.testing.assert_allclose(r.vertices, V, atol=1e-5 * np.ptp(V))
+        assert r.converged
+    else:
+        e_in, e_out = wf.energy(V, V, F, **r.model), wf.energy(r.vertices, V, F, **r.model)
+        assert e_out < (0.5 if lam == 1e-8 else 0.9995) * e_in
+        assert e_out == pytest.approx(r.energy[-1], rel=1e-4)
 
 
 def test_input_arrays_are_not_modified():
