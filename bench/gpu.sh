@@ -30,7 +30,7 @@ wp.init()
 print("CUDA available:", wp.is_cuda_available(), [str(d) for d in wp.get_devices()])
 PY
 # 1. the kernel-level tests, which add cuda:0 to their device list when Warp sees a GPU
-timeout 180 python -m pytest -q -p no:cacheprovider "$here/tests/test_backends.py" "$here/tests/test_frame.py" -x \
+timeout 180 python -m pytest -q -p no:cacheprovider "$here/tests/test_backends.py" "$here/tests/test_frame.py" "$here/tests/test_options.py" -x \
   | tee "$out/gpu_tests.txt"
 # 2. the throughput suite (it benchmarks warp on cuda:0 next to the CPU backends)
 timeout 240 python "$here/bench/throughput.py" --quick --out "$out"
@@ -40,8 +40,6 @@ import json, sys, time
 import numpy as np
 import warpframe as wf
 from warpframe.meshes import torus
-from warpframe.topology import build_topology
-from warpframe.solver import solve, SCHEDULES
 V, F = torus(4000, 2500)
 noisy, _ = wf.add_mixed_noise(V, F, impulse_ratio=0.2, sigma=0.2, amplitude=1.0, seed=0)
 t = time.perf_counter(); r = wf.denoise(noisy, F, backend="warp", device="cuda:0"); total = time.perf_counter() - t

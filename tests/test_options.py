@@ -94,6 +94,10 @@ def test_denoiser_checks_the_row_count(noisy_part):
         dn.denoise(noisy[:-1])
     with pytest.raises(ValueError, match="rows, but the mesh has"):
         dn.denoise_field(noisy[:-1, 0])
+    with pytest.raises(TypeError, match="n_vertices"):
+        wf.Denoiser(F, Options())  # options are a keyword, never the vertex count
+    with pytest.raises(ValueError, match="topology has"):
+        wf.Denoiser(dn.topology, len(V) + 1)
 
 
 # ------------------------------------------------------------------ small public helpers

@@ -218,9 +218,9 @@ def measure_backend(backend, device, name, topo, V, *, dtype, repeats, full_iter
         opts = Options(**BENCH_MODEL, backend=backend, device=device, dtype=dtype, tol=1e-30,
                        max_outer=full_iters // 10, schedule=sched, normalize=False)
         t = time.perf_counter()
-        Denoiser(topo, opts).denoise_field(V)  # one-shot: tables, power iteration and solve
+        res = Denoiser(topo, options=opts).denoise_field(V)  # one-shot: tables, power iteration and solve
         rec["denoise_fixed_s"] = time.perf_counter() - t
-        rec["denoise_fixed_iters"] = full_iters
+        rec["denoise_fixed_iters"] = res.inner_iterations
     del st
     return rec
 

@@ -188,7 +188,7 @@ class Denoiser:
     faces : (m, 3) int or Topology
     n_vertices : int, optional
         Number of vertices (defaults to ``faces.max() + 1``).
-    options : Options, optional
+    options : Options, optional (keyword)
         Defaults for every call; keywords of :class:`~warpframe.Options` override them.
 
     Examples
@@ -197,7 +197,11 @@ class Denoiser:
     >>> clean = [dn.denoise(V).vertices for V in frames]
     """
 
-    def __init__(self, faces, n_vertices: int | None = None, options: Options | None = None, **overrides):
+    def __init__(self, faces, n_vertices: int | None = None, *, options: Options | None = None, **overrides):
+        if n_vertices is not None and (isinstance(n_vertices, bool) or not isinstance(n_vertices, (int, np.integer))):
+            raise TypeError(f"Expected an integer vertex count for 'n_vertices', but got {type(n_vertices).__name__}.")
+        if isinstance(faces, Topology) and n_vertices is not None and int(n_vertices) != faces.n_vertices:
+            raise ValueError(f"n_vertices is {n_vertices}, but the topology has {faces.n_vertices} vertices.")
         self.topology = faces if isinstance(faces, Topology) else build_topology(faces, n_vertices)
         self.options = _merge(options, overrides)
         self.options.resolve("surface")  # fail early on a bad option
@@ -215,7 +219,8 @@ class Denoiser:
     def denoise(self, vertices, options: Options | None = None, *, progress: bool = False, callback=None,
                 **overrides) -> DenoiseResult:
         """Denoise vertex positions on this mesh: the surface model and the refine stages.
-        Parameters as in :func:`warpframe.denoise`."""
+        Parameters as in :func:`warpframe.denoise`; ``options``, when given, replaces the
+        Denoiser's own options for this call, and ``overrides`` apply on top."""
         t0 = time.perf_counter()
         V = self._check_rows(validate_vertices(vertices), "vertices")
         opts = _merge(options or self.options, overrides).resolve("surface")
@@ -318,7 +323,7 @@ def denoise(vertices, faces, options: Options | None = None, *, progress: bool =
     DenoiseResult
     """
     n = validate_vertices(vertices).shape[0]
-    return Denoiser(faces, n, options, **overrides).denoise(vertices, progress=progress, callback=callback)
+    return Denoiser(faces, n, options=options, **overrides).denoise(vertices, progress=progress, callback=callback)
 
 
 def denoise_field(values, faces, options: Options | None = None, *, progress: bool = False, callback=None,
@@ -331,4 +336,4 @@ def denoise_field(values, faces, options: Options | None = None, *, progress: bo
     ``values``.
     """
     n = validate_vertices(values, name="values", ncols=None).shape[0]
-    return Denoiser(faces, n, options, **overrides).denoise_field(values, progress=progress, callback=callback)
+    return Denoiser(faces, n, options=options, **overrides).denoise_field(values, progress=progress, callback=callback)

@@ -18,7 +18,7 @@ group codes come from ``kernels/layout.py``, which both kernel sources read.
 
 from __future__ import annotations
 
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -35,7 +35,6 @@ INT32_MAX = 2**31 - 1
 # --------------------------------------------------------------------------- interfaces
 
 
-@runtime_checkable
 class Launch(Protocol):
     """A kernel launch bound to its arguments, replayed cheaply."""
 
@@ -44,7 +43,6 @@ class Launch(Protocol):
     def run(self) -> None: ...
 
 
-@runtime_checkable
 class Device(Protocol):
     """The primitives a device backend implements over one compiled program and one precision.
 
