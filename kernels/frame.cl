@@ -10,8 +10,9 @@
  *
  * Layout: a function with d columns is stored as q = ceil(d/3) lanes of 3 packed REALs; lane
  * (v, b) is at index v*q + b in units of 3 REALs (vload3/vstore3), and coefficient arrays are
- * (n, q, R, 3) with rows fastest: lane (v, b, r) at (v*q + b)*R + r. Indices are computed in
- * size_t, so no int product can overflow before the cast.
+ * (n, q, R, 3) with rows fastest: lane (v, b, r) at (v*q + b)*R + r. Lane indices are computed
+ * in size_t (LANE); the adjoint's gather keeps int lane indices, which the host's guard
+ * n*q*7 < 2^31 (backends/core.py, check_index_range) makes safe.
  *
  * MT is the (8, 7) filter table MT[j*7 + r] = M[r][j], with column 7 the ring-mean weight
  * sum_{j=1..6} M[r][j]; the adjoint gathers read it where the column is only known at run time.
@@ -163,7 +164,7 @@ static inline real3 neighbour_term(__global const REAL *alpha, int q, __constant
     REAL f;
     int col = column_weight(code, &f);
     __constant const REAL *w = MT + col * 7 + (7 - R);
-    __global const REAL *a = alpha + LANE(k, b) * (size_t)R * 3;
+    __global const REAL *a = alpha + (size_t)((k * q + b) * R) * 3; /* int-safe: n*q*7 < 2^31 */
     real3 acc = (real3)(0);
     for (int r = 0; r < R; ++r) acc += w[r] * vload3(r, a);
     return f * acc;
@@ -176,7 +177,7 @@ static inline real3 adjoint_at(__global const REAL *alpha, int q, __constant con
                                __global const int *offsets, __global const int *nbrs,
                                __global const int *rcode, int m, int b, int R) {
     int lo = 7 - R;
-    size_t own = LANE(m, b) * (size_t)R;
+    int own = (m * q + b) * R; /* the host guarantees n*q*7 < 2^31 (check_index_range) */
     real3 acc = (real3)(0);
     for (int r = 0; r < R; ++r) acc += MT[r + lo] * LOAD(alpha, own + r);
     int start = offsets[m];
