@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import warpframe as wf
-from warpframe.meshes import icosphere, tri_grid
+from warpframe.meshes import cad_part, icosphere, tri_grid
 from warpframe.topology import NONMANIFOLD, build_topology
 
 
@@ -199,3 +199,31 @@ def test_bitwise_identical_across_processes(backend, tmp_path):
     outs = [subprocess.run([sys.executable, "-c", _DET, backend], capture_output=True, text=True, check=True,
                            cwd=tmp_path).stdout.split()[-1] for _ in range(2)]
     assert outs[0] == outs[1] and len(outs[0]) == 64
+
+
+# ------------------------------------------------------------------ unrelated geometry
+
+
+def test_unreferenced_far_points_do_not_change_the_result():
+    # 50 points that no face references, 1000 diagonals away: the mesh's result is the same
+    V, F = cad_part()
+    noisy = wf.add_mixed_noise(V, F, impulse_ratio=0.2, sigma=0.2, amplitude=1.0, seed=3)[0]
+    diag = np.linalg.norm(np.ptp(V, axis=0))
+    far = 1000 * diag * np.random.default_rng(0).standard_normal((50, 3))
+    alone = wf.denoise(noisy, F, backend="numpy")
+    with_far = wf.denoise(np.vstack([noisy, far]), F, backend="numpy")
+    np.testing.assert_allclose(with_far.vertices[: len(V)], alone.vertices, atol=1e-6 * diag)
+    np.testing.assert_array_equal(with_far.vertices[len(V):], far)  # unreferenced points stay put
+
+
+def test_each_component_is_denoised_in_its_own_frame():
+    # a part at 1e-6 scale beside a large one comes out as it would alone, and better than noisy
+    V, F = cad_part()
+    noisy = wf.add_mixed_noise(V, F, impulse_ratio=0.2, sigma=0.2, amplitude=1.0, seed=4)[0]
+    small_V, small_noisy = 1e-6 * V, 1e-6 * noisy
+    both = wf.denoise(np.vstack([noisy * 10.0, small_noisy]), np.vstack([F, F + len(V)]), backend="numpy")
+    alone = wf.denoise(small_noisy, F, backend="numpy")
+    got = both.vertices[len(V):]
+    np.testing.assert_allclose(got, alone.vertices, atol=1e-6 * np.ptp(small_V))
+    assert wf.snr(got, small_V) > wf.snr(small_noisy, small_V) + 3
+    assert wf.normal_error(got, F, small_V) < wf.normal_error(small_noisy, F, small_V)

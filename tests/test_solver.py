@@ -51,7 +51,7 @@ def test_reaches_the_minimum(small_noisy, fidelity, group, nu):
     assert e == pytest.approx(res.energy[-1], rel=1e-9)
     # the public energy, given the result's model, evaluates the same model in the same frame
     assert wf.energy(res.vertices, noisy, F, **res.model) == pytest.approx(res.energy[-1], rel=1e-9)
-    assert res.model["frame"][1] == s
+    assert np.all(res.model["frame"][1] == s)
     assert abs(e - e_ref) <= 1e-4 * e_ref
     # the result is not the input: the minimum is a real smoothing
     assert np.max(np.abs(res.vertices - noisy)) > 1e-3 * s

@@ -169,7 +169,8 @@ def energy(S, S_noisy, faces, *, lam, nu, odd_weight, fidelity="l1+l2", group="c
     group : {"coordinate", "vertex", "none"}
     frame : (centre, scale), optional
         Evaluate on ``(S − centre) / scale`` and ``(S_noisy − centre) / scale``: the normalised
-        frame that λ and ν are defined in. None: the coordinates as given.
+        frame that λ and ν are defined in (``centre`` (d,) or per vertex (n, d), ``scale`` a
+        number or per vertex (n, 1)). None: the coordinates as given.
 
     Returns
     -------
@@ -189,26 +190,73 @@ def energy(S, S_noisy, faces, *, lam, nu, odd_weight, fidelity="l1+l2", group="c
     return energy_terms(S, St, topo, lam=lam, nu=nu, fidelity=fidelity, group=group, odd_weight=odd_weight)["total"]
 
 
+def _diagonal(ext: np.ndarray) -> np.ndarray:
+    """Length of each row of extents, without overflow near the float64 limit."""
+    s = np.abs(ext).max(axis=-1)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        diag = np.linalg.norm(ext, axis=-1)
+        big = ~np.isfinite(diag) & (s > 0)
+        diag[big] = s[big] * np.linalg.norm(ext[big] / s[big, None], axis=-1)
+    return diag
+
+
 def bbox_normalization(vertices) -> tuple[np.ndarray, float]:
     """(centre (3,), diagonal): bounding-box centre and diagonal length of the vertices."""
     V = validate_vertices(vertices)
     lo, hi = V.min(axis=0).astype(np.float64), V.max(axis=0).astype(np.float64)
-    diag = float(np.linalg.norm(hi - lo))
-    if not np.isfinite(diag):
-        # the extent overflowed: rescale before taking the norm
-        ext = hi - lo
-        s = np.abs(ext).max()
-        diag = float(s * np.linalg.norm(ext / s))
+    diag = float(_diagonal((hi - lo)[None])[0])
     if not diag > 0:
         diag = 1.0
-    return 0.5 * (lo + hi), diag
+    return 0.5 * lo + 0.5 * hi, diag
 
 
-def field_normalization(values) -> tuple[np.ndarray, float]:
-    """(midrange per column, range): a field's own midrange and its largest column range."""
+def component_labels(topo: Topology) -> tuple[int, np.ndarray]:
+    """(count, (n,) label) of the connected components of the vertex graph; every isolated
+    vertex is a component of its own."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    n = topo.n_vertices
+    adj = sp.csr_matrix((np.ones(topo.n_entries, dtype=np.int8), topo.neighbors, topo.offsets), shape=(n, n))
+    return connected_components(adj, directed=False)
+
+
+def component_normalization(vertices, topo: Topology) -> tuple[np.ndarray, np.ndarray]:
+    """(centres (n, 3), scales (n, 1)): each vertex gets the bounding-box centre and diagonal of
+    its own connected component (docs/design.md §2).
+
+    The energy separates over components, so solving every component in its own frame gives
+    each exactly the result it would get alone: a stray far-away part, or points that no face
+    references, do not change the result on the rest, and a small part is not treated as
+    noise of a large one. An isolated vertex is its own frame (centre itself, scale 1); it does
+    not move. For one component this is :func:`bbox_normalization`.
+    """
+    V = np.asarray(validate_vertices(vertices), dtype=np.float64)
+    ncomp, label = component_labels(topo)
+    if ncomp == 1:
+        centre, diag = bbox_normalization(V)
+        return np.broadcast_to(centre, V.shape), np.full((V.shape[0], 1), diag)
+    order = np.argsort(label, kind="stable")
+    starts = np.flatnonzero(np.r_[True, np.diff(label[order]) != 0])
+    lo = np.minimum.reduceat(V[order], starts, axis=0)
+    hi = np.maximum.reduceat(V[order], starts, axis=0)
+    diag = _diagonal(hi - lo)
+    diag[~(diag > 0)] = 1.0
+    centre = 0.5 * lo + 0.5 * hi
+    return centre[label], diag[label][:, None]
+
+
+def field_normalization(values, topo: Topology | None = None) -> tuple[np.ndarray, float]:
+    """(midrange per column, range): a field's own midrange and its largest column range.
+
+    With ``topo``, only vertices that some face references count (an isolated vertex keeps its
+    value anyway); a field's values share one unit across components, so one frame serves all.
+    """
     F = np.asarray(values, dtype=np.float64)
     if F.ndim == 1:
         F = F[:, None]
+    if topo is not None and np.any(topo.valence > 0):
+        F = F[topo.valence > 0]
     lo, hi = F.min(axis=0), F.max(axis=0)
     rng = float(np.max(hi - lo))
     if not rng > 0 or not np.isfinite(rng):

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import backends
-from .model import bbox_normalization, denormalize, energy_terms, field_normalization, normalize
+from .model import component_normalization, denormalize, energy_terms, field_normalization, normalize
 from .options import SCHEDULES, Options, Schedule, fidelity_weights
 from .refine import refine
 from .topology import Topology, build_topology, validate_vertices
@@ -107,13 +107,19 @@ def _params(opts: Options, kind: str) -> dict:
 # --------------------------------------------------------------------------- the outer loop
 
 
-def iterate(state, Sn: np.ndarray, opts: Options, result: DenoiseResult, *, progress=False, callback=None) -> np.ndarray:
+def iterate(state, Sn: np.ndarray, opts: Options, result: DenoiseResult, *, n_active: int | None = None,
+            progress=False, callback=None) -> np.ndarray:
     """Run ALM-APG on a solver state until the residual reaches ``opts.tol`` or ``max_outer``
-    outer iterations; fills ``result``'s histories and returns the (normalised) solution."""
+    outer iterations; fills ``result``'s histories and returns the (normalised) solution.
+
+    The RMS residual is taken over the entries of the ``n_active`` vertices that some face
+    references (default: all): an isolated vertex's residual is zero, and counting it would let
+    points unrelated to the mesh loosen the stopping rule."""
     sched: Schedule = opts.schedule
     w1, lam_eff = fidelity_weights(opts.fidelity, opts.lam)
     Lw = result.lipschitz_w
-    n_entries = Sn.size * (6 + (1 if w1 > 0 else 0))
+    n_rows = Sn.shape[0] if n_active is None else max(int(n_active), 1)
+    n_entries = n_rows * Sn.shape[1] * (6 + (1 if w1 > 0 else 0))
     # Any sane iterate has an energy of the order of E(S̃) or E(0); far above that is a blow-up.
     blowup = 1e3 * (result.initial_energy + w1 * float(np.abs(Sn).sum()) + 0.5 * lam_eff * float(np.square(Sn).sum())
                     + 1.0)
@@ -224,7 +230,7 @@ class Denoiser:
         t0 = time.perf_counter()
         V = self._check_rows(validate_vertices(vertices), "vertices")
         opts = _merge(options or self.options, overrides).resolve("surface")
-        res = self._solve(V, opts, bbox_normalization, "surface", progress, callback)
+        res = self._solve(V, opts, component_normalization, "surface", progress, callback)
         out = refine(V, res.vertices, self.topology, polish=opts.polish, sharpness=opts.sharpness,
                      displacement=opts.displacement)
         res.vertices = out.astype(_output_dtype(vertices), copy=False)
@@ -264,7 +270,7 @@ class Denoiser:
         return self._meshes[key]
 
     def _solve(self, S, opts: Options, normalization, kind: str, progress, callback) -> DenoiseResult:
-        centre, scale = normalization(S) if opts.normalize else (np.zeros(S.shape[1]), 1.0)
+        centre, scale = normalization(S, self.topology) if opts.normalize else (np.zeros(S.shape[1]), 1.0)
         Sn = normalize(S, centre, scale)
         entry = self._mesh(opts)
         be, mesh = entry[0], entry[1]
@@ -277,9 +283,9 @@ class Denoiser:
         E0 = energy_terms(Sn, Sn, self.topology, **opts.model())["total"]
         res = DenoiseResult(vertices=S, initial_energy=E0, lipschitz_w=entry[2], backend=be.name,
                             device=state.device_name, params=_params(opts, kind),
-                            model={**opts.model(), "frame": (np.asarray(centre, dtype=np.float64).tolist(),
-                                                             float(scale))})
-        out = iterate(state, Sn, opts, res, progress=progress, callback=callback)
+                            model={**opts.model(), "frame": (centre, scale)})
+        out = iterate(state, Sn, opts, res, n_active=int(np.count_nonzero(self.topology.valence)), progress=progress,
+                      callback=callback)
         res.vertices = denormalize(out, centre, scale)
         return res
 
