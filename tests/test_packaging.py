@@ -41,3 +41,24 @@ def test_public_api_exports():
         assert getattr(warpframe, name) is getattr(mod, name), name
     assert set(expected) <= set(warpframe.__all__)
     assert all(hasattr(warpframe, name) for name in warpframe.__all__)
+
+
+def test_a_checkout_imports_like_the_installed_package(tmp_path):
+    # From a clone's root (where the quick start leaves a user), the source folder warpframe/
+    # shadows the installed package; its kernels live in kernels/ beside it. The import must
+    # still work, and use the checkout's own kernels. (An editable install's finder is removed
+    # so that the check means the same under every kind of install.)
+    import shutil
+
+    root = Path(__file__).resolve().parents[1]
+    for name in ("warpframe", "kernels"):
+        shutil.copytree(root / name, tmp_path / name, ignore=shutil.ignore_patterns("__pycache__"))
+    code = (
+        "import sys; sys.meta_path[:] = [f for f in sys.meta_path if '__editable__' not in str(getattr(f, '__module__', ''))];"
+        "import warpframe, warpframe.kernels.filterbank as fb, warpframe.kernels.layout;"
+        "print(warpframe.__file__); print(fb.__file__)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr.strip().splitlines()[-1]
+    lines = out.stdout.split()
+    assert lines == [str(tmp_path / "warpframe" / "__init__.py"), str(tmp_path / "kernels" / "filterbank.py")]

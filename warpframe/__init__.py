@@ -2,14 +2,39 @@
 Gaussian and impulse noise, with a wavelet-frame ℓ1+ℓ2 model solved by ALM-APG on Warp
 (CPU/CUDA), OpenCL and a NumPy reference."""
 
-from .api import denoise_mesh
-from .frame import Frame
-from .metrics import normal_error, snr, vertex_error
-from .model import energy
-from .noise import add_mixed_noise, add_mixed_noise_field
-from .options import Options, Schedule
-from .solver import DenoiseResult, Denoiser, DivergenceError, denoise, denoise_field
-from .topology import Topology, build_topology
+def _kernels_from_the_source_tree() -> None:
+    """Run from a checkout (its root on sys.path, as ``python -c`` in the clone root has it), the
+    source folder ``warpframe/`` shadows the installed package and has no ``kernels``
+    subpackage: the repository keeps the kernels in ``kernels/`` beside it, which installs as
+    ``warpframe.kernels``. Register that folder under its installed name, so that the checkout
+    imports exactly as the installed package does."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    here = Path(__file__).resolve().parent
+    src = here.parent / "kernels"
+    if "warpframe.kernels" in sys.modules or (here / "kernels").is_dir() or not (src / "filterbank.py").is_file():
+        return
+    if importlib.util.find_spec("warpframe.kernels") is not None:  # an editable install maps it already
+        return
+    spec = importlib.util.spec_from_file_location("warpframe.kernels", src / "__init__.py",
+                                                  submodule_search_locations=[str(src)])
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["warpframe.kernels"] = module
+    spec.loader.exec_module(module)
+
+
+_kernels_from_the_source_tree()
+
+from .api import denoise_mesh  # noqa: E402
+from .frame import Frame  # noqa: E402
+from .metrics import normal_error, snr, vertex_error  # noqa: E402
+from .model import energy  # noqa: E402
+from .noise import add_mixed_noise, add_mixed_noise_field  # noqa: E402
+from .options import Options, Schedule  # noqa: E402
+from .solver import DenoiseResult, Denoiser, DivergenceError, denoise, denoise_field  # noqa: E402
+from .topology import Topology, build_topology  # noqa: E402
 
 __version__ = "0.1.0"
 
