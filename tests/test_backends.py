@@ -208,3 +208,27 @@ def test_device_validation():
             ob.pick_device(99)
         with pytest.raises(ValueError, match="No OpenCL device matches"):
             ob.pick_device("no-such-device")
+
+
+def test_auto_picks_the_cpu_backend_the_committed_measurements_favour():
+    # backend="auto" on a CPU-only machine follows bench/results: AUTO_CPU must be the faster
+    # CPU backend per APG iteration at every size in the committed throughput tables
+    import json
+    from pathlib import Path
+
+    from warpframe.backends import AUTO_CPU
+
+    results = Path(__file__).resolve().parents[1] / "bench" / "results"
+    rows = {}
+    for path in sorted(results.glob("throughput_*.json")):
+        for r in json.loads(path.read_text())["records"]:
+            if r["device"] == "cpu" or r["backend"] == "opencl":
+                rows.setdefault((path.name, r["mesh"]), {})[r["backend"]] = r["apg_iter_ms"]
+    compared = {k: v for k, v in rows.items() if "warp" in v and "opencl" in v}
+    assert compared, "no committed throughput table compares warp and opencl on the CPU"
+    other = "warp" if AUTO_CPU == "opencl" else "opencl"
+    slower = {k: v for k, v in compared.items() if v[AUTO_CPU] >= v[other]}
+    assert not slower, f"AUTO_CPU = {AUTO_CPU!r} is slower than {other} in {slower}"
+    if has_opencl():
+        assert warpframe.backends.resolve("auto") == ("warp" if wb.cuda_available() else AUTO_CPU)
+    assert warpframe.backends.resolve("auto", "cpu") == "warp"

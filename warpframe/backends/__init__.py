@@ -16,9 +16,10 @@ from ..options import BACKEND_CHOICES, check_choice
 
 BACKENDS = tuple(b for b in BACKEND_CHOICES if b != "auto")
 #: The CPU backend "auto" picks when an OpenCL platform is present: PoCL on two cores measured
-#: faster per APG iteration than Warp's single-threaded CPU kernels from 100k vertices up
-#: (bench/results/throughput_full.md); without OpenCL, "auto" uses Warp on the CPU. An explicit
-#: Warp device ("cpu", "cuda:N") always selects Warp.
+#: faster per APG iteration than Warp's single-threaded CPU kernels at every size measured, 10k to
+#: 4M vertices (bench/results/throughput_full.md; tests/test_backends.py checks the committed
+#: tables agree); without OpenCL, "auto" uses Warp on the CPU. An explicit Warp device ("cpu",
+#: "cuda:N") always selects Warp.
 AUTO_CPU = "opencl"
 _MODULES = {"numpy": "numpy_ref", "warp": "warp", "opencl": "opencl"}
 
