@@ -17,16 +17,66 @@ def _view_matrix(elev: float, azim: float) -> np.ndarray:
     return Rx @ Rz
 
 
-def draw_mesh(ax, vertices, faces, *, elev: float = 20.0, azim: float = -60.0, color=(0.75, 0.78, 0.85),
-              title: str | None = None, zoom: tuple | None = None):
-    """Draw one flat-shaded mesh into a matplotlib axes (2-D)."""
+def facing_view(vertices, faces) -> np.ndarray:
+    """The rotation (rows: screen x, depth, screen y) of a camera that faces the surface: it
+    looks along the direction in which the mesh is thinnest (the principal axis of least
+    spread), from the side that most of the area faces, with the widest spread across the
+    screen. A scan, which is nearly a height field, is seen face-on; a closed object from its
+    broadest side."""
+    V = np.asarray(vertices, dtype=np.float64)
+    F = np.asarray(faces, dtype=np.int64)
+    c, s = _frame_scale(V)
+    P = (V / s) - (c / s)
+    _, vecs = np.linalg.eigh(P.T @ P)  # ascending: vecs[:, 0] is the thinnest direction
+    depth, x = vecs[:, 0], vecs[:, 2]
+    area_normal = np.cross(P[F[:, 1]] - P[F[:, 0]], P[F[:, 2]] - P[F[:, 0]]).sum(axis=0)
+    if area_normal @ depth > 0:  # the camera looks against the normals of the area it shows
+        depth = -depth
+    y = np.cross(depth, x)  # screen y completes a right-handed (x, depth, y) frame
+    return np.stack([x, depth, y])
+
+
+def _frame_scale(V: np.ndarray) -> tuple[np.ndarray, float]:
+    """Bounding-box centre and diagonal, computed without overflow near the float64 limit."""
+    lo, hi = V.min(0), V.max(0)
+    ext = 0.5 * hi - 0.5 * lo  # half extents: no overflow even for ±1e308
+    m = np.abs(ext).max()
+    s = float(2.0 * m * np.linalg.norm(ext / m)) if m > 0 else 1.0
+    return 0.5 * lo + 0.5 * hi, s
+
+
+def panel_frame(vertices, faces, *, elev: float | None = 20.0, azim: float | None = -60.0):
+    """(centre, scale, rotation) that places a mesh in a panel; ``elev=None`` faces the
+    surface (:func:`facing_view`). Panels drawn with one frame line up, zoomed or not."""
+    V = np.asarray(vertices, dtype=np.float64)
+    c, s = _frame_scale(V)
+    R = facing_view(V, faces) if elev is None or azim is None else _view_matrix(elev, azim)
+    return c, s, R
+
+
+def _screen_extent(vertices, frame, margin: float = 0.02) -> tuple:
+    """((x0, x1), (y0, y1)): where a mesh lands on the screen in ``frame``, with a margin."""
+    c, s, R = frame
+    P = ((np.asarray(vertices, dtype=np.float64) / s) - (c / s)) @ np.asarray(R).T
+    lo, hi = P[:, [0, 2]].min(axis=0), P[:, [0, 2]].max(axis=0)
+    pad = margin * max(float((hi - lo).max()), 1e-12)
+    return (lo[0] - pad, hi[0] + pad), (lo[1] - pad, hi[1] + pad)
+
+
+def draw_mesh(ax, vertices, faces, *, elev: float | None = 20.0, azim: float | None = -60.0,
+              color=(0.75, 0.78, 0.85), title: str | None = None, zoom: tuple | None = None, frame=None):
+    """Draw one flat-shaded mesh into a matplotlib axes (2-D).
+
+    ``frame`` = (centre, scale, rotation) from :func:`panel_frame` (default: the mesh's own,
+    with the view from ``elev`` and ``azim``; ``elev=None`` faces the surface). ``zoom`` =
+    ((x0, x1), (y0, y1)) in that frame's screen coordinates (the mesh spans about ±0.5).
+    """
     from matplotlib.collections import PolyCollection
 
     V = np.asarray(vertices, dtype=np.float64)
     F = np.asarray(faces, dtype=np.int64)
-    c = 0.5 * (V.min(0) + V.max(0))
-    s = np.linalg.norm(V.max(0) - V.min(0)) or 1.0
-    P = ((V - c) / s) @ _view_matrix(elev, azim).T
+    c, s, R = panel_frame(V, F, elev=elev, azim=azim) if frame is None else frame
+    P = ((V / s) - (c / s)) @ np.asarray(R).T
     tri = P[F]  # (m, 3, 3)
     nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     ln = np.linalg.norm(nrm, axis=1, keepdims=True)
@@ -54,16 +104,21 @@ def draw_mesh(ax, vertices, faces, *, elev: float = 20.0, azim: float = -60.0, c
         ax.set_title(title, fontsize=10)
 
 
-def render_meshes(meshes, path, *, titles=None, elev: float = 20.0, azim: float = -60.0, size: float = 4.0,
-                  dpi: int = 110, zoom=None):
-    """Render ``[(vertices, faces), ...]`` side by side into a PNG at ``path`` (written atomically)."""
+def render_meshes(meshes, path, *, titles=None, elev: float | None = None, azim: float | None = None,
+                  size: float = 4.0, dpi: int = 110, zoom=None):
+    """Render ``[(vertices, faces), ...]`` side by side into a PNG at ``path`` (written
+    atomically), all panels in the first mesh's frame; by default the camera faces the surface."""
     return render_grid([meshes], path, titles=[titles] if titles is not None else None, elev=elev, azim=azim,
                        size=size, dpi=dpi, zoom=zoom)
 
 
-def render_grid(rows, path, *, titles=None, elev: float = 20.0, azim: float = -60.0, size: float = 4.0,
+def render_grid(rows, path, *, titles=None, elev: float | None = 20.0, azim: float | None = -60.0, size: float = 4.0,
                 dpi: int = 110, zoom=None):
-    """Render a grid: ``rows`` is a list of rows of ``(vertices, faces)``; ``titles`` likewise."""
+    """Render a grid: ``rows`` is a list of rows of ``(vertices, faces)``; ``titles`` likewise.
+
+    Every panel of a row is drawn in the frame (centre, scale, view) of the row's first mesh,
+    so that the variants of one model line up, zoomed or not.
+    """
     import matplotlib
 
     matplotlib.use("Agg", force=True)
@@ -75,13 +130,15 @@ def render_grid(rows, path, *, titles=None, elev: float = 20.0, azim: float = -6
     nc = max(len(r) for r in rows)
     fig, axes = plt.subplots(nr, nc, figsize=(size * nc, size * nr), squeeze=False)
     for i, row in enumerate(rows):
+        frame = panel_frame(*row[0], elev=elev, azim=azim) if row else None
+        limits = zoom if zoom is not None or not row else _screen_extent(row[0][0], frame)
         for j in range(nc):
             if j >= len(row):
                 axes[i, j].axis("off")
                 continue
             V, F = row[j]
             t = None if titles is None else titles[i][j]
-            draw_mesh(axes[i, j], V, F, elev=elev, azim=azim, title=t, zoom=zoom)
+            draw_mesh(axes[i, j], V, F, title=t, zoom=limits, frame=frame)
     fig.tight_layout()
     with atomic_write(path) as fh:
         fig.savefig(fh, format="png", dpi=dpi)
