@@ -21,7 +21,6 @@ import numpy as np
 
 import warpframe as wf
 from warpframe.refine import refine
-from warpframe.topology import build_topology
 from common import RESULTS, load_mesh, md_table, mixed_noise, write_json, write_report
 
 MODELS = ["pairs/fandisk/original.ply", "pairs/twelve/original.ply", "pairs/sharp_sphere/original.ply",
@@ -59,12 +58,13 @@ def main():
         return
     for rel in models:
         V, F = load_mesh(rel)
-        topo = build_topology(F, len(V))
+        dn = wf.Denoiser(F, len(V))  # the mesh's tables and operator norm, built once for the grid
+        topo = dn.topology
         for r in ratios:
             noisy = mixed_noise(V, F, r, seed=1)
             s0, th0 = wf.snr(noisy, V), wf.normal_error(noisy, F, V)
             for w, lam, nu in itertools.product(odds, lams, nus):
-                res = wf.denoise(noisy, F, lam=lam, nu=nu, odd_weight=w, fidelity=args.fidelity, polish=0,
+                res = dn.denoise(noisy, lam=lam, nu=nu, odd_weight=w, fidelity=args.fidelity, polish=0,
                                  displacement="free")
                 for p, sh, disp in itertools.product(polishes, sharps, ("free", "normal")):
                     if p == 0 and sh != sharps[0]:
