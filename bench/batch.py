@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import tempfile
 import time
-from pathlib import Path
 
 from common import MESHES, md_table, write_report
 from warpframe.batch import denoise_many
@@ -23,13 +22,15 @@ def main():
     files = files[:20]
     if len(files) < 20:
         raise SystemExit(f"expected 20 shared models under {MESHES}, found {len(files)}")
-    from distributed import Client, LocalCluster
+    from distributed import Client
+
+    from warpframe.batch import local_cluster
 
     rows = []
     nverts = None
     for backend, workers in (("auto", 1), ("auto", 2), ("warp", 1), ("warp", 2)):
         t = time.perf_counter()
-        with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None) as cl, Client(cl) as client:
+        with local_cluster(workers) as cl, Client(cl) as client:
             startup = time.perf_counter() - t
             # warm every worker's kernel modules, so the timing is the steady state
             client.run(lambda: __import__("warpframe").denoise(__import__("numpy").eye(3), __import__("numpy").array([[0, 1, 2]])))

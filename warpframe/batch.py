@@ -2,20 +2,51 @@
 
 Each mesh is one task: load, (optionally) add synthetic noise, denoise, write the output
 atomically under the same relative path. A manifest (``OUTPUT_DIR/manifest.json``, rewritten
-atomically after every finished mesh) records status, time, statistics and errors, so a batch
-can be resumed: a rerun skips every mesh whose output exists and whose input still has the
-hash recorded. One bad mesh is recorded as failed and does not stop the batch; a task whose
-worker dies is retried by Dask (``retries``).
+atomically after every finished mesh) records status, time, statistics, errors, the resolved
+parameters (solver options and noise settings) and the SHA-256 of the input and of the output,
+so a batch can be resumed: a rerun skips every mesh whose output is still the one recorded and
+whose input hash and parameters still match the record. One bad mesh is recorded as failed
+and does not stop the batch; a task whose worker dies is retried by Dask (``retries``).
+
+Everything that can be checked before any work starts is checked before a cluster starts, and
+refused with a ``ValueError``/``TypeError`` (the CLI: one line, exit 2): the solver and noise
+parameters, ``workers`` and ``retries``, an output that would overwrite an input, a malformed
+manifest, a folder that another batch is writing into (``OUTPUT_DIR/.warpframe-batch.lock``,
+created atomically with ``O_EXCL`` and removed at the end), and existing files in the output
+folder that are not this batch's own recorded outputs (unless ``force``).
 """
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import hashlib
 import json
+import math
+import os
+import socket
 import time
 from pathlib import Path
 
 MANIFEST = "manifest.json"
+#: Held (created with O_EXCL) while a batch writes into a folder.
+LOCK = ".warpframe-batch.lock"
+
+
+class BatchError(ValueError):
+    """A batch that cannot start: a bad manifest, a locked folder, files it would overwrite."""
+
+
+class ManifestError(BatchError):
+    """``manifest.json`` exists but is not a warpframe manifest."""
+
+    def __init__(self, path, why: str):
+        self.path, self.why = Path(path), why
+        super().__init__(f"{path} is not a warpframe manifest ({why}); move it away or pass --force")
+
+
+class FolderLockedError(BatchError):
+    """Another batch holds the output folder's lock."""
 
 
 def file_sha256(path) -> str:
@@ -26,11 +57,42 @@ def file_sha256(path) -> str:
     return h.hexdigest()
 
 
-def find_meshes(input_dir, pattern: str = "*.ply") -> list[Path]:
+def _inside(path: Path, folder: Path) -> bool:
+    """``path`` is ``folder`` or lies under it (both resolved)."""
+    return path == folder or folder in path.parents
+
+
+def find_meshes(input_dir, pattern: str = "*.ply", *, exclude=None) -> list[Path]:
+    """The files under ``input_dir`` that match ``pattern`` (recursively), sorted.
+
+    ``exclude`` (a folder, or several) is left out of the search: pass the output folder, so
+    that an output folder inside the input folder never has its outputs (or its manifest)
+    denoised again. A folder that contains ``input_dir`` itself excludes nothing.
+    """
     root = Path(input_dir)
     if not root.is_dir():
         raise ValueError(f"{root}: not a directory")
-    return sorted(p for p in root.rglob(pattern) if p.is_file())
+    if exclude is None:
+        exclude = []
+    elif isinstance(exclude, (str, os.PathLike)):
+        exclude = [exclude]
+    rroot = root.resolve()
+    skip = [e for e in (Path(x).resolve() for x in exclude) if not _inside(rroot, e)]
+    return sorted(p for p in root.rglob(pattern)
+                  if p.is_file() and not any(_inside(p.resolve(), e) for e in skip))
+
+
+def local_cluster(workers: int = 1, **kwargs):
+    """A ``LocalCluster`` of ``workers`` single-threaded worker processes that binds no fixed
+    port: the scheduler on a free port (``scheduler_port=0``) and, since its HTTP server (health
+    and metrics routes) starts even without a dashboard and would otherwise try Dask's 8787
+    (and warn when that is taken), its HTTP server on a free port of 127.0.0.1 too."""
+    from distributed import LocalCluster
+
+    kw = dict(n_workers=workers, threads_per_worker=1, processes=True, scheduler_port=0, dashboard_address=None,
+              worker_dashboard_address=None, scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
+    kw.update(kwargs)
+    return LocalCluster(**kw)
 
 
 def process_one(src: str, dst: str, denoise_kwargs: dict, noise: dict | None = None) -> dict:
@@ -54,7 +116,7 @@ def process_one(src: str, dst: str, denoise_kwargs: dict, noise: dict | None = N
         out, res = denoise_mesh(mesh, return_result=True, **denoise_kwargs)
         Path(dst).parent.mkdir(parents=True, exist_ok=True)
         save_mesh(out, dst, inputs=[src], force=True)
-        rec.update(status="ok", stats=res.stats(), vertices=len(mesh.vertices))
+        rec.update(status="ok", stats=res.stats(), vertices=len(mesh.vertices), output_sha256=file_sha256(dst))
         if truth is not None:
             from .metrics import normal_error, snr
 
@@ -68,95 +130,304 @@ def process_one(src: str, dst: str, denoise_kwargs: dict, noise: dict | None = N
     return rec
 
 
+# --------------------------------------------------------------------------- parameters
+
+
+def _jsonable(v):
+    """``v`` as plain JSON (non-finite floats as strings, so the manifest stays standard JSON)."""
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if v is None or isinstance(v, (bool, str)):
+        return v
+    if isinstance(v, int) or (hasattr(v, "dtype") and getattr(v.dtype, "kind", "") in "iu"):
+        return int(v)
+    if isinstance(v, float) or hasattr(v, "dtype"):
+        f = float(v)
+        return f if math.isfinite(f) else str(f)
+    return str(v)
+
+
+def _check_noise(noise: dict) -> dict:
+    """Validate the noise keywords through :func:`warpframe.add_mixed_noise` itself (on one
+    triangle) and return them with every default filled in, as recorded in the manifest."""
+    import numpy as np
+
+    from .noise import add_mixed_noise
+
+    if not isinstance(noise, dict):
+        raise TypeError(f"Expected a dict of add_mixed_noise keywords for 'noise', but got {type(noise).__name__}.")
+    seed = noise.get("seed")
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
+        raise TypeError(f"Expected an integer or None for the noise 'seed' of a batch (it is recorded in the manifest), "
+                        f"but got {type(seed).__name__}.")
+    add_mixed_noise(np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]), np.array([[0, 1, 2]]), **noise)
+    full = {"impulse_ratio": None, "sigma": None, "mu": 0.0, "amplitude": None, "scale": "edge", "seed": None, **noise}
+    for k in ("impulse_ratio", "sigma", "mu", "amplitude"):
+        full[k] = float(full[k])
+    if not math.isfinite(full["mu"]):
+        raise ValueError(f"'mu' must be a finite number, got {noise['mu']!r}.")
+    return _jsonable(full)
+
+
+def resolve_params(denoise_kwargs: dict, noise: dict | None = None) -> dict:
+    """The parameters of a batch as recorded in each manifest record: every solver option
+    resolved for surfaces (:meth:`warpframe.Options.resolve`, which checks each value and names
+    a bad one) and the noise settings (checked by :func:`warpframe.add_mixed_noise`), or None."""
+    from .options import Options
+
+    kw = dict(denoise_kwargs)
+    base = kw.pop("options", None)
+    if base is None:
+        base = Options()
+    elif not isinstance(base, Options):
+        raise TypeError(f"Expected a warpframe.Options for 'options', but got {type(base).__name__}.")
+    opts = base.replace(**kw).resolve("surface")
+    solver = {}
+    for f in dataclasses.fields(opts):
+        v = getattr(opts, f.name)
+        if f.name == "inner_iters":  # resolved into the schedule
+            continue
+        if f.name == "schedule":
+            v = dataclasses.asdict(v)
+        elif f.name == "dtype" and v is not None:
+            import numpy as np
+
+            try:
+                v = np.dtype(v).name
+            except TypeError:
+                raise TypeError(f"Expected a dtype name for 'dtype', but got {v!r}.") from None
+        solver[f.name] = v
+    return _jsonable({"solver": solver, "noise": None if noise is None else _check_noise(noise)})
+
+
+# --------------------------------------------------------------------------- manifest and lock
+
+
 def load_manifest(out_dir) -> dict:
+    """The records of ``OUT_DIR/manifest.json`` by key ({} when there is none).
+
+    Raises
+    ------
+    ManifestError
+        The file exists but is not a warpframe manifest (invalid JSON, not an object with a
+        ``meshes`` list of records that each have a ``key``).
+    """
     p = Path(out_dir) / MANIFEST
     if not p.exists():
         return {}
+
+    def bad(why):
+        return ManifestError(p, why)
+
+    text = p.read_text(encoding="utf-8", errors="replace")
     try:
-        data = json.loads(p.read_text())
-    except (OSError, ValueError):
-        return {}
-    return {r["key"]: r for r in data.get("meshes", []) if "key" in r}
+        data = json.loads(text)
+    except ValueError as exc:
+        raise bad(f"invalid JSON: {str(exc).splitlines()[0]}") from None
+    if not isinstance(data, dict):
+        raise bad(f"a JSON {type(data).__name__ if data is not None else 'null'}, not an object")
+    meshes = data.get("meshes")
+    if not isinstance(meshes, list):
+        raise bad("no 'meshes' list")
+    out = {}
+    for i, r in enumerate(meshes):
+        if not isinstance(r, dict) or not isinstance(r.get("key"), str):
+            raise bad(f"entry {i} is not a record with a 'key'")
+        out[r["key"]] = r
+    return out
 
 
 def write_manifest(out_dir, records: dict) -> None:
-    from .io import atomic_write
+    from .io import atomic_write, json_text
 
     data = {"meshes": sorted(records.values(), key=lambda r: r["key"])}
     with atomic_write(Path(out_dir) / MANIFEST, "w") as fh:
-        json.dump(data, fh, indent=2, default=float)
+        fh.write(json_text(data))
 
 
-def _is_current(rec: dict | None, src: Path, dst: Path) -> bool:
-    return bool(rec) and rec.get("status") == "ok" and dst.exists() and rec.get("input_sha256") == file_sha256(src)
+def _holder(lock: Path) -> str:
+    try:
+        info = json.loads(lock.read_text())
+        pid, host, since = int(info["pid"]), str(info["host"]), str(info.get("started", "?"))
+    except (OSError, ValueError, KeyError, TypeError):
+        return "holder unknown"
+    gone = ""
+    if host == socket.gethostname():
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            gone = ", which is no longer running"
+        except OSError:
+            pass
+    return f"pid {pid} on {host} since {since}{gone}"
+
+
+@contextlib.contextmanager
+def folder_lock(out_dir):
+    """Hold ``OUT_DIR/.warpframe-batch.lock`` (created atomically with ``O_EXCL``) while a
+    batch writes into the folder; a second batch gets a :class:`FolderLockedError`."""
+    lock = Path(out_dir) / LOCK
+    try:
+        fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+    except FileExistsError:
+        raise FolderLockedError(f"{lock}: another batch is writing into {Path(out_dir)} ({_holder(lock)}); "
+                                "if no batch is running there, remove this lock file") from None
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump({"pid": os.getpid(), "host": socket.gethostname(),
+                       "started": time.strftime("%Y-%m-%dT%H:%M:%S")}, fh)
+        yield lock
+    finally:
+        with contextlib.suppress(OSError):
+            os.unlink(lock)
+
+
+def _is_own(rec: dict | None, dst: Path) -> bool:
+    """``dst`` is the output this batch recorded (manifests before output hashes: status ok)."""
+    if not rec or rec.get("status") != "ok" or not dst.is_file():
+        return False
+    return "output_sha256" not in rec or rec["output_sha256"] == file_sha256(dst)
+
+
+def _is_current(rec: dict, src: Path, params: dict) -> bool:
+    """An own output (:func:`_is_own`) is up to date when the input's hash AND the resolved
+    parameters are those recorded."""
+    return rec.get("params") == params and rec.get("input_sha256") == file_sha256(src)
+
+
+# --------------------------------------------------------------------------- the driver
 
 
 def denoise_many(paths, out_dir, client=None, *, input_root=None, workers: int = 2, retries: int = 2,
-                 noise: dict | None = None, progress: bool = False, **denoise_kwargs) -> list[dict]:
+                 noise: dict | None = None, progress: bool = False, force: bool = False,
+                 notices: list | None = None, **denoise_kwargs) -> list[dict]:
     """Denoise many mesh files as Dask tasks and return the manifest records.
 
     Parameters
     ----------
     paths : list of path
-        Mesh files.
+        Mesh files (none of them inside ``out_dir``: see :func:`find_meshes`'s ``exclude``).
     out_dir : path
         Outputs keep their path relative to ``input_root`` (default: the paths' common folder).
-    client : distributed.Client, optional
-        An existing client (for example connected to a cluster); otherwise a ``LocalCluster``
-        with ``workers`` single-threaded worker processes is started and closed.
-    retries : int
+    client : distributed.Client or str, optional
+        An existing client, or a scheduler's address (connected to, then closed); otherwise a
+        ``LocalCluster`` with ``workers`` single-threaded worker processes is started and closed
+        (:func:`local_cluster`: no fixed port).
+    workers : int ≥ 1
+    retries : int ≥ 0
         How often Dask retries a task whose worker died.
     noise : dict, optional
         Keywords of :func:`warpframe.add_mixed_noise`: add synthetic noise first and record SNR
-        and θ against the file's own vertices.
+        and θ against the file's own vertices. ``seed`` must be an integer or None.
+    force : bool
+        Overwrite existing files in ``out_dir`` that are not this batch's own recorded outputs,
+        and rebuild a manifest that is not a warpframe manifest.
+    notices : list, optional
+        Receives human-readable notices (for example, a manifest rebuilt under ``force``).
     **denoise_kwargs
-        Keywords of :func:`warpframe.denoise`.
+        Keywords of :func:`warpframe.denoise` (fields of :class:`warpframe.Options`, or
+        ``options``).
 
     Returns
     -------
     list of dict
         One record per input: ``status`` ("ok" or "failed"), ``skipped`` (True when the output
-        was up to date and not recomputed), times, statistics and errors.
-    """
-    import os
+        was up to date and not recomputed), times, statistics, ``params`` and errors.
 
+    Raises
+    ------
+    ValueError, TypeError
+        Before any cluster starts: a bad solver or noise parameter, ``workers`` or
+        ``retries``; an input inside ``out_dir`` or an output that would overwrite an input;
+        :class:`ManifestError`, :class:`FolderLockedError`, or (without ``force``) an existing
+        file that is not this batch's output (:class:`BatchError`).
+    """
+    from .options import check_count
+
+    # ---- everything checked before the folder is touched or a cluster starts
+    noise = noise or None
+    params = resolve_params(denoise_kwargs, noise)
+    workers = check_count(workers, "workers")
+    retries = check_count(retries, "retries", minimum=0)
     paths = [Path(p) for p in paths]
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     root = Path(input_root) if input_root else (Path(os.path.commonpath([str(p.parent) for p in paths])) if paths else out)
-    known = load_manifest(out)
-    todo, results = [], {}
+    rout = out.resolve()
+    jobs = []
     for src in paths:
         key = str(src.relative_to(root))
-        dst = out / key
-        if _is_current(known.get(key), src, dst):
-            results[key] = dict(known[key], status="ok", skipped=True)
-        else:
-            todo.append((key, src, dst))
-    own = None
-    if todo and client is None:
-        from distributed import Client, LocalCluster
+        jobs.append((key, src, out / key))
+    if not _inside(root.resolve(), rout):
+        for _, src, _ in jobs:
+            if _inside(src.resolve(), rout):
+                raise BatchError(f"{src}: the input lies inside the output folder {out} "
+                                 "(leave it out: find_meshes(..., exclude=out_dir))")
+    inputs = {src.resolve() for _, src, _ in jobs}
+    for _, src, dst in jobs:
+        if dst.resolve() in inputs:
+            raise BatchError(f"{dst}: the output of {src} would overwrite an input")
 
-        own = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
-        client = Client(own)
+    out.mkdir(parents=True, exist_ok=True)
+    with folder_lock(out):
+        try:
+            known = load_manifest(out)
+        except ManifestError as exc:
+            if not force:
+                raise
+            if notices is not None:
+                notices.append(f"{exc.path} is not a warpframe manifest ({exc.why}); rebuilding it (--force)")
+            known = {}
+        todo, results, conflicts = [], {}, []
+        for key, src, dst in jobs:
+            rec = known.get(key)
+            own = _is_own(rec, dst)
+            if own and _is_current(rec, src, params):
+                results[key] = dict(rec, status="ok", skipped=True)
+                continue
+            todo.append((key, src, dst))
+            if not own and (dst.exists() or dst.is_symlink()):
+                conflicts.append(dst)  # not this batch's recorded output: refused unless force
+        if conflicts and not force:
+            more = f" (and {len(conflicts) - 1} more)" if len(conflicts) > 1 else ""
+            raise BatchError(f"{conflicts[0]}: already exists and is not an output recorded in {out / MANIFEST}"
+                             f"{more}; use --force to overwrite")
+        return _run(jobs, todo, results, known, out, client, workers, retries, noise, progress, params,
+                    denoise_kwargs)
+
+
+def _run(jobs, todo, results, known, out, client, workers, retries, noise, progress, params, denoise_kwargs):
+    own_cluster = own_client = None
+    if todo and client is None:
+        from distributed import Client
+
+        own_cluster = local_cluster(workers)
+        client = own_client = Client(own_cluster)
+    elif todo and isinstance(client, str):
+        from distributed import Client
+
+        client = own_client = Client(client)
     try:
         if todo:
             from distributed import as_completed
 
             futs = {client.submit(process_one, str(src), str(dst), denoise_kwargs, noise, key=f"warpframe-{key}-{time.time_ns()}",
-                                  retries=retries, pure=False): key for key, src, dst in todo}
+                                  retries=retries, pure=False): (key, src, dst) for key, src, dst in todo}
             bar = None
             if progress:
                 from tqdm.auto import tqdm
 
                 bar = tqdm(total=len(futs), desc="meshes", unit="mesh")
             for fut in as_completed(futs):
-                key = futs[fut]
+                key, src, dst = futs[fut]
                 try:
                     rec = fut.result()
                 except Exception as exc:  # noqa: BLE001 - e.g. a worker died more often than retries
-                    rec = {"status": "failed", "error": f"{type(exc).__name__}: {exc}"}
+                    rec = {"input": str(src), "output": str(dst), "status": "failed",
+                           "error": f"{type(exc).__name__}: {exc}"}
                 rec["key"] = key
+                rec["params"] = params
                 rec["skipped"] = False
                 results[key] = rec
                 write_manifest(out, {**known, **results})
@@ -166,7 +437,8 @@ def denoise_many(paths, out_dir, client=None, *, input_root=None, workers: int =
                 bar.close()
         write_manifest(out, {**known, **results})
     finally:
-        if own is not None:
-            client.close()
-            own.close()
-    return [results[str(Path(p).relative_to(root))] for p in paths]
+        if own_client is not None:
+            own_client.close()
+        if own_cluster is not None:
+            own_cluster.close()
+    return [results[key] for key, _, _ in jobs]
