@@ -43,7 +43,7 @@ def work(tmp_path_factory):
 def assert_one_line_error(p, code=2, match=None):
     assert p.returncode == code, (p.returncode, p.stdout, p.stderr)
     assert "Traceback" not in p.stderr
-    lines = [ln for ln in p.stderr.splitlines() if ln.strip() and not ln.startswith("Warp CUDA warning")]
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1, p.stderr
     assert lines[0].startswith("warpframe: error:")
     if match:
@@ -214,3 +214,249 @@ def test_ctrl_c_exits_130_without_partial_output(tmp_path):
     assert "Traceback" not in err
     assert not out.exists()
     assert not [p for p in os.listdir(tmp_path) if p.endswith(".tmp")]
+
+
+# ------------------------------------------------------------------ reported by hostile new users
+
+
+def _strict_json(text):
+    """json.loads that refuses the non-standard Infinity, -Infinity and NaN."""
+    def refuse(name):
+        raise ValueError(f"not JSON: {name}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+@pytest.mark.parametrize(
+    "args, match",
+    [
+        (["--mu", "nan"], "'mu'"),
+        (["--mu", "inf"], "'mu'"),
+        (["--sigma", "1e308"], "'sigma'"),
+        (["--amplitude", "1e308"], "'amplitude'"),
+        (["--sigma", "nan"], "'sigma'"),
+        (["--seed", "-1"], "--seed"),
+        (["--seed", "abc"], "--seed"),
+    ],
+)
+def test_noise_refuses_levels_that_give_no_finite_mesh(work, tmp_path, args, match):
+    out = tmp_path / "n.ply"
+    p = run("noise", work / "clean.ply", "-o", out, *args)
+    assert_one_line_error(p, match=match)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("delay", [0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0, 1.3, 1.6, 2.0])
+def test_ctrl_c_at_any_moment_exits_130_with_one_line(tmp_path, delay):
+    """Early interrupts land in imports (trimesh swallows a KeyboardInterrupt raised inside its
+    optional imports: the run went on and wrote its output) or in set-up (Warp, OpenCL); each one
+    must exit 130 with one line and no output. The solve is long enough to be running at 2 s; the
+    delays past 1 s find the same windows on a loaded machine, where start-up takes longer."""
+    V, F = icosphere(5)
+    src = tmp_path / "m.ply"
+    trimesh.Trimesh(V, F, process=False).export(src)
+    out = tmp_path / "out.ply"
+    proc = subprocess.Popen([PY, "-m", "warpframe.cli", "denoise", str(src), "-o", str(out), "--tol", "1e-12",
+                             "--max-outer", "100000"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=NEUTRAL)
+    time.sleep(delay)
+    proc.send_signal(signal.SIGINT)
+    try:
+        _, err = proc.communicate(timeout=90)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+        pytest.fail(f"SIGINT at {delay} s was swallowed: the run was still going 90 s later")
+    if proc.returncode == -signal.SIGINT and "Traceback" in err and "warpframe/cli.py" not in err:
+        # Python's own KeyboardInterrupt before the first line of warpframe/cli.py ran: in the
+        # interpreter's start-up, or in `import warpframe` (the package __init__, which `-m` and
+        # the console script run first and which imports NumPy and SciPy): out of the CLI's reach.
+        where = "`import warpframe`" if "warpframe/__init__.py" in err else "start-up or runpy"
+        pytest.xfail(f"SIGINT at {delay} s landed in {where}, before the first line of warpframe/cli.py")
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert proc.returncode == 130, err
+    assert lines == ["warpframe: interrupted"], err
+    assert not out.exists()
+    assert not [q for q in os.listdir(tmp_path) if q.endswith(".tmp")]
+
+
+@pytest.mark.parametrize("args", [[], ["--backend", "warp"]])
+def test_warp_is_quiet_without_cuda(work, tmp_path, args):
+    # on a machine without the CUDA driver Warp's native library prints a warning at wp.init();
+    # asking for a CUDA device that is not there is still one line
+    p = run("denoise", work / "clean.ply", "-o", tmp_path / "o.ply", "--quiet", *args)
+    assert p.returncode == 0 and p.stderr == "", p.stderr
+    p = run("denoise", work / "clean.ply", "-o", tmp_path / "o2.ply", "--backend", "warp", "--device", "cuda:7")
+    assert_one_line_error(p, match="cuda:7")
+    assert_one_line_error(run("denoise", tmp_path / "missing.ply", "-o", tmp_path / "o3.ply"), match="no such file")
+
+
+def _opencl_available():
+    try:
+        from warpframe.backends import opencl as ob
+
+        return ob.available()
+    except Exception:  # noqa: BLE001
+        return False
+
+
+@pytest.mark.skipif(not _opencl_available(), reason="no OpenCL platform")
+@pytest.mark.parametrize("backend", ["opencl", "auto"])
+@pytest.mark.parametrize("spec", ["garbage", "9", "0:garbage"])
+def test_bad_pyopencl_ctx_is_one_line_naming_it(work, tmp_path, spec, backend):
+    env = dict(os.environ, PYOPENCL_CTX=spec)
+    p = subprocess.run([PY, "-m", "warpframe.cli", "denoise", str(work / "clean.ply"), "-o", str(tmp_path / "o.ply"),
+                        "--backend", backend], capture_output=True, text=True, cwd=NEUTRAL, env=env, timeout=300)
+    if backend == "auto" and p.returncode == 0:
+        pytest.skip("backend 'auto' chose Warp (CUDA), which does not read PYOPENCL_CTX")
+    assert_one_line_error(p, match="PYOPENCL_CTX")
+    assert not (tmp_path / "o.ply").exists()
+
+
+@pytest.mark.parametrize("args, match", [(["--lam", "1e308"], "'lam'"), (["--nu", "1e308"], "'nu'"),
+                                         (["--lam", "1e31"], "1e+30"), (["--nu", "1e-40"], "'nu'")])
+def test_weights_beyond_the_working_precision_are_refused(work, tmp_path, args, match):
+    p = run("denoise", work / "clean.ply", "-o", tmp_path / "o.ply", *args)
+    assert_one_line_error(p, match=match)
+    assert not (tmp_path / "o.ply").exists()
+
+
+def test_weights_beyond_the_working_precision_api():
+    import warpframe as wf
+    from warpframe.options import WEIGHT_RANGE
+
+    V, F = icosphere(1)
+    for kw in ({"lam": 1e308}, {"nu": 1e308}, {"lam": WEIGHT_RANGE[1] * 10}, {"nu": WEIGHT_RANGE[0] / 10}):
+        name = next(iter(kw))
+        with pytest.raises(ValueError, match=f"'{name}'"):
+            wf.denoise(V, F, **kw)
+        with pytest.raises(ValueError, match=f"'{name}'"):
+            wf.Options(**kw).resolve()
+    # the limits themselves are accepted
+    wf.Options(lam=WEIGHT_RANGE[1], nu=WEIGHT_RANGE[0]).resolve()
+
+
+def test_json_output_is_strict_json(work):
+    p = run("evaluate", work / "clean.ply", "--truth", work / "clean.ply", "--json")
+    assert p.returncode == 0, p.stderr
+    stats = _strict_json(p.stdout)
+    assert stats["snr_db"] is None and stats["vertex_rms"] == 0.0  # identical meshes: infinite SNR
+
+
+def test_json_text_helper():
+    from warpframe.io import json_text
+
+    obj = {"a": float("inf"), "b": [float("nan"), -float("inf"), 1.5], "c": np.float32(2.0), "d": np.arange(2),
+           "e": np.bool_(True), "f": {"g": np.float64("inf")}, "h": Path("x/y")}
+    assert _strict_json(json_text(obj)) == {"a": None, "b": [None, None, 1.5], "c": 2.0, "d": [0, 1], "e": True,
+                                            "f": {"g": None}, "h": "x/y"}
+
+
+def test_argparse_errors_have_one_prefix():
+    for args in (["denoise"], [], ["noise", "x.ply"], ["denoise", "a.ply", "-o", "b.ply", "--polish", "x"]):
+        p = run(*args)
+        assert_one_line_error(p)
+        assert "error: warpframe" not in p.stderr and p.stderr.count("warpframe") <= 2, p.stderr
+        assert "--help" in p.stderr
+
+
+def test_uint64_face_index_is_out_of_range_not_negative():
+    from warpframe.topology import validate_faces
+
+    F = np.array([[0, 1, 2], [0, 2, np.iinfo(np.uint64).max]], dtype=np.uint64)
+    with pytest.raises(ValueError, match="out of range") as info:
+        validate_faces(F, 3)
+    assert "negative" not in str(info.value) and str(np.iinfo(np.uint64).max) in str(info.value)
+    assert validate_faces(np.array([[0, 1, 2]], dtype=np.uint64), 3).dtype == np.int64
+
+
+@pytest.mark.parametrize("n", [2.5, 3.0, "3", True])
+def test_frame_refuses_a_non_integer_vertex_count(n):
+    import warpframe as wf
+
+    with pytest.raises(TypeError, match="n_vertices"):
+        wf.Frame(np.array([[0, 1, 2]]), n)
+    assert wf.Frame(np.array([[0, 1, 2]]), np.int32(3)).topology.n_vertices == 3
+
+
+def test_third_party_warnings_stay_off_stderr(tmp_path):
+    # trimesh logs a warning with a traceback for a PLY whose texture file is missing
+    tex = _write(tmp_path / "tex.ply", "ply\nformat ascii 1.0\ncomment TextureFile missing.png\nelement vertex 4\n"
+                 "property float x\nproperty float y\nproperty float z\nelement face 4\n"
+                 "property list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n"
+                 "3 0 1 2\n3 0 1 3\n3 0 2 3\n3 1 2 3\n")
+    p = run("evaluate", tex, "--truth", tex)
+    assert p.returncode == 0 and p.stderr == "", p.stderr
+    # NumPy overflows (RuntimeWarning) in the metrics of huge coordinates
+    a = _write(tmp_path / "a.obj", "v 0 0 0\nv 1e200 0 0\nv 0 1e200 0\nv 0 0 1e200\nf 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n")
+    b = _write(tmp_path / "b.obj", "v 0 0 0\nv 1.1e200 0 0\nv 0 1e200 0\nv 0 0 1e200\nf 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n")
+    p = run("evaluate", b, "--truth", a, "--json")
+    assert p.returncode == 0 and p.stderr == "", p.stderr
+    _strict_json(p.stdout)
+    # matplotlib logs two warnings when MPLCONFIGDIR is not a usable folder
+    notadir = _write(tmp_path / "notadir", b"")
+    env = dict(os.environ, MPLCONFIGDIR=str(notadir))
+    p = subprocess.run([PY, "-m", "warpframe.cli", "render", str(tex), "-o", str(tmp_path / "r.png")],
+                       capture_output=True, text=True, cwd=NEUTRAL, env=env, timeout=300)
+    assert p.returncode == 0 and p.stderr == "", p.stderr
+
+
+def test_quiet_libraries_covers_distributed_and_restores(capfd):
+    import logging
+    import warnings
+
+    from warpframe import cli
+
+    env_before = {k: os.environ.get(k) for k in cli._QUIET_ENV}
+    with cli._quiet_libraries():
+        logging.getLogger("distributed.worker").warning("a distributed warning")
+        logging.getLogger("distributed.client").error("a distributed error")
+        logging.getLogger("trimesh").warning("a trimesh warning")
+        warnings.warn("a library warning", UserWarning)
+        np.float32(1e39)  # NumPy: overflow in cast
+        # Dask workers are other processes: they read the same settings from the environment
+        assert os.environ["PYTHONWARNINGS"] == "ignore" or env_before["PYTHONWARNINGS"] is not None
+        assert "'distributed': 'critical'" in os.environ["DASK_DISTRIBUTED__LOGGING"] or env_before["DASK_DISTRIBUTED__LOGGING"]
+    assert capfd.readouterr().err == ""
+    assert {k: os.environ.get(k) for k in cli._QUIET_ENV} == env_before
+
+
+def test_bench_quick_prints_tables_not_dicts(tmp_path):
+    from warpframe.benchmark import run as bench_run
+
+    lines = []
+    result = bench_run(tmp_path, quick=True, echo=lines.append)
+    assert lines and not [ln for ln in lines if "{" in ln or "}" in ln], lines
+    # one line per throughput record, each naming its backend and mesh
+    for r in result["records"]:
+        assert sum(f"{r['backend']}/{r['device']}" in ln and r["mesh"] in ln for ln in lines) == 1, (r, lines)
+    assert result["compile"] == {} and result["schedules"] == []  # skipped in a quick run
+    assert (tmp_path / "throughput_quick.md").stat().st_size > 0 and (tmp_path / "throughput_quick.png").exists()
+
+
+def _subparsers(parser):
+    (action,) = [a for a in parser._actions if a.dest == "command"]
+    return action.choices
+
+
+def test_every_option_has_help_and_every_command_a_description():
+    from warpframe.cli import build_parser
+
+    parser = build_parser()
+    subs = _subparsers(parser)
+    checked = {"warpframe": parser, **subs}
+    missing = [f"{name} {a.dest}" for name, p in checked.items() for a in p._actions if not a.help]
+    assert not missing, missing
+    for name, sub in subs.items():
+        assert sub.description, name
+    # and every command has a one-line summary in `warpframe --help`
+    (action,) = [a for a in parser._actions if a.dest == "command"]
+    assert {a.dest for a in action._choices_actions if a.help} == set(subs)
+
+
+def test_version():
+    import warpframe
+
+    p = run("--version")
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip() == f"warpframe {warpframe.__version__}"

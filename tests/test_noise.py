@@ -56,3 +56,50 @@ def test_metrics():
     W = V * 1.01
     assert wf.vertex_error(W, V) == pytest.approx(0.01 / (2 * np.sqrt(3)), rel=1e-6)  # |V| = 1, diag = 2√3
     assert 30 < wf.snr(V + 0.01, V) < 50
+
+
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        ({"mu": float("nan")}, "'mu'"),
+        ({"mu": float("inf")}, "'mu'"),
+        ({"mu": -float("inf")}, "'mu'"),
+        ({"sigma": float("nan")}, "'sigma'"),
+        ({"sigma": 1e308}, "'sigma'"),
+        ({"amplitude": 1e308}, "'amplitude'"),
+        ({"amplitude": float("inf")}, "'amplitude'"),
+        ({"mu": 1e308, "scale": "bbox"}, "'mu'"),  # the bounding-box diagonal of the unit sphere is 2√3
+        ({"seed": -1}, "'seed'"),
+        ({"seed": 1.5}, "'seed'"),
+    ],
+)
+def test_noise_levels_must_give_finite_coordinates(kw, match):
+    V, F = icosphere(1)
+    args = {"impulse_ratio": 0.2, "sigma": 0.1, "amplitude": 1.0, **kw}
+    with pytest.raises(ValueError, match=match):
+        wf.add_mixed_noise(V, F, **args)
+
+
+def test_noise_overflow_depends_on_the_mesh_scale():
+    # the levels are in units of the mesh: what overflows is the product with its scale
+    V, F = icosphere(1)
+    wf.add_mixed_noise(V, F, impulse_ratio=0.5, sigma=1e300, amplitude=1e300, seed=0)
+    with pytest.raises(ValueError, match="'sigma'"):
+        wf.add_mixed_noise(V * 1e10, F, impulse_ratio=0.5, sigma=1e300, amplitude=0.0, seed=0)
+    with pytest.raises(ValueError, match="'amplitude'"):
+        wf.add_mixed_noise(V * 1e10, F, impulse_ratio=0.5, sigma=0.0, amplitude=1e300, seed=0)
+    noisy, _ = wf.add_mixed_noise(V, F, impulse_ratio=0.5, sigma=1e300, amplitude=1e300, seed=0)
+    assert np.all(np.isfinite(noisy))
+
+
+def test_field_noise_levels_must_be_finite():
+    f = np.linspace(0, 1, 50)
+    for kw, match in [({"mu": float("nan")}, "'mu'"), ({"sigma": 1e308}, "'sigma'"), ({"seed": -3}, "'seed'")]:
+        with pytest.raises(ValueError, match=match):
+            wf.add_mixed_noise_field(f, impulse_ratio=0.1, **{"sigma": 0.1, **kw})
+    with pytest.raises(ValueError, match="'values'"):
+        wf.add_mixed_noise_field(np.array([-1e308, 1e308]), impulse_ratio=0.5, sigma=0.0)
+    # seeds: an integer, a SeedSequence and a Generator all work
+    a, _ = wf.add_mixed_noise_field(f, impulse_ratio=0.1, sigma=0.1, seed=np.random.SeedSequence(4))
+    b, _ = wf.add_mixed_noise_field(f, impulse_ratio=0.1, sigma=0.1, seed=np.random.default_rng(np.random.SeedSequence(4)))
+    np.testing.assert_array_equal(a, b)

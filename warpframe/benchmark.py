@@ -18,7 +18,6 @@ this is the compulsory traffic: 81·s + 84 bytes.
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import resource
@@ -221,7 +220,6 @@ def measure_backend(backend, device, name, topo, V, *, dtype, repeats, full_iter
         res = Denoiser(topo, options=opts).denoise_field(V)  # one-shot: tables, power iteration and solve
         rec["denoise_fixed_s"] = time.perf_counter() - t
         rec["denoise_fixed_iters"] = res.inner_iterations
-    del st
     return rec
 
 
@@ -263,7 +261,6 @@ def ordering(backend, device, dtype, V, F, repeats):
         st = bench_state(backend, topo, VV, dtype, device, reorder=reorder)
         _timed(lambda: st.apg(1.0, 0.2, 2), st)()
         rows[label] = 1e3 * _median_time(_timed(lambda: st.apg(1.0, 0.2, 10), st), repeats) / 10
-        del st
     return rows
 
 
@@ -339,54 +336,107 @@ def available_backends():
     return out
 
 
+#: What ``--quick`` measures: a smoke run of under a minute on two cores. Two small tori (the
+#: scaling line needs two sizes), short fixed-iteration solves, small bandwidth arrays and a
+#: small ordering mesh; no compile-time subprocesses and no σ-schedule study (each takes minutes).
+QUICK = {"tori": [(100, 100), (250, 160)], "repeats": 2, "full_iters": 20, "triad_n": 2_000_000, "ordering": (100, 100)}
+
+
+def _records_table(records) -> list[str]:
+    """One line per throughput record, under a header."""
+    lines = [f"  {'backend':<15} {'mesh':<18} {'n':>8} {'APG iter':>10} {'W':>9} {'Wᵀ':>9} {'GB/s':>7} {'denoise':>9}"]
+    for r in records:
+        den = f"{r['denoise_fixed_s']:.2f} s" if "denoise_fixed_s" in r else "–"
+        lines.append(f"  {r['backend'] + '/' + r['device']:<15} {r['mesh']:<18} {r['n']:>8} {r['apg_iter_ms']:>7.2f} ms "
+                     f"{r['analysis_ms']:>6.2f} ms {r['adjoint_ms']:>6.2f} ms {r['apg_gbps']:>7.2f} {den:>9}")
+    return lines
+
+
 def run(out_dir, *, quick: bool = False, meshes_dir=None, echo=print) -> dict:
+    """Run the benchmark and write ``throughput_{quick,full}.{json,md,png}`` into ``out_dir``;
+    ``echo`` receives one readable line at a time (tables, never raw records)."""
+    t_start = time.perf_counter()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     meshes_dir = Path(meshes_dir) if meshes_dir else None
-    repeats = 3 if quick else 5
+    repeats = QUICK["repeats"] if quick else 5
+    triad = {"n": QUICK["triad_n"], "repeats": QUICK["repeats"]} if quick else {}
     info = machine()
-    echo(f"machine: {info}")
+    echo(f"machine: {info.get('cpu', info['machine'])}, {info['cores']} cores, GPU: {info['gpu']}, Python {info['python']}")
     result = {"machine": info, "quick": quick, "records": []}
-    result["triad_gbps"] = {"numpy_1_thread": triad_numpy(), "opencl_all_threads": triad_opencl()}
-    for be, dev in available_backends():
+    result["triad_gbps"] = {"numpy_1_thread": triad_numpy(**triad), "opencl_all_threads": triad_opencl(**triad)}
+    pairs = available_backends()
+    for be, dev in pairs:
         if be == "warp" and dev and dev.startswith("cuda"):
-            result["triad_gbps"][f"copy_{dev}"] = copy_bandwidth_warp(dev)
-    echo(f"bandwidth baselines: {result['triad_gbps']}")
-    for name, V, F in bench_meshes(quick, meshes_dir):
+            result["triad_gbps"][f"copy_{dev}"] = copy_bandwidth_warp(dev, **({"n": 10 * QUICK["triad_n"]} if quick else {}))
+    labels = {"numpy_1_thread": "NumPy triad (1 thread)", "opencl_all_threads": "OpenCL triad (all threads)"}
+    echo("bandwidth baselines: " + ", ".join(
+        f"{labels.get(k, k.replace('_', ' '))} " + ("–" if v is None else f"{v:.2f} GB/s")
+        for k, v in result["triad_gbps"].items()))
+    if quick:
+        meshes = []
+        for nu, nv in QUICK["tori"]:
+            V, F = torus(nu, nv)
+            meshes.append((f"torus_{len(V) // 1000}k", V, F))
+    else:
+        meshes = bench_meshes(quick, meshes_dir)
+    echo("throughput (float32; NumPy float64; medians):")
+    for name, V, F in meshes:
         t = time.perf_counter()
         topo = build_topology(F, len(V))
         tb = time.perf_counter() - t
-        echo(f"{name}: n={len(V)}, topology {tb:.2f} s")
         result.setdefault("topology_s", {})[name] = {"n": len(V), "seconds": tb}
-        for be, dev in available_backends():
+        recs = []
+        for be, dev in pairs:
             if be == "numpy" and len(V) > 1_100_000:
                 continue
-            rec = measure_backend(be, dev, name, topo, V, dtype=np.float32, repeats=repeats,
-                                  full_iters=100 if len(V) <= 1_100_000 else 50)
-            echo(f"  {be:>6}/{rec['device']:<7} apg {rec['apg_iter_ms']:9.2f} ms  W {rec['analysis_ms']:8.2f} ms  "
-                 f"Wᵀ {rec['adjoint_ms']:8.2f} ms  {rec['apg_gbps']:6.2f} GB/s")
+            full_iters = QUICK["full_iters"] if quick else (100 if len(V) <= 1_100_000 else 50)
+            rec = measure_backend(be, dev, name, topo, V, dtype=np.float32, repeats=repeats, full_iters=full_iters)
             result["records"].append(rec)
+            recs.append(rec)
+        table = _records_table(recs)
+        if name == meshes[0][0]:
+            echo(table[0])
+        for line in table[1:]:
+            echo(line)
+        echo(f"  {'':<15} {name}: topology built in {tb:.2f} s")
     # ordering and compile times
-    Vo, Fo = torus(400, 250) if quick else torus(1250, 800)
+    Vo, Fo = torus(*QUICK["ordering"]) if quick else torus(1250, 800)
     result["ordering"] = {}
-    for be, dev in available_backends():
+    for be, dev in pairs:
         if be == "numpy":
             continue
         result["ordering"][f"{be}/{dev or 'default'}"] = ordering(be, dev, np.float32, Vo, Fo, repeats)
     result["ordering_n"] = len(Vo)
-    echo(f"ordering: {result['ordering']}")
-    result["compile"] = compile_times()
-    echo(f"compile: {result['compile']}")
-    result["schedules"] = schedule_efficiency(meshes_dir, quick)
-    echo(f"schedules: {result['schedules']}")
+    echo(f"vertex numbering (n = {len(Vo)}, ms per APG iteration):")
+    for be, row in result["ordering"].items():
+        echo(f"  {be:<15} " + "   ".join(f"{label}: {ms:.2f}" for label, ms in row.items()))
+    if quick:
+        result["compile"], result["schedules"] = {}, []
+        echo("kernel compile times and σ schedules: skipped in a quick run")
+    else:
+        result["compile"] = compile_times()
+        echo("kernel modules (s):")
+        for k, v in result["compile"].items():
+            echo(f"  {k:<15} first compile {v['first_compile_s']:.2f}   cached load {v['cached_load_s']:.2f}")
+        result["schedules"] = schedule_efficiency(meshes_dir, quick)
+        echo("σ schedules, APG iterations to a relative energy gap of 1e-3:")
+        for r in result["schedules"]:
+            echo(f"  {r['mesh']} (n = {r['n']}), {r['model']}, {r['schedule']}: {r['apg_iterations_to_1e-3']} "
+                 f"iterations, final gap {r['final_gap']:.1e}")
     result["peak_rss_mb"] = peak_rss_mb()
     write_reports(result, out_dir)
+    tag = "quick" if quick else "full"
+    echo(f"wrote throughput_{tag}.json, .md and .png to {out_dir} in {time.perf_counter() - t_start:.1f} s "
+         f"(peak RSS {result['peak_rss_mb']:.0f} MB)")
     return result
 
 
 def write_reports(result: dict, out_dir: Path) -> None:
     tag = "quick" if result["quick"] else "full"
-    (out_dir / f"throughput_{tag}.json").write_text(json.dumps(result, indent=2, default=float))
+    from .io import json_text
+
+    (out_dir / f"throughput_{tag}.json").write_text(json_text(result))
     m = result["machine"]
     tri = result["triad_gbps"]
     lines = [f"# Throughput ({tag} run)", "",

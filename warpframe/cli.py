@@ -8,9 +8,14 @@ over an input, nor over an existing file without ``--force``.
 from __future__ import annotations
 
 import argparse
-import json
+import builtins
+import contextlib
+import logging
 import os
+import signal
 import sys
+import threading
+import warnings
 
 EXIT_OK, EXIT_INTERNAL, EXIT_USAGE, EXIT_SOME_FAILED, EXIT_INTERRUPT = 0, 1, 2, 3, 130
 
@@ -20,8 +25,8 @@ class UsageError(Exception):
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, exit 2, no usage dump
-        raise UsageError(f"{self.prog}: {message}")
+    def error(self, message):  # one line, exit 2, no usage dump; main() adds the "warpframe: error:" prefix
+        raise UsageError(f"{message} (see '{self.prog} --help')")
 
 
 def _number(s: str) -> float:
@@ -30,6 +35,17 @@ def _number(s: str) -> float:
         v = float(s)
     except ValueError:
         raise argparse.ArgumentTypeError(f"invalid number: {s!r}") from None
+    return v
+
+
+def _seed(s: str) -> int:
+    """A random seed: a non-negative integer."""
+    try:
+        v = int(s)
+    except ValueError:
+        v = -1
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be a non-negative integer, got {s!r}")
     return v
 
 
@@ -47,8 +63,12 @@ def _add_solver_options(p):
                    help=f"quadratic fidelity weight λ (default {SURFACE.lam:g} for l1+l2, else {PAPER.lam:g})")
     g.add_argument("--nu", type=_number, default=None,
                    help="regulariser weight ν (default " + ", ".join(f"{v:g} for {k}" for k, v in SURFACE.nu.items()) + ")")
-    g.add_argument("--fidelity", default=o.fidelity, choices=FIDELITIES)
-    g.add_argument("--group", default=o.group, choices=GROUPS)
+    g.add_argument("--fidelity", default=o.fidelity, choices=FIDELITIES,
+                   help=f"data term: ℓ1 + λ/2·ℓ2² (the paper), ℓ1 only, or ½ℓ2² only (default {o.fidelity})")
+    g.add_argument("--group", default=o.group, choices=GROUPS,
+                   help="one group of the ν term: a vertex's 6 high-pass coefficients of one coordinate (the "
+                        "paper's eq. 6), all of a vertex's coefficients (rotation invariant), or single coefficients "
+                        f"(default {o.group})")
     g.add_argument("--odd-weight", type=_number, default=None,
                    help=f"weight in [0, 1] of the first-difference (odd) high-pass rows; 1 is the paper's model "
                         f"(default {SURFACE.odd_weight:g})")
@@ -59,7 +79,9 @@ def _add_solver_options(p):
     g.add_argument("--displacement", default=None, choices=DISPLACEMENTS,
                    help="'normal': vertices move only along the denoised normals, keeping the input's sampling "
                         f"(default {SURFACE.displacement})")
-    g.add_argument("--backend", default=o.backend, choices=BACKEND_CHOICES)
+    g.add_argument("--backend", default=o.backend, choices=BACKEND_CHOICES,
+                   help="solver backend; 'auto' picks Warp on CUDA when present, else OpenCL when a platform is "
+                        "found, else Warp on the CPU (default auto)")
     g.add_argument("--device", type=_device, default=None, help="'cpu', 'cuda:0', or an OpenCL device index/name")
     g.add_argument("--dtype", default=None, choices=DTYPE_CHOICES,
                    help="working precision of the fast backends (default float32)")
@@ -68,7 +90,8 @@ def _add_solver_options(p):
                    help=f"maximum outer (ALM) iterations (default {o.max_outer})")
     g.add_argument("--inner-iters", type=int, default=None,
                    help=f"APG iterations per outer iteration (default {SCHEDULES[o.schedule].inner_iters})")
-    g.add_argument("--schedule", default=o.schedule, choices=tuple(SCHEDULES), help="σ schedule")
+    g.add_argument("--schedule", default=o.schedule, choices=tuple(SCHEDULES),
+                   help=f"penalty (σ) schedule of the outer iterations (default {o.schedule})")
 
 
 #: The command-line options that are fields of warpframe.Options.
@@ -90,12 +113,15 @@ def _notice(msg: str, args) -> None:
 
 
 def cmd_denoise(args) -> int:
-    from .api import denoise_mesh
-    from .io import check_output, load_mesh, save_mesh
+    from .io import json_text
 
-    check_output(args.output, inputs=[args.input], force=args.force)
+    from .api import denoise_mesh
+    from .io import FORMATS, check_output, dropped_on_save, load_mesh, save_mesh
+
+    check_output(args.output, inputs=[args.input], force=args.force, formats=FORMATS)
     notices: list[str] = []
     mesh = load_mesh(args.input, notices=notices)
+    notices += dropped_on_save(mesh, args.output)
     for n in notices:
         _notice(n, args)
     progress = (not args.quiet) and sys.stderr.isatty()
@@ -104,7 +130,7 @@ def cmd_denoise(args) -> int:
     stats = {"input": str(args.input), "output": str(args.output), "vertices": len(mesh.vertices),
              "faces": len(mesh.faces), **res.stats()}
     if args.json:
-        print(json.dumps(stats, indent=2))
+        print(json_text(stats))
     elif not args.quiet:
         print(f"{args.output}: {stats['vertices']} vertices, {res.outer_iterations} outer iterations, "
               f"{'converged' if res.converged else 'not converged'}, {res.seconds:.2f} s ({res.backend} on {res.device})")
@@ -112,13 +138,20 @@ def cmd_denoise(args) -> int:
 
 
 def cmd_noise(args) -> int:
-    from .io import check_output, load_mesh, save_mesh
+    from .io import FORMATS, check_output, dropped_on_save, load_mesh, save_mesh, welded
     from .noise import add_mixed_noise
 
-    check_output(args.output, inputs=[args.input], force=args.force)
-    mesh = load_mesh(args.input)
-    noisy, mask = add_mixed_noise(mesh.vertices, mesh.faces, impulse_ratio=args.impulse_ratio, sigma=args.sigma,
+    check_output(args.output, inputs=[args.input], force=args.force, formats=FORMATS)
+    notices: list[str] = []
+    mesh = load_mesh(args.input, notices=notices)
+    notices += dropped_on_save(mesh, args.output)
+    for n in notices:
+        _notice(n, args)
+    V, F, inverse = welded(mesh)  # copies of a vertex (STL soups, UV seams) get the same noise: no cracks
+    noisy, mask = add_mixed_noise(V, F, impulse_ratio=args.impulse_ratio, sigma=args.sigma,
                                   mu=args.mu, amplitude=args.amplitude, scale=args.scale, seed=args.seed)
+    if inverse is not None:
+        noisy, mask = noisy[inverse], mask[inverse]
     out = mesh.copy()
     out.vertices = noisy
     save_mesh(out, args.output, inputs=[args.input], force=args.force)
@@ -128,6 +161,8 @@ def cmd_noise(args) -> int:
 
 
 def cmd_evaluate(args) -> int:
+    from .io import json_text
+
     import numpy as np
 
     from .io import load_mesh
@@ -141,8 +176,8 @@ def cmd_evaluate(args) -> int:
         raise UsageError(f"{args.input} and {args.truth} do not have the same faces")
     stats = {"snr_db": snr(a.vertices, t.vertices), "theta_deg": normal_error(a.vertices, a.faces, t.vertices),
              "vertex_rms": vertex_error(a.vertices, t.vertices)}
-    if args.json:
-        print(json.dumps(stats, indent=2))
+    if args.json:  # strict JSON: the SNR of identical meshes (infinite) is null
+        print(json_text(stats))
     else:
         print(f"SNR {stats['snr_db']:.3f} dB   θ {stats['theta_deg']:.3f}°   vertex RMS {stats['vertex_rms']:.3e} (of bbox diagonal)")
     return EXIT_OK
@@ -155,17 +190,27 @@ def cmd_render(args) -> int:
     check_output(args.output, inputs=args.inputs, force=args.force)
     if not str(args.output).lower().endswith(".png"):
         raise UsageError(f"{args.output}: the output must be a .png file")
+    if args.title and args.titles:
+        raise UsageError("give titles with --title (repeated) or --titles, not both")
+    if (args.elev is None) != (args.azim is None):
+        raise UsageError("--elev and --azim go together (leave both out for a view that faces the surface)")
+    if args.size <= 0 or args.dpi <= 0 or args.size * args.dpi > 20000:
+        raise UsageError("--size and --dpi must be positive, and a panel at most 20000 pixels wide")
     ms = [load_mesh(p) for p in args.inputs]
-    titles = args.titles.split(",") if args.titles else [os.path.basename(p) for p in args.inputs]
+    titles = args.title or (args.titles.split(",") if args.titles else [os.path.basename(p) for p in args.inputs])
     if len(titles) != len(ms):
-        raise UsageError(f"--titles has {len(titles)} entries for {len(ms)} meshes")
-    render_meshes([(m.vertices, m.faces) for m in ms], args.output, titles=titles, elev=args.elev, azim=args.azim)
+        raise UsageError(f"{len(titles)} title(s) for {len(ms)} mesh(es)")
+    zoom = None if args.zoom is None else ((args.zoom[0], args.zoom[1]), (args.zoom[2], args.zoom[3]))
+    render_meshes([(m.vertices, m.faces) for m in ms], args.output, titles=titles, elev=args.elev, azim=args.azim,
+                  size=args.size, dpi=args.dpi, zoom=zoom)
     if not args.quiet:
         print(f"{args.output}: {len(ms)} mesh(es)")
     return EXIT_OK
 
 
 def cmd_demo(args) -> int:
+    from .io import json_text
+
     import time
 
     from .demo import format_table, run_demo
@@ -173,7 +218,7 @@ def cmd_demo(args) -> int:
     t0 = time.perf_counter()
     rows = run_demo(args.output, backend=args.backend, device=args.device, force=args.force)
     if args.json:
-        print(json.dumps(rows, indent=2))
+        print(json_text(rows))
     else:
         print(format_table(rows))
         print(f"\nwrote PLYs and demo.png to {args.output} in {time.perf_counter() - t0:.1f} s")
@@ -181,6 +226,8 @@ def cmd_demo(args) -> int:
 
 
 def cmd_batch(args) -> int:
+    from .io import json_text
+
     from pathlib import Path
 
     from .batch import denoise_many, find_meshes
@@ -191,30 +238,28 @@ def cmd_batch(args) -> int:
     dst = Path(args.output_dir)
     if dst.resolve() == src.resolve():
         raise UsageError("the output folder must differ from the input folder")
-    paths = find_meshes(src, args.pattern)
+    # an output folder inside the input folder: its outputs and manifest are no inputs
+    paths = find_meshes(src, args.pattern, exclude=dst)
     if not paths:
         raise UsageError(f"{src}: no files match {args.pattern!r}")
     noise = None
     if args.noise_impulse_ratio is not None:
         noise = {"impulse_ratio": args.noise_impulse_ratio, "sigma": args.noise_sigma, "amplitude": args.noise_amplitude,
                  "scale": "edge", "seed": args.noise_seed}
-    client = None
-    if args.scheduler:
-        from distributed import Client
+    # denoise_many checks the parameters, --workers, the manifest, the folder lock and existing
+    # outputs before it connects to --scheduler or starts a LocalCluster (ValueError: exit 2)
+    class _PrintNow(list):  # notices (a manifest rebuilt under --force) before the run, not after
+        def append(self, msg):
+            _notice(msg, args)
 
-        client = Client(args.scheduler)
-    kw = _solver_kwargs(args)
-    try:
-        recs = denoise_many(paths, dst, client, input_root=src, workers=args.workers, noise=noise,
-                            progress=(not args.quiet) and sys.stderr.isatty(), **kw)
-    finally:
-        if client is not None:
-            client.close()
+    recs = denoise_many(paths, dst, args.scheduler or None, input_root=src, workers=args.workers, noise=noise,
+                        force=args.force, notices=_PrintNow(), progress=(not args.quiet) and sys.stderr.isatty(),
+                        **_solver_kwargs(args))
     ok = sum(r["status"] == "ok" for r in recs)
     skipped = sum(bool(r.get("skipped")) for r in recs)
     failed = [r for r in recs if r["status"] != "ok"]
     if args.json:
-        print(json.dumps(recs, indent=2, default=float))
+        print(json_text(recs))
     elif not args.quiet:
         print(f"{ok} ok ({skipped} up to date, skipped), {len(failed)} failed; manifest: {dst / 'manifest.json'}")
         for r in failed:
@@ -228,7 +273,7 @@ def cmd_bench(args) -> int:
     from .benchmark import run
 
     meshes = args.meshes if args.meshes and Path(args.meshes).exists() else None
-    run(args.output, quick=args.quick, meshes_dir=meshes)
+    run(args.output, quick=args.quick, meshes_dir=meshes, echo=lambda line: print(line, flush=True))
     return EXIT_OK
 
 
@@ -236,105 +281,252 @@ def cmd_bench(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
     from .noise import SCALES
     from .options import BACKEND_CHOICES
 
     p = _Parser(prog="warpframe", description="Feature-preserving denoising of meshes under mixed Gaussian and impulse noise.")
-    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    p.add_argument("--version", action="version", version=f"warpframe {__version__}",
+                   help="print the version and exit")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser, metavar="COMMAND",
+                           help="one of the commands below ('warpframe COMMAND --help' for its options)")
 
     d = sub.add_parser("denoise", help="denoise a mesh file", description="Denoise a mesh (PLY, OBJ, OFF, STL, GLB).")
-    d.add_argument("input")
+    d.add_argument("input", help="noisy mesh (PLY, OBJ, OFF, STL, GLB); never overwritten")
     d.add_argument("-o", "--output", required=True, help="output mesh; the format follows the extension")
     _add_solver_options(d)
     d.add_argument("--force", action="store_true", help="overwrite an existing output")
-    d.add_argument("--quiet", action="store_true")
-    d.add_argument("--json", action="store_true", help="print the result's statistics as JSON")
+    d.add_argument("--quiet", action="store_true", help="print nothing on success")
+    d.add_argument("--json", action="store_true", help="print the result's statistics as strict JSON")
     d.set_defaults(func=cmd_denoise)
 
-    n = sub.add_parser("noise", help="add the paper's mixed noise", description="Add mixed Gaussian and impulse noise along the normals.")
-    n.add_argument("input")
-    n.add_argument("-o", "--output", required=True)
-    n.add_argument("--impulse-ratio", type=float, default=0.2)
-    n.add_argument("--sigma", type=float, default=0.2, help="Gaussian σ, in units of --scale")
-    n.add_argument("--mu", type=float, default=0.0)
-    n.add_argument("--amplitude", type=float, default=1.0, help="impulses are uniform in ±amplitude")
-    n.add_argument("--scale", default="edge", choices=SCALES)
-    n.add_argument("--seed", type=int, default=None)
-    n.add_argument("--force", action="store_true")
-    n.add_argument("--quiet", action="store_true")
+    n = sub.add_parser("noise", help="add the paper's mixed noise",
+                       description="Add mixed Gaussian and impulse noise along the vertex normals: each vertex gets, "
+                                   "with probability --impulse-ratio, an impulse uniform in ±--amplitude, else a "
+                                   "Gaussian N(--mu, --sigma²) displacement; levels are in units of --scale.")
+    n.add_argument("input", help="clean mesh (PLY, OBJ, OFF, STL, GLB)")
+    n.add_argument("-o", "--output", required=True, help="noisy mesh to write; the format follows the extension")
+    n.add_argument("--impulse-ratio", type=_number, default=0.2,
+                   help="fraction of vertices, in [0, 1], that get an impulse (default 0.2)")
+    n.add_argument("--sigma", type=_number, default=0.2, help="Gaussian σ, in units of --scale (default 0.2)")
+    n.add_argument("--mu", type=_number, default=0.0, help="Gaussian mean μ, in units of --scale (default 0)")
+    n.add_argument("--amplitude", type=_number, default=1.0,
+                   help="impulses are uniform in ±amplitude, in units of --scale (default 1)")
+    n.add_argument("--scale", default="edge", choices=SCALES,
+                   help="unit of the noise levels: the mean edge length or the bounding-box diagonal (default edge)")
+    n.add_argument("--seed", type=_seed, default=None,
+                   help="non-negative integer seed of the random generator (default: a fresh random draw)")
+    n.add_argument("--force", action="store_true", help="overwrite an existing output")
+    n.add_argument("--quiet", action="store_true", help="print nothing on success")
     n.set_defaults(func=cmd_noise)
 
-    e = sub.add_parser("evaluate", help="SNR, θ and vertex error against a ground truth")
-    e.add_argument("input")
-    e.add_argument("--truth", required=True)
-    e.add_argument("--json", action="store_true")
+    e = sub.add_parser("evaluate", help="SNR, θ and vertex error against a ground truth",
+                       description="Compare a mesh with its ground truth (same faces, same vertex order): SNR in dB "
+                                   "(in the truth's bounding-box frame), θ, the mean angle between corresponding "
+                                   "face normals in degrees, and the vertex RMS error relative to the truth's "
+                                   "bounding-box diagonal.")
+    e.add_argument("input", help="mesh to evaluate")
+    e.add_argument("--truth", required=True, help="ground-truth mesh with the same faces")
+    e.add_argument("--json", action="store_true",
+                   help="print the metrics as strict JSON (an infinite SNR, identical meshes, is null)")
     e.set_defaults(func=cmd_evaluate)
 
-    r = sub.add_parser("render", help="flat-shaded PNG of one or more meshes side by side")
-    r.add_argument("inputs", nargs="+")
-    r.add_argument("-o", "--output", required=True)
-    r.add_argument("--titles", default=None, help="comma-separated titles")
-    r.add_argument("--elev", type=float, default=20.0)
-    r.add_argument("--azim", type=float, default=-60.0)
-    r.add_argument("--force", action="store_true")
-    r.add_argument("--quiet", action="store_true")
+    r = sub.add_parser("render", help="flat-shaded PNG of one or more meshes side by side",
+                       description="Render one or more meshes side by side, flat-shaded, into a PNG file.")
+    r.add_argument("inputs", nargs="+", help="meshes to render, left to right")
+    r.add_argument("-o", "--output", required=True, help="the PNG file to write")
+    r.add_argument("--title", action="append", default=None, metavar="TEXT",
+                   help="title of the next mesh, any text (repeat once per mesh; default: the file names)")
+    r.add_argument("--titles", default=None, help="comma-separated titles, one per mesh (use --title for titles with commas)")
+    r.add_argument("--elev", type=_number, default=None,
+                   help="camera elevation in degrees, with --azim (default: a view that faces the surface)")
+    r.add_argument("--azim", type=_number, default=None, help="camera azimuth in degrees, with --elev")
+    r.add_argument("--size", type=_number, default=4.0, help="panel size in inches (default 4)")
+    r.add_argument("--dpi", type=int, default=110, help="resolution in dots per inch (default 110)")
+    r.add_argument("--zoom", type=_number, nargs=4, default=None, metavar=("X0", "X1", "Y0", "Y1"),
+                   help="show only this window of the screen, in the first mesh's normalised frame (the mesh "
+                        "spans about -0.5..0.5); every panel shares that frame, so zoomed panels line up")
+    r.add_argument("--force", action="store_true", help="overwrite an existing output")
+    r.add_argument("--quiet", action="store_true", help="print nothing on success")
     r.set_defaults(func=cmd_render)
 
-    m = sub.add_parser("demo", help="run the built-in demo (no input files needed)")
+    m = sub.add_parser("demo", help="run the built-in demo (no input files needed)",
+                       description="Add mixed noise to two procedural meshes (the paper's Ω1 and a CAD part), denoise "
+                                   "them with warpframe and with trimesh's Taubin filter, print SNR, θ and times, and "
+                                   "write the PLYs and a picture (demo.png) into a folder.")
     m.add_argument("-o", "--output", default="warpframe_demo", help="output folder (default: warpframe_demo)")
-    m.add_argument("--backend", default="auto", choices=BACKEND_CHOICES)
-    m.add_argument("--device", type=_device, default=None)
+    m.add_argument("--backend", default="auto", choices=BACKEND_CHOICES, help="backend (default auto)")
+    m.add_argument("--device", type=_device, default=None, help="'cpu', 'cuda:0', or an OpenCL device index/name")
     m.add_argument("--force", action="store_true", help="overwrite the demo's files in the folder")
-    m.add_argument("--json", action="store_true")
+    m.add_argument("--json", action="store_true", help="print the table as strict JSON")
     m.set_defaults(func=cmd_demo)
 
     t = sub.add_parser("batch", help="denoise a folder of meshes as Dask tasks",
                        description="Denoise every mesh under INPUT_DIR into OUTPUT_DIR (same relative paths), as Dask "
                                    "tasks on a LocalCluster or an existing cluster. Resumable through OUTPUT_DIR/manifest.json. "
                                    "Exit status 3 when some meshes failed.")
-    t.add_argument("input_dir")
-    t.add_argument("output_dir")
+    t.add_argument("input_dir", help="folder searched recursively for meshes")
+    t.add_argument("output_dir", help="folder for the outputs and manifest.json (its own outputs are never inputs)")
     t.add_argument("--pattern", default="*.ply", help="glob for the mesh files, searched recursively (default *.ply)")
     g = t.add_mutually_exclusive_group()
     g.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler")
     g.add_argument("--workers", type=int, default=2, help="worker processes of the LocalCluster (default 2)")
     _add_solver_options(t)
     t.add_argument("--noise-impulse-ratio", type=float, default=None, help="synthetic study: add mixed noise first")
-    t.add_argument("--noise-sigma", type=float, default=0.2)
-    t.add_argument("--noise-amplitude", type=float, default=1.0)
-    t.add_argument("--noise-seed", type=int, default=0)
-    t.add_argument("--quiet", action="store_true")
-    t.add_argument("--json", action="store_true")
+    t.add_argument("--noise-sigma", type=float, default=0.2, help="with --noise-impulse-ratio: Gaussian σ in edge lengths (default 0.2)")
+    t.add_argument("--noise-amplitude", type=float, default=1.0,
+                   help="with --noise-impulse-ratio: impulses uniform in ±amplitude edge lengths (default 1)")
+    t.add_argument("--noise-seed", type=int, default=0, help="with --noise-impulse-ratio: the noise's seed (default 0)")
+    t.add_argument("--force", action="store_true",
+                   help="overwrite files in OUTPUT_DIR that are not this batch's recorded outputs, and rebuild a "
+                        "manifest.json that is not a warpframe manifest")
+    t.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    t.add_argument("--json", action="store_true", help="print the manifest records as strict JSON")
     t.set_defaults(func=cmd_batch)
 
-    b = sub.add_parser("bench", help="throughput benchmark of every available backend")
+    b = sub.add_parser("bench", help="throughput benchmark of every available backend",
+                       description="Measure every available backend side by side (analysis, adjoint, APG iteration, "
+                                   "fixed-iteration denoise, memory, vertex ordering, kernel compile times, σ "
+                                   "schedules) with bandwidth baselines from the same run; writes JSON, Markdown "
+                                   "and a PNG plot. --quick is a small smoke run of under a minute.")
     b.add_argument("-o", "--output", default="bench_results", help="folder for the JSON, Markdown and PNG results")
-    b.add_argument("--quick", action="store_true", help="small sizes only")
+    b.add_argument("--quick", action="store_true",
+                   help="small meshes and few repeats only; no compile-time or σ-schedule study")
     b.add_argument("--meshes", default=os.environ.get("WARPFRAME_MESHES", "../shared/meshes"),
-                   help="the shared mesh collection (optional)")
+                   help="the shared mesh collection (optional; default $WARPFRAME_MESHES or ../shared/meshes)")
     b.set_defaults(func=cmd_bench)
     return p
 
 
+class _InterruptGuard:
+    """Ctrl-C for the CLI: SIGINT raises KeyboardInterrupt at once, except while the main thread
+    is inside an ``import``, where it is recorded and raised as soon as the outermost import
+    returns. trimesh wraps its optional imports in ``except BaseException`` (``trimesh/__init__``,
+    ``base.py``, ``exchange/*``, ...), so a KeyboardInterrupt raised inside one of them would be
+    swallowed and the run would go on to write its output."""
+
+    def __init__(self):
+        self.depth = 0
+        self.pending = False
+        self.interrupted = False  # any SIGINT seen, even one a library swallowed
+        self.finishing = False  # reporting an interrupt: further SIGINTs change nothing
+
+    def _on_sigint(self, signum, frame):
+        self.interrupted = True
+        if self.finishing:
+            return
+        if self.depth:
+            self.pending = True
+            return
+        raise KeyboardInterrupt
+
+    def _import(self, *args, **kwargs):
+        if threading.current_thread() is not threading.main_thread():
+            return self._real_import(*args, **kwargs)
+        self.depth += 1
+        try:
+            return self._real_import(*args, **kwargs)
+        finally:
+            self.depth -= 1
+            if not self.depth and self.pending and not self.finishing:
+                self.pending = False
+                raise KeyboardInterrupt  # noqa: B012 - the interrupt takes precedence
+
+    def __enter__(self):
+        self.active = threading.current_thread() is threading.main_thread()
+        if self.active:  # signal handlers can only be set from the main thread
+            self._real_import = builtins.__import__
+            self._old_handler = signal.signal(signal.SIGINT, self._on_sigint)
+            builtins.__import__ = self._import
+        return self
+
+    def __exit__(self, *exc):
+        if self.active:
+            builtins.__import__ = self._real_import
+            signal.signal(signal.SIGINT, self._old_handler)
+        return False
+
+
+#: Loggers of the libraries behind the CLI, held at ERROR while it runs (their warnings are not
+#: the user's business; WARPFRAME_VERBOSE=1 shows them).
+_LIBRARY_LOGGERS = ("distributed", "tornado", "bokeh", "matplotlib", "trimesh", "PIL", "numba", "warp")
+#: The same for processes the CLI starts (Dask workers): no Python warnings, distributed's log
+#: records from CRITICAL up.
+_QUIET_ENV = {
+    "PYTHONWARNINGS": "ignore",
+    "DASK_DISTRIBUTED__LOGGING": "{'distributed': 'critical', 'distributed.client': 'critical', "
+                                 "'distributed.gc': 'critical', 'bokeh': 'critical', 'tornado': 'critical'}",
+}
+
+
+@contextlib.contextmanager
+def _quiet_libraries():
+    """Keep third-party warnings and log records (NumPy's RuntimeWarnings, trimesh's loader
+    warnings, matplotlib's cache notices, distributed's logging) off stderr, so that the CLI's
+    own lines are all there is; everything is restored afterwards. WARPFRAME_VERBOSE=1 keeps them."""
+    if os.environ.get("WARPFRAME_VERBOSE"):
+        yield
+        return
+    root = logging.getLogger()
+    null = logging.NullHandler()  # a handler on the root: no "last resort" printing of records
+    levels = {name: logging.getLogger(name).level for name in _LIBRARY_LOGGERS}
+    env = {k: os.environ.get(k) for k in _QUIET_ENV}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        root.addHandler(null)
+        for name in _LIBRARY_LOGGERS:
+            logging.getLogger(name).setLevel(logging.ERROR)
+        for k, v in _QUIET_ENV.items():
+            os.environ.setdefault(k, v)
+        try:
+            yield
+        finally:
+            for k, v in env.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+            for name, level in levels.items():
+                logging.getLogger(name).setLevel(level)
+            root.removeHandler(null)
+
+
+def _first_line(exc) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
 def main(argv=None) -> int:
+    guard = _InterruptGuard()
+    with guard, _quiet_libraries():
+        try:
+            code = _run(argv)
+            if guard.interrupted:  # a library swallowed the KeyboardInterrupt: still an interrupt
+                raise KeyboardInterrupt
+            return code
+        except KeyboardInterrupt:
+            guard.finishing = True
+            print("warpframe: interrupted", file=sys.stderr)
+            return EXIT_INTERRUPT
+
+
+def _run(argv) -> int:
+    """Parse and run one command; every error becomes one line on stderr and an exit status."""
     from .io import MeshFileError
     from .solver import DivergenceError
 
-    parser = build_parser()
     try:
+        parser = build_parser()
         args = parser.parse_args(argv)
         return int(args.func(args))
-    except KeyboardInterrupt:
-        print("warpframe: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPT
     except UsageError as exc:
-        print(f"warpframe: error: {str(exc).splitlines()[0]}", file=sys.stderr)
+        print(f"warpframe: error: {_first_line(exc)}", file=sys.stderr)
         return EXIT_USAGE
     except (MeshFileError, ValueError, TypeError, FileNotFoundError, ImportError) as exc:
-        print(f"warpframe: error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", file=sys.stderr)
+        print(f"warpframe: error: {_first_line(exc)}", file=sys.stderr)
         return EXIT_USAGE
     except DivergenceError as exc:
-        print(f"warpframe: error: {exc}", file=sys.stderr)
+        print(f"warpframe: error: {_first_line(exc)}", file=sys.stderr)
         return EXIT_INTERNAL
     except OSError as exc:
         print(f"warpframe: error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
@@ -344,7 +536,7 @@ def main(argv=None) -> int:
     except Exception as exc:  # noqa: BLE001
         if os.environ.get("WARPFRAME_DEBUG"):
             raise
-        print(f"warpframe: internal error: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}", file=sys.stderr)
+        print(f"warpframe: internal error: {type(exc).__name__}: {_first_line(exc)}", file=sys.stderr)
         return EXIT_INTERNAL
 
 

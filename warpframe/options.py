@@ -96,6 +96,23 @@ def check_positive(value, what: str, *, allow_zero: bool = False) -> float:
     return v
 
 
+#: The range of λ and ν: the fast backends work in float32 (largest value 3.4e38) and form
+#: products such as λ·σ with σ up to 1e4 on the "fast" schedule (``SCHEDULES["fast"].sigma_max``),
+#: so 1e30 keeps four orders of magnitude of headroom; below 1e-30 a weight comes near float32's
+#: smallest normal number (1.2e-38), where its products with small step sizes flush to zero.
+WEIGHT_RANGE = (1e-30, 1e30)
+
+
+def check_weight(value, what: str) -> float:
+    """A model weight (λ, ν): positive, finite and within :data:`WEIGHT_RANGE`."""
+    v = check_positive(value, what)
+    lo, hi = WEIGHT_RANGE
+    if not lo <= v <= hi:
+        raise ValueError(f"'{what}' must lie in [{lo:g}, {hi:g}] (the float32 working precision cannot hold the "
+                         f"solver's products beyond that), got {value!r}.")
+    return v
+
+
 def check_count(value, what: str, *, minimum: int = 1) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
         kind = "positive" if minimum == 1 else "non-negative"
@@ -204,8 +221,8 @@ class Options:
         model = d if fidelity == "l1+l2" else PAPER
         pick = lambda value, default: default if value is None else value  # noqa: E731
         return Options(
-            lam=check_positive(pick(self.lam, model.lam), "lam"),
-            nu=check_positive(pick(self.nu, d.nu[fidelity]), "nu"),
+            lam=check_weight(pick(self.lam, model.lam), "lam"),
+            nu=check_weight(pick(self.nu, d.nu[fidelity]), "nu"),
             fidelity=fidelity,
             group=check_choice(self.group, GROUPS, "group"),
             odd_weight=check_odd_weight(pick(self.odd_weight, d.odd_weight)),

@@ -83,6 +83,8 @@ def validate_faces(faces, n_vertices: int, *, allow_empty: bool = False) -> np.n
         raise ValueError("'faces' is empty: the mesh needs at least one triangle.")
     if int(n_vertices) <= 0:
         raise ValueError("The mesh has no vertices.")
+    if arr.dtype.kind == "u" and arr.dtype.itemsize >= 8 and int(arr.max()) >= n_vertices:  # before int64 wraps it
+        raise ValueError(f"'faces' contains vertex index {int(arr.max())}, out of range for {n_vertices} vertices.")
     arr = arr.astype(np.int64, copy=False)
     lo, hi = int(arr.min()), int(arr.max())
     if lo < 0:

@@ -68,8 +68,16 @@ def pick_device(device):
             "or install your GPU vendor's OpenCL runtime."
         )
     if device is None:
-        if os.environ.get("PYOPENCL_CTX"):
-            ctx = cl.create_some_context(interactive=False)
+        spec = os.environ.get("PYOPENCL_CTX")
+        if spec:
+            try:
+                ctx = cl.create_some_context(interactive=False)
+            except (RuntimeError, ValueError, IndexError, cl.Error) as exc:
+                found = "; ".join(f"{i}: {p.name.strip()} ({', '.join(d.name.strip() for d in p.get_devices())})"
+                                  for i, p in enumerate(cl.get_platforms()))
+                raise ValueError(f"PYOPENCL_CTX={spec!r} selects no OpenCL device ({exc}); platforms: {found}. "
+                                 "Set it to PLATFORM[:DEVICE] (indices or name fragments, e.g. '0' or '0:0'), "
+                                 "unset it, or pass --device.") from None
             return ctx.devices[0], ctx
         return devs[0], None
     if isinstance(device, (int, np.integer)) and not isinstance(device, bool):

@@ -8,6 +8,11 @@ configuration alone: its kernel module disables the backward pass for itself onl
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
+import tempfile
+
 import numpy as np
 
 from .core import DeviceBackend
@@ -15,9 +20,45 @@ from .core import DeviceBackend
 name = "warp"
 _state = {}
 
+#: What Warp's native library prints on stderr, from ``wp.init()``, on a machine without the
+#: CUDA driver (warp/native/cuda_util.cpp, ``init_cuda_driver``): no Warp setting turns it off.
+_NO_DRIVER_WARNING = "Warp CUDA warning: Could not find or load the NVIDIA CUDA driver"
+
+
+@contextlib.contextmanager
+def _without_no_driver_warning():
+    """Run the block with file descriptor 2 captured, then pass on everything it wrote except
+    Warp's "no CUDA driver" line (it is written by C code, so ``sys.stderr`` cannot catch it)."""
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError, AttributeError):  # no usable stderr: nothing to keep clean
+        yield
+        return
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield
+        finally:
+            with contextlib.suppress(OSError, ValueError):
+                sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            rest = [ln for ln in tmp.read().decode(errors="replace").splitlines(keepends=True)
+                    if not ln.startswith(_NO_DRIVER_WARNING)]
+            if rest:
+                sys.stderr.write("".join(rest))
+                sys.stderr.flush()
+
 
 def _warp():
-    """Import and initialise Warp once."""
+    """Import and initialise Warp once.
+
+    Warp stays quiet: no greeting (``log_level`` WARNING) and, unless WARPFRAME_VERBOSE is set,
+    no "could not find the CUDA driver" line on machines without one, even when CUDA is asked
+    for: :func:`resolve_device` then refuses the device in its one-line error, which says why.
+    """
     if "wp" not in _state:
         try:
             import warp as wp
@@ -27,7 +68,8 @@ def _warp():
             wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)
         else:  # older Warp
             wp.config.quiet = True
-        wp.init()
+        with contextlib.nullcontext() if os.environ.get("WARPFRAME_VERBOSE") else _without_no_driver_warning():
+            wp.init()
         from ..kernels import warp_kernels
 
         _state["wp"] = wp
@@ -60,7 +102,8 @@ def resolve_device(device) -> str:
     if device != "cpu" and not device.startswith("cuda:"):
         raise ValueError(f"Unknown Warp device {device!r}; expected 'cpu' or 'cuda:N'.")
     if device.startswith("cuda") and device not in devices():
-        raise ValueError(f"Warp device {device!r} is not available (found: {', '.join(devices())}).")
+        why = "" if wp.is_cuda_available() else "; Warp found no CUDA driver or device on this machine"
+        raise ValueError(f"Warp device {device!r} is not available (found: {', '.join(devices())}{why}).")
     return device
 
 
