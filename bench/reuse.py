@@ -65,7 +65,7 @@ def main():
             print(rows[-1], flush=True)
     write_json("reuse.json", recs)
     write_report("reuse.md", "A reusable Denoiser on a parameter sweep", [
-        f"Grid: λ ∈ {{30, 100}} × ν ∈ {{4, 6, 8}} (other options at their defaults), mixed noise (20 % impulses), "
+        "Grid: λ ∈ {30, 100} × ν ∈ {4, 6, 8} (other options at their defaults), mixed noise (20 % impulses), "
         "each setting solved to convergence. One-shot: `wf.denoise` per setting; Denoiser: one `wf.Denoiser` for the "
         "mesh, `.denoise` per setting. Measured back to back in one process with warm kernel modules.", "",
         md_table(["mesh", "n", "backend", "settings", "APG iterations", "one-shot (s)", "Denoiser (s)", "speed-up",

@@ -1,7 +1,6 @@
 """Headless renders: a view that faces the surface, panels that line up, and extreme scales."""
 
 import numpy as np
-import pytest
 
 from warpframe import render
 from warpframe.meshes import cad_part, tri_grid
@@ -52,3 +51,32 @@ def test_extreme_coordinates_render_visibly(tmp_path):
         path = render.render_meshes([(V * scale, F)], tmp_path / f"m{scale:g}.png")
         img = mpimg.imread(path)[..., :3]
         assert img.std() > 0.05, f"blank render at scale {scale:g}"
+
+
+def _cli(*args):
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "warpframe.cli", *map(str, args)], capture_output=True, text=True,
+                          timeout=300)
+
+
+def test_cli_render_options(tmp_path):
+    import matplotlib.image as mpimg
+    import trimesh
+
+    V, F = cad_part(8)
+    a, b = tmp_path / "a.ply", tmp_path / "b.ply"
+    trimesh.Trimesh(V, F, process=False).export(a)
+    trimesh.Trimesh(V + 0.01, F, process=False).export(b)
+    out = tmp_path / "r.png"
+    p = _cli("render", a, b, "-o", out, "--title", "clean, as built", "--title", "shifted, by 0.01",
+             "--size", 2, "--dpi", 50, "--zoom", -0.2, 0.2, -0.2, 0.2)
+    assert p.returncode == 0, p.stderr
+    img = mpimg.imread(out)
+    assert img.shape[:2] == (100, 200)  # two 2-inch panels at 50 dpi
+    assert img[..., :3].std() > 0.05
+    for args, msg in [(["--elev", 10], "--elev and --azim"), (["--title", "x"], "1 title(s) for 2 mesh(es)"),
+                      (["--title", "x", "--title", "y", "--titles", "x,y"], "not both"), (["--dpi", 0], "--dpi")]:
+        p = _cli("render", a, b, "-o", tmp_path / "bad.png", *args)
+        assert p.returncode == 2 and msg in p.stderr and len(p.stderr.strip().splitlines()) == 1, (args, p.stderr)

@@ -1,7 +1,6 @@
 """The bad-input matrix through the API (docs/robustness.md lists every case and its test),
 numerical safety at extreme parameters, and determinism across processes."""
 
-import hashlib
 import subprocess
 import sys
 

@@ -27,14 +27,31 @@ def _kernels_from_the_source_tree() -> None:
 
 _kernels_from_the_source_tree()
 
-from .api import denoise_mesh  # noqa: E402
-from .frame import Frame  # noqa: E402
-from .metrics import normal_error, snr, vertex_error  # noqa: E402
-from .model import energy  # noqa: E402
-from .noise import add_mixed_noise, add_mixed_noise_field  # noqa: E402
-from .options import Options, Schedule  # noqa: E402
-from .solver import DenoiseResult, Denoiser, DivergenceError, denoise, denoise_field  # noqa: E402
-from .topology import Topology, build_topology  # noqa: E402
+#: The public names and the submodules that define them, imported on first use (PEP 562), so
+#: that `import warpframe` (which `python -m warpframe.cli` runs first) does not import NumPy
+#: and SciPy before the CLI can install its interrupt handling.
+_EXPORTS = {
+    "denoise_mesh": "api", "Frame": "frame", "normal_error": "metrics", "snr": "metrics",
+    "vertex_error": "metrics", "energy": "model", "add_mixed_noise": "noise",
+    "add_mixed_noise_field": "noise", "Options": "options", "Schedule": "options",
+    "DenoiseResult": "solver", "Denoiser": "solver", "DivergenceError": "solver", "denoise": "solver",
+    "denoise_field": "solver", "Topology": "topology", "build_topology": "topology",
+}
+
+
+def __getattr__(name):
+    if name in _EXPORTS:
+        import importlib
+
+        value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'warpframe' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_EXPORTS))
+
 
 __version__ = "0.1.0"
 

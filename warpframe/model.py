@@ -22,8 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .kernels.filterbank import FILTERS, N_HIGH
-from .options import FIDELITIES, GROUPS, check_choice, check_odd_weight, fidelity_weights
+from .kernels.filterbank import FILTERS
+from .options import GROUPS, check_choice, check_odd_weight, fidelity_weights
 from .topology import ISOLATED, Topology, build_topology, validate_vertices
 
 __all__ = ["FrameOps", "energy", "energy_terms", "group_norm_sum", "odd_weights", "project", "shrink"]

@@ -23,7 +23,6 @@ import numpy as np
 import scipy.sparse as sp
 
 from .metrics import vertex_normals
-from .options import DISPLACEMENTS
 from .topology import Topology
 
 TAUBIN_LAMBDA = 0.5
