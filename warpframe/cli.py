@@ -112,11 +112,10 @@ def _notice(msg: str, args) -> None:
 # --------------------------------------------------------------------------- subcommands
 
 
-def cmd_denoise(args) -> int:
-    from .io import json_text
-
-    from .api import denoise_mesh
-    from .io import FORMATS, check_output, dropped_on_save, load_mesh, save_mesh
+def _load_for_output(args):
+    """Check ``args.output`` before any work, load ``args.input``, and print the notices of both
+    (polygons triangulated, attributes the output format drops)."""
+    from .io import FORMATS, check_output, dropped_on_save, load_mesh
 
     check_output(args.output, inputs=[args.input], force=args.force, formats=FORMATS)
     notices: list[str] = []
@@ -124,6 +123,14 @@ def cmd_denoise(args) -> int:
     notices += dropped_on_save(mesh, args.output)
     for n in notices:
         _notice(n, args)
+    return mesh
+
+
+def cmd_denoise(args) -> int:
+    from .api import denoise_mesh
+    from .io import json_text, save_mesh
+
+    mesh = _load_for_output(args)
     progress = (not args.quiet) and sys.stderr.isatty()
     out, res = denoise_mesh(mesh, progress=progress, return_result=True, **_solver_kwargs(args))
     save_mesh(out, args.output, inputs=[args.input], force=args.force)
@@ -138,15 +145,10 @@ def cmd_denoise(args) -> int:
 
 
 def cmd_noise(args) -> int:
-    from .io import FORMATS, check_output, dropped_on_save, load_mesh, save_mesh, welded
+    from .io import save_mesh, welded
     from .noise import add_mixed_noise
 
-    check_output(args.output, inputs=[args.input], force=args.force, formats=FORMATS)
-    notices: list[str] = []
-    mesh = load_mesh(args.input, notices=notices)
-    notices += dropped_on_save(mesh, args.output)
-    for n in notices:
-        _notice(n, args)
+    mesh = _load_for_output(args)
     V, F, inverse = welded(mesh)  # copies of a vertex (STL soups, UV seams) get the same noise: no cracks
     noisy, mask = add_mixed_noise(V, F, impulse_ratio=args.impulse_ratio, sigma=args.sigma,
                                   mu=args.mu, amplitude=args.amplitude, scale=args.scale, seed=args.seed)
@@ -280,17 +282,7 @@ def cmd_bench(args) -> int:
 # --------------------------------------------------------------------------- parser
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from . import __version__
-    from .noise import SCALES
-    from .options import BACKEND_CHOICES
-
-    p = _Parser(prog="warpframe", description="Feature-preserving denoising of meshes under mixed Gaussian and impulse noise.")
-    p.add_argument("--version", action="version", version=f"warpframe {__version__}",
-                   help="print the version and exit")
-    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser, metavar="COMMAND",
-                           help="one of the commands below ('warpframe COMMAND --help' for its options)")
-
+def _add_denoise(sub) -> None:
     d = sub.add_parser("denoise", help="denoise a mesh file", description="Denoise a mesh (PLY, OBJ, OFF, STL, GLB).")
     d.add_argument("input", help="noisy mesh (PLY, OBJ, OFF, STL, GLB); never overwritten")
     d.add_argument("-o", "--output", required=True, help="output mesh; the format follows the extension")
@@ -299,6 +291,10 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--quiet", action="store_true", help="print nothing on success")
     d.add_argument("--json", action="store_true", help="print the result's statistics as strict JSON")
     d.set_defaults(func=cmd_denoise)
+
+
+def _add_noise(sub) -> None:
+    from .noise import SCALES
 
     n = sub.add_parser("noise", help="add the paper's mixed noise",
                        description="Add mixed Gaussian and impulse noise along the vertex normals: each vertex gets, "
@@ -320,6 +316,8 @@ def build_parser() -> argparse.ArgumentParser:
     n.add_argument("--quiet", action="store_true", help="print nothing on success")
     n.set_defaults(func=cmd_noise)
 
+
+def _add_evaluate(sub) -> None:
     e = sub.add_parser("evaluate", help="SNR, θ and vertex error against a ground truth",
                        description="Compare a mesh with its ground truth (same faces, same vertex order): SNR in dB "
                                    "(in the truth's bounding-box frame), θ, the mean angle between corresponding "
@@ -331,6 +329,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="print the metrics as strict JSON (an infinite SNR, identical meshes, is null)")
     e.set_defaults(func=cmd_evaluate)
 
+
+def _add_render(sub) -> None:
     r = sub.add_parser("render", help="flat-shaded PNG of one or more meshes side by side",
                        description="Render one or more meshes side by side, flat-shaded, into a PNG file.")
     r.add_argument("inputs", nargs="+", help="meshes to render, left to right")
@@ -350,6 +350,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--quiet", action="store_true", help="print nothing on success")
     r.set_defaults(func=cmd_render)
 
+
+def _add_demo(sub) -> None:
+    from .options import BACKEND_CHOICES
+
     m = sub.add_parser("demo", help="run the built-in demo (no input files needed)",
                        description="Add mixed noise to two procedural meshes (the paper's Ω1 and a CAD part), denoise "
                                    "them with warpframe and with trimesh's Taubin filter, print SNR, θ and times, and "
@@ -361,6 +365,8 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--json", action="store_true", help="print the table as strict JSON")
     m.set_defaults(func=cmd_demo)
 
+
+def _add_batch(sub) -> None:
     t = sub.add_parser("batch", help="denoise a folder of meshes as Dask tasks",
                        description="Denoise every mesh under INPUT_DIR into OUTPUT_DIR (same relative paths), as Dask "
                                    "tasks on a LocalCluster or an existing cluster. Resumable through OUTPUT_DIR/manifest.json. "
@@ -384,6 +390,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--json", action="store_true", help="print the manifest records as strict JSON")
     t.set_defaults(func=cmd_batch)
 
+
+def _add_bench(sub) -> None:
     b = sub.add_parser("bench", help="throughput benchmark of every available backend",
                        description="Measure every available backend side by side (analysis, adjoint, APG iteration, "
                                    "fixed-iteration denoise, memory, vertex ordering, kernel compile times, σ "
@@ -395,6 +403,23 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--meshes", default=os.environ.get("WARPFRAME_MESHES", "../shared/meshes"),
                    help="the shared mesh collection (optional; default $WARPFRAME_MESHES or ../shared/meshes)")
     b.set_defaults(func=cmd_bench)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
+    p = _Parser(prog="warpframe", description="Feature-preserving denoising of meshes under mixed Gaussian and impulse noise.")
+    p.add_argument("--version", action="version", version=f"warpframe {__version__}",
+                   help="print the version and exit")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser, metavar="COMMAND",
+                           help="one of the commands below ('warpframe COMMAND --help' for its options)")
+    _add_denoise(sub)
+    _add_noise(sub)
+    _add_evaluate(sub)
+    _add_render(sub)
+    _add_demo(sub)
+    _add_batch(sub)
+    _add_bench(sub)
     return p
 
 

@@ -607,8 +607,18 @@ def _write_ply(mesh, fh) -> None:
     """
     V = np.asarray(mesh.vertices)
     F = np.asarray(mesh.faces, dtype=np.int64)
-    n, m = len(V), len(F)
-    rec = _record(mesh)
+    vfields = _ply_vertex_fields(mesh, V)
+    ffields, index_name, index_spec = _ply_face_fields(mesh, len(F))
+    count_t, index_t = _index_type(F, index_spec)
+    fh.write(_ply_header_bytes(_record(mesh), len(V), len(F), vfields, ffields, index_name, count_t, index_t))
+    _write_ply_blocks(fh, F, vfields, ffields, count_t, index_t)
+
+
+def _ply_vertex_fields(mesh, V) -> list:
+    """[(name, dtype, values)] of the vertex element: the source PLY's own properties when it has
+    them (positions new, normals recomputed, colours from the mesh), else positions in the
+    file's precision, colours, scalar ``vertex_attributes`` and UVs."""
+    n = len(V)
     vcols = _vertex_colours(mesh, n)
     vfields: list = []  # (name, dtype, values)
     raw = _ply_raw(mesh, "vertex", n)
@@ -652,7 +662,12 @@ def _write_ply(mesh, fh) -> None:
         uv = _uv(mesh, n)
         if uv is not None and not {"s", "t"} & {f[0] for f in vfields}:
             vfields += [("s", uv.dtype.newbyteorder("<"), uv[:, 0]), ("t", uv.dtype.newbyteorder("<"), uv[:, 1])]
-    # faces
+    return vfields
+
+
+def _ply_face_fields(mesh, m: int) -> tuple[list, str, object]:
+    """([(name, dtype, values)] of the face element's scalar properties, the name of its index
+    list, the source's index list type or None)."""
     fraw = _ply_raw(mesh, "face", m)
     index_spec = None
     ffields: list = []
@@ -676,8 +691,11 @@ def _write_ply(mesh, fh) -> None:
         if fcols is not None:
             chans = 4 if fcols.shape[1] >= 4 and np.any(fcols[:, 3] != 255) else 3
             ffields = [(c, np.dtype("u1"), fcols[:, i]) for i, c in enumerate(("red", "green", "blue", "alpha")[:chans])]
-    count_t, index_t = _index_type(F, index_spec)
+    return ffields, index_name, index_spec
 
+
+def _ply_header_bytes(rec: dict, n: int, m: int, vfields, ffields, index_name, count_t, index_t) -> bytes:
+    """The header of the PLY that _write_ply_blocks fills."""
     header = ["ply", "format binary_little_endian 1.0"]
     header += [f"comment {c}".rstrip() for c in rec.get("comments", [])]
     header += [f"obj_info {c}".rstrip() for c in rec.get("obj_info", [])]
@@ -687,8 +705,12 @@ def _write_ply(mesh, fh) -> None:
     header.append(f"property list {_PLY_TYPES[count_t.str[1:]]} {_PLY_TYPES[index_t.str[1:]]} {index_name}")
     header += [f"property {_PLY_TYPES[dt.str[1:]]} {name}" for name, dt, _ in ffields]
     header.append("end_header")
-    fh.write(("\n".join(header) + "\n").encode("utf-8"))
+    return ("\n".join(header) + "\n").encode("utf-8")
 
+
+def _write_ply_blocks(fh, F, vfields, ffields, count_t, index_t) -> None:
+    """The binary body, a million records at a time (no Python loop per element)."""
+    n, m = (len(vfields[0][2]) if vfields else 0), len(F)
     vdt = np.dtype([(name, dt) for name, dt, _ in vfields])
     fdt = np.dtype([("__n", count_t), ("__idx", index_t, (3,))] + [(name, dt) for name, dt, _ in ffields])
     step = 1 << 20
