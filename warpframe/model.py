@@ -132,8 +132,10 @@ def huber_grad(x: np.ndarray, beta: float) -> np.ndarray:
     return np.clip(x, -beta, beta)
 
 
-def energy_terms(S, S_noisy, topo: Topology, *, lam, nu, fidelity="l1+l2", group="coordinate", odd_weight) -> dict:
-    """The three terms of E(S) in float64, on the coordinates as given: ``{"l1", "l2", "reg", "total"}``."""
+def energy_terms(S, S_noisy, topo: Topology, *, lam, nu, fidelity="l1+l2", group="coordinate", odd_weight,
+                 ops: FrameOps | None = None) -> dict:
+    """The three terms of E(S) in float64, on the coordinates as given: ``{"l1", "l2", "reg", "total"}``.
+    ``ops``: the topology's :class:`FrameOps`, when the caller keeps one."""
     w1, lam_eff = fidelity_weights(fidelity, lam)
     check_choice(group, GROUPS, "group")
     D = odd_weights(check_odd_weight(odd_weight))
@@ -142,7 +144,7 @@ def energy_terms(S, S_noisy, topo: Topology, *, lam, nu, fidelity="l1+l2", group
     if S.ndim == 1:
         S, St = S[:, None], St[:, None]
     r = S - St
-    high = D * FrameOps(topo).high(S)
+    high = D * (ops or FrameOps(topo)).high(S)
     l1 = w1 * float(np.sum(np.abs(r)))
     l2 = 0.5 * lam_eff * float(np.sum(r * r))
     reg = float(nu) * group_norm_sum(high, group)
@@ -190,13 +192,17 @@ def energy(S, S_noisy, faces, *, lam, nu, odd_weight, fidelity="l1+l2", group="c
     return energy_terms(S, St, topo, lam=lam, nu=nu, fidelity=fidelity, group=group, odd_weight=odd_weight)["total"]
 
 
-def _diagonal(ext: np.ndarray) -> np.ndarray:
-    """Length of each row of extents, without overflow near the float64 limit."""
-    s = np.abs(ext).max(axis=-1)
-    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        diag = np.linalg.norm(ext, axis=-1)
-        big = ~np.isfinite(diag) & (s > 0)
-        diag[big] = s[big] * np.linalg.norm(ext[big] / s[big, None], axis=-1)
+def _diagonal(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Length of each row of the extents ``hi − lo``, without overflow or underflow near the
+    float64 limits: where the plain norm is not finite or below 1e-150 (its squares overflow or
+    underflow), the half extents are scaled by their largest entry first."""
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
+        diag = np.linalg.norm(hi - lo, axis=-1)
+        half = 0.5 * hi - 0.5 * lo
+        m = np.abs(half).max(axis=-1)
+        redo = (~np.isfinite(diag) | (diag < 1e-150)) & (m > 0)
+        if np.any(redo):
+            diag[redo] = 2.0 * m[redo] * np.linalg.norm(half[redo] / m[redo, None], axis=-1)
     return diag
 
 
@@ -204,7 +210,7 @@ def bbox_normalization(vertices) -> tuple[np.ndarray, float]:
     """(centre (3,), diagonal): bounding-box centre and diagonal length of the vertices."""
     V = validate_vertices(vertices)
     lo, hi = V.min(axis=0).astype(np.float64), V.max(axis=0).astype(np.float64)
-    diag = float(_diagonal((hi - lo)[None])[0])
+    diag = float(_diagonal(lo[None], hi[None])[0])
     if not diag > 0:
         diag = 1.0
     return 0.5 * lo + 0.5 * hi, diag
@@ -240,7 +246,7 @@ def component_normalization(vertices, topo: Topology) -> tuple[np.ndarray, np.nd
     starts = np.flatnonzero(np.r_[True, np.diff(label[order]) != 0])
     lo = np.minimum.reduceat(V[order], starts, axis=0)
     hi = np.maximum.reduceat(V[order], starts, axis=0)
-    diag = _diagonal(hi - lo)
+    diag = _diagonal(lo, hi)
     diag[~(diag > 0)] = 1.0
     centre = 0.5 * lo + 0.5 * hi
     return centre[label], diag[label][:, None]

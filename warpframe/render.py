@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .model import bbox_normalization
+
 
 def _view_matrix(elev: float, azim: float) -> np.ndarray:
     e, a = np.radians(elev), np.radians(azim)
@@ -25,7 +27,7 @@ def facing_view(vertices, faces) -> np.ndarray:
     broadest side."""
     V = np.asarray(vertices, dtype=np.float64)
     F = np.asarray(faces, dtype=np.int64)
-    c, s = _frame_scale(V)
+    c, s = bbox_normalization(V)
     P = (V / s) - (c / s)
     _, vecs = np.linalg.eigh(P.T @ P)  # ascending: vecs[:, 0] is the thinnest direction
     depth, x = vecs[:, 0], vecs[:, 2]
@@ -36,20 +38,11 @@ def facing_view(vertices, faces) -> np.ndarray:
     return np.stack([x, depth, y])
 
 
-def _frame_scale(V: np.ndarray) -> tuple[np.ndarray, float]:
-    """Bounding-box centre and diagonal, computed without overflow near the float64 limit."""
-    lo, hi = V.min(0), V.max(0)
-    ext = 0.5 * hi - 0.5 * lo  # half extents: no overflow even for ±1e308
-    m = np.abs(ext).max()
-    s = float(2.0 * m * np.linalg.norm(ext / m)) if m > 0 else 1.0
-    return 0.5 * lo + 0.5 * hi, s
-
-
 def panel_frame(vertices, faces, *, elev: float | None = 20.0, azim: float | None = -60.0):
     """(centre, scale, rotation) that places a mesh in a panel; ``elev=None`` faces the
     surface (:func:`facing_view`). Panels drawn with one frame line up, zoomed or not."""
     V = np.asarray(vertices, dtype=np.float64)
-    c, s = _frame_scale(V)
+    c, s = bbox_normalization(V)
     R = facing_view(V, faces) if elev is None or azim is None else _view_matrix(elev, azim)
     return c, s, R
 
