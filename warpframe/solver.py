@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import backends
-from .model import component_normalization, denormalize, energy_terms, field_normalization, normalize
+from .model import FrameOps, component_normalization, denormalize, energy_terms, field_normalization, normalize
 from .options import SCHEDULES, Options, Schedule, fidelity_weights
 from .refine import refine
 from .topology import Topology, build_topology, validate_vertices
@@ -212,6 +212,7 @@ class Denoiser:
         self.options = _merge(options, overrides)
         self.options.resolve("surface")  # fail early on a bad option
         self._meshes: dict = {}
+        self._ops = None
 
     @property
     def n_vertices(self) -> int:
@@ -258,36 +259,46 @@ class Denoiser:
             raise ValueError(f"'{name}' has {arr.shape[0]} rows, but the mesh has {self.n_vertices} vertices.")
         return arr
 
-    def _mesh(self, opts: Options):
-        """(backend, device tables, ‖W_high‖² with its safety factor) for the options' backend,
-        device and precision, built on first use."""
+    def _tables(self, opts: Options) -> _Tables:
+        """The backend, its device tables and ‖W_high‖² (with its safety factor) for the options'
+        backend, device and precision, built on first use."""
         name = backends.resolve(opts.backend, opts.device)
         key = (name, str(opts.device), None if opts.dtype is None else np.dtype(opts.dtype).name)
         if key not in self._meshes:
             be = backends.get(name)
-            mesh = be.mesh(self.topology, device=opts.device, dtype=opts.dtype)
-            self._meshes[key] = [be, mesh, None]
+            self._meshes[key] = _Tables(be, be.mesh(self.topology, device=opts.device, dtype=opts.dtype))
         return self._meshes[key]
 
     def _solve(self, S, opts: Options, normalization, kind: str, progress, callback) -> DenoiseResult:
         centre, scale = normalization(S, self.topology) if opts.normalize else (np.zeros(S.shape[1]), 1.0)
         Sn = normalize(S, centre, scale)
-        entry = self._mesh(opts)
-        be, mesh = entry[0], entry[1]
+        tables = self._tables(opts)
         w1, lam_eff = fidelity_weights(opts.fidelity, opts.lam)
-        state = be.solver(mesh, Sn, lam=lam_eff, nu=opts.nu, w1=w1, group=opts.group, odd_weight=opts.odd_weight)
-        if entry[2] is None:
+        state = tables.backend.solver(tables.mesh, Sn, lam=lam_eff, nu=opts.nu, w1=w1, group=opts.group,
+                                      odd_weight=opts.odd_weight)
+        if tables.lipschitz_w is None:
             # ‖D W_high‖ ≤ ‖W_high‖ for ω ≤ 1, so the full operator's norm is a safe Lipschitz bound
             # (for ω = 0 it is 1-30 % above the exact one on fandisk, rockerarm and twelve).
-            entry[2] = state.op_norm_sq(POWER_ITERS, 0) * LIPSCHITZ_SAFETY
-        E0 = energy_terms(Sn, Sn, self.topology, **opts.model())["total"]
-        res = DenoiseResult(vertices=S, initial_energy=E0, lipschitz_w=entry[2], backend=be.name,
+            tables.lipschitz_w = state.op_norm_sq(POWER_ITERS, 0) * LIPSCHITZ_SAFETY
+        if self._ops is None:
+            self._ops = FrameOps(self.topology)  # the host's operator, for the initial energy
+        E0 = energy_terms(Sn, Sn, self.topology, **opts.model(), ops=self._ops)["total"]
+        res = DenoiseResult(vertices=S, initial_energy=E0, lipschitz_w=tables.lipschitz_w, backend=tables.backend.name,
                             device=state.device_name, params=_params(opts, kind),
                             model={**opts.model(), "frame": (centre, scale)})
         out = iterate(state, Sn, opts, res, n_active=int(np.count_nonzero(self.topology.valence)), progress=progress,
                       callback=callback)
         res.vertices = denormalize(out, centre, scale)
         return res
+
+
+@dataclass
+class _Tables:
+    """What a Denoiser keeps per backend, device and precision."""
+
+    backend: object
+    mesh: object
+    lipschitz_w: float | None = None
 
 
 # --------------------------------------------------------------------------- one-shot wrappers

@@ -244,6 +244,7 @@ class DeviceMesh:
         W = dev.bind("high_pass", n, [n, 1, x, self.offsets, self.nbrs, self.regular, a])
         Wt = dev.bind("high_pass_adjoint", n, [n, 1, a, self.MT, self.offsets, self.nbrs, self.rcode, x])
         norm = dev.bind("sumsq_rows", n, [n, 1, x, sq])
+        scale = dev.bind("scale_rows", n, [n, 1, x, 1.0])
         val = 0.0
         for _ in range(iters):
             W.run()
@@ -252,20 +253,27 @@ class DeviceMesh:
             val = float(np.sqrt(reduce(sq)))
             if val == 0.0:
                 return 0.0
-            dev.bind("scale_rows", n, [n, 1, x, dev.real(1.0 / val)]).run()
+            scale.set(3, 1.0 / val)  # position of `f` in scale_rows's parameter list
+            scale.run()
         return val
 
 
 class Reduction:
-    """Σ of a per-vertex accumulator array: fixed blocks on the device, then the host."""
+    """Σ of a per-vertex accumulator array: fixed blocks on the device, then the host. The
+    block-sum launch is bound once per array."""
 
     def __init__(self, dev: Device, n: int):
         self.dev, self.n = dev, n
-        self.partial = dev.zeros((n + BLOCK - 1) // BLOCK, dev.acc)
+        self.nblocks = (n + BLOCK - 1) // BLOCK
+        self.partial = dev.zeros(self.nblocks, dev.acc)
+        self._launches: dict = {}
 
     def __call__(self, per_vertex) -> float:
-        nblocks = (self.n + BLOCK - 1) // BLOCK
-        self.dev.bind("block_sum", nblocks, [self.n, BLOCK, per_vertex, self.partial]).run()
+        launch = self._launches.get(id(per_vertex))
+        if launch is None:
+            launch = self._launches[id(per_vertex)] = self.dev.bind(
+                "block_sum", self.nblocks, [self.n, BLOCK, per_vertex, self.partial])
+        launch.run()
         return float(np.sum(self.dev.read(self.partial)))
 
 

@@ -118,11 +118,11 @@ def float_type(dtype) -> type:
 class _Launch:
     """A recorded Warp launch; it keeps its arguments alive as long as it can be replayed."""
 
-    def __init__(self, cmd, args):
-        self.cmd, self.args = cmd, args
+    def __init__(self, dev, cmd, args):
+        self.dev, self.cmd, self.args = dev, cmd, args
 
     def set(self, index: int, value) -> None:
-        self.cmd.set_param_at_index(index, value)
+        self.cmd.set_param_at_index(index, self.dev.scalar(value))
 
     def run(self) -> None:
         self.cmd.launch()
@@ -163,9 +163,13 @@ class WarpDevice:
         self.wp.copy(dst, src)
 
     def bind(self, kernel, size, args):
-        args = [self._scalar(float(a)) if isinstance(a, (float, np.floating)) else a for a in args]
+        args = [self.scalar(a) for a in args]
         cmd = self.wp.launch(getattr(self.k, kernel), dim=size, inputs=args, device=self.name, record_cmd=True)
-        return _Launch(cmd, args)
+        return _Launch(self, cmd, args)
+
+    def scalar(self, a):
+        """A float argument in the working precision's Warp type; anything else as it is."""
+        return self._scalar(float(a)) if isinstance(a, (float, np.floating)) else a
 
     def load(self) -> None:
         """Compile (or load from Warp's kernel cache) the kernel module for this device."""
