@@ -52,6 +52,13 @@ static inline real3 lane_clamp(real3 x, REAL r) {
     return clamp(x, (real3)(-r), (real3)(r));
 }
 
+/* Soft-threshold per component: x - clamp(x, -t, t). */
+static inline real3 lane_soft(real3 x, REAL t) { return x - lane_clamp(x, t); }
+
+static inline ACC lane_dot64(real3 x, real3 y) {
+    return (ACC)x.x * (ACC)y.x + (ACC)x.y * (ACC)y.y + (ACC)x.z * (ACC)y.z;
+}
+
 /* Per lane: the factor min(1, r / sqrt(ss)) that projects onto the ball. */
 static inline real3 lane_ball_scale(real3 ss, REAL r) {
     real3 nrm = sqrt(ss);
@@ -82,6 +89,24 @@ static inline void project_lanes(real3 *h, real3 ss, REAL nu, int group) {
 
 static inline ACC dot64(real3 x) {
     return (ACC)x.x * (ACC)x.x + (ACC)x.y * (ACC)x.y + (ACC)x.z * (ACC)x.z;
+}
+
+/* Sum of the group norms of six coefficient lanes for the groups "none" and "coordinate";
+ * *sq receives their sum of squares, which the "vertex" group needs over all lanes. */
+static inline ACC group_norms(int group, const real3 *h, ACC *sq) {
+    real3 ss = (real3)(0);
+    ACC reg = 0;
+    *sq = 0;
+    for (int r = 0; r < 6; ++r) {
+        if (group == GROUP_NONE) reg += lane_abs_sum(h[r]);
+        ss += h[r] * h[r];
+        *sq += dot64(h[r]);
+    }
+    if (group == GROUP_COORDINATE) {
+        real3 rn = lane_sqrt(ss);
+        reg += (ACC)rn.x + (ACC)rn.y + (ACC)rn.z;
+    }
+    return reg;
 }
 
 /* ------------------------------------------------------------------ the frame */
@@ -192,6 +217,51 @@ static inline real3 adjoint_at(__global const REAL *alpha, int q, __constant con
     return acc;
 }
 
+/* Write v's per-vertex columns of (D W_high)^T e, lane b, ready to gather (see prox_cols);
+ * h is modified (the odd rows carry the weight once more: the adjoint of D W_high). */
+static inline void store_columns(__global REAL *cb, int q, int v, int b, int reg, int deg, REAL wodd,
+                                 real3 *h) {
+    for (int r = 3; r < 6; ++r) h[r] *= wodd;
+    size_t base = LANE(v, b) * 7;
+    real3 c0 = fcol(0, h);
+    if (reg) {
+        STORE(c0, cb, base);
+        STORE(fcol(1, h), cb, base + 1);
+        STORE(fcol(2, h), cb, base + 2);
+        STORE(fcol(3, h), cb, base + 3);
+        STORE(fcol(4, h), cb, base + 4);
+        STORE(fcol(5, h), cb, base + 5);
+        STORE(fcol(6, h), cb, base + 6);
+    } else {
+        real3 ring = fcol(1, h) + fcol(2, h) + fcol(3, h) + fcol(4, h) + fcol(5, h) + fcol(6, h);
+        if (deg == 0) {
+            STORE(c0 + ring, cb, base);
+        } else {
+            STORE(c0, cb, base);
+            STORE(ring / (REAL)deg, cb, base + 1);
+        }
+    }
+}
+
+static inline void scale_columns(__global REAL *cb, int q, int v, REAL f) {
+    for (int b = 0; b < q; ++b)
+        for (int j = 0; j < 7; ++j) {
+            size_t i = LANE(v, b) * 7 + j;
+            STORE(f * LOAD(cb, i), cb, i);
+        }
+}
+
+/* (D W_high)^T e at v, lane b, from the per-vertex columns: one lane per neighbour. */
+static inline real3 gather_columns(__global const REAL *cb, int q, __global const int *offsets,
+                                   __global const int *nbrs, __global const int *rcode, int v, int b) {
+    real3 wt = LOAD(cb, LANE(v, b) * 7);
+    for (int p = offsets[v]; p < offsets[v + 1]; ++p) {
+        int code = rcode[p];
+        wt += LOAD(cb, LANE(nbrs[p], b) * 7 + (code >= 0 ? code + 1 : 1));
+    }
+    return wt;
+}
+
 /* ------------------------------------------------------------------ operator kernels */
 
 /* out[v, b, :] = all seven rows of W S. */
@@ -263,36 +333,11 @@ __kernel void prox_cols(int n, int q, __global const REAL *Yb, __global const RE
     for (int b = 0; b < q; ++b) {
         real3 h[6];
         total += projected_eta(Yb, q, y2, offsets, nbrs, regular, sigma, nu, wodd, group, v, b, h);
-        for (int r = 3; r < 6; ++r) h[r] *= wodd; /* the adjoint of D W_high */
-        size_t base = LANE(v, b) * 7;
-        real3 c0 = fcol(0, h);
-        if (reg) {
-            STORE(c0, cb, base);
-            STORE(fcol(1, h), cb, base + 1);
-            STORE(fcol(2, h), cb, base + 2);
-            STORE(fcol(3, h), cb, base + 3);
-            STORE(fcol(4, h), cb, base + 4);
-            STORE(fcol(5, h), cb, base + 5);
-            STORE(fcol(6, h), cb, base + 6);
-        } else {
-            real3 ring = fcol(1, h) + fcol(2, h) + fcol(3, h) + fcol(4, h) + fcol(5, h) + fcol(6, h);
-            if (deg == 0) {
-                STORE(c0 + ring, cb, base);
-            } else {
-                STORE(c0, cb, base);
-                STORE(ring / (REAL)deg, cb, base + 1);
-            }
-        }
+        store_columns(cb, q, v, b, reg, deg, wodd, h);
     }
     if (group == GROUP_VERTEX) {
         REAL f = ball_factor(total, nu);
-        if (f < (REAL)1) {
-            for (int b = 0; b < q; ++b)
-                for (int j = 0; j < 7; ++j) {
-                    size_t i = LANE(v, b) * 7 + j;
-                    STORE(f * LOAD(cb, i), cb, i);
-                }
-        }
+        if (f < (REAL)1) scale_columns(cb, q, v, f);
     }
 }
 
@@ -307,14 +352,9 @@ __kernel void apg_step_cols(int n, int q, __global const REAL *cb, __global cons
     if (v >= n) return;
     REAL sigma = params[P_SIGMA], tau = params[P_TAU], lam = params[P_LAM], w1 = params[P_W1];
     REAL beta = momentum[it];
-    int start = offsets[v], end = offsets[v + 1];
     for (int b = 0; b < q; ++b) {
         size_t i = LANE(v, b);
-        real3 wt = LOAD(cb, i * 7);
-        for (int p = start; p < end; ++p) {
-            int code = rcode[p];
-            wt += LOAD(cb, LANE(nbrs[p], b) * 7 + (code >= 0 ? code + 1 : 1));
-        }
+        real3 wt = gather_columns(cb, q, offsets, nbrs, rcode, v, b);
         real3 yb = LOAD(Yb, i);
         real3 st = LOAD(St, i);
         real3 g1 = w1 * lane_clamp(sigma * (st - yb) + LOAD(y1, i), (REAL)1);
@@ -339,17 +379,10 @@ __kernel void dual_step(int n, int q, __global const REAL *X, __global const REA
         real3 h[6];
         high_coeffs(X, q, offsets, nbrs, regular, v, b, h);
         for (int r = 3; r < 6; ++r) h[r] *= wodd;
-        real3 ss = (real3)(0);
-        for (int r = 0; r < 6; ++r) {
-            if (group == GROUP_NONE) reg += lane_abs_sum(h[r]);
-            ss += h[r] * h[r];
-            hsq += dot64(h[r]);
-            esq += dot64(LOAD(y2, LANE(v, b) * 6 + r) - sigma * h[r]);
-        }
-        if (group == GROUP_COORDINATE) {
-            real3 rn = lane_sqrt(ss);
-            reg += (ACC)rn.x + (ACC)rn.y + (ACC)rn.z;
-        }
+        ACC sb;
+        reg += group_norms(group, h, &sb);
+        hsq += sb;
+        for (int r = 0; r < 6; ++r) esq += dot64(LOAD(y2, LANE(v, b) * 6 + r) - sigma * h[r]);
     }
     REAL fvert = (REAL)1;
     if (group == GROUP_VERTEX) {
@@ -380,6 +413,95 @@ __kernel void dual_step(int n, int q, __global const REAL *X, __global const REA
     ACC s = (ACC)sigma;
     res_v[v] = res / (s * s);
     energy_v[v] = (ACC)w1 * fid1 + (ACC)0.5 * (ACC)lam * fid2 + (ACC)nu * reg;
+}
+
+/* ------------------------------------------------------------------ primal-dual kernels */
+/* The accelerated primal-dual iteration (docs/design.md §3b) on min_S G(S) + F(D W_high S), with
+ * G(S) = w1|S - St| + lam/2 (S - St)^2 and F = nu sum_g |.|. The dual variable is stored as
+ * y2 = -y, so a dual step reads as ALM's: y2 <- P_nu(y2 - sigma D W_high Xbar). steps is (k, 3):
+ * sigma_k, tau_k, theta_k per iteration (layout.STEPS), precomputed on the host. */
+
+/* y2 <- P_nu(y2 - sigma_k D W_high Xbar); cb <- the per-vertex columns of (D W_high)^T y2. */
+__kernel void pd_dual(int n, int q, __global const REAL *Xb, __global REAL *y2, __global const int *offsets,
+                      __global const int *nbrs, __global const int *regular, __global const REAL *params,
+                      __global const REAL *steps, int it, int group, __global REAL *cb) {
+    int v = get_global_id(0);
+    if (v >= n) return;
+    REAL sigma = steps[it * N_STEPS + S_SIGMA], nu = params[P_NU], wodd = params[P_WODD];
+    int deg = offsets[v + 1] - offsets[v];
+    int reg = regular[v];
+    ACC total = 0;
+    for (int b = 0; b < q; ++b) {
+        real3 h[6];
+        total += projected_eta(Xb, q, y2, offsets, nbrs, regular, sigma, nu, wodd, group, v, b, h);
+        for (int r = 0; r < 6; ++r) STORE(h[r], y2, LANE(v, b) * 6 + r);
+        store_columns(cb, q, v, b, reg, deg, wodd, h);
+    }
+    if (group == GROUP_VERTEX) {
+        REAL f = ball_factor(total, nu);
+        if (f < (REAL)1) {
+            scale_columns(cb, q, v, f);
+            for (int b = 0; b < q; ++b)
+                for (int r = 0; r < 6; ++r) {
+                    size_t i = LANE(v, b) * 6 + r;
+                    STORE(f * LOAD(y2, i), y2, i);
+                }
+        }
+    }
+}
+
+/* X+ = prox_{tau G}(X - tau K^T y) in closed form, Xbar = X+ + theta (X+ - X); K^T y is gathered. */
+__kernel void pd_primal(int n, int q, __global const REAL *cb, __global const REAL *St,
+                        __global const int *offsets, __global const int *nbrs, __global const int *rcode,
+                        __global const REAL *params, __global const REAL *steps, int it, __global REAL *X,
+                        __global REAL *Xb) {
+    int v = get_global_id(0);
+    if (v >= n) return;
+    REAL tau = steps[it * N_STEPS + S_TAU], theta = steps[it * N_STEPS + S_THETA];
+    REAL lam = params[P_LAM], w1 = params[P_W1];
+    REAL shrink = (REAL)1 / ((REAL)1 + tau * lam);
+    for (int b = 0; b < q; ++b) {
+        size_t i = LANE(v, b);
+        real3 wt = gather_columns(cb, q, offsets, nbrs, rcode, v, b);
+        real3 st = LOAD(St, i);
+        real3 x = LOAD(X, i);
+        real3 xn = st + lane_soft(shrink * (x + tau * wt - st), tau * w1 * shrink);
+        STORE(xn + theta * (xn - x), Xb, i);
+        STORE(xn, X, i);
+    }
+}
+
+/* Per vertex, the duality gap of (X, y) as two Fenchel-Young sums of non-negative terms, and
+ * E(X) at v (see warp_kernels.pd_gap). Needs lam > 0 and cb holding y2's columns. */
+__kernel void pd_gap(int n, int q, __global const REAL *X, __global const REAL *St, __global const REAL *cb,
+                     __global const REAL *y2, __global const int *offsets, __global const int *nbrs,
+                     __global const int *regular, __global const int *rcode, __global const REAL *params,
+                     int group, __global ACC *gap_v, __global ACC *energy_v) {
+    int v = get_global_id(0);
+    if (v >= n) return;
+    REAL nu = params[P_NU], w1 = params[P_W1], wodd = params[P_WODD];
+    ACC lam = (ACC)params[P_LAM];
+    ACC fid = 0, conj = 0, cross = 0, reg = 0, hsq = 0;
+    for (int b = 0; b < q; ++b) {
+        size_t i = LANE(v, b);
+        real3 z = LOAD(X, i) - LOAD(St, i);
+        real3 w = gather_columns(cb, q, offsets, nbrs, rcode, v, b);
+        real3 over = fmax(fabs(w) - w1, (real3)(0));
+        fid += (ACC)w1 * lane_abs_sum(z) + (ACC)0.5 * lam * dot64(z);
+        conj += dot64(over) / ((ACC)2 * lam);
+        real3 h[6];
+        high_coeffs(X, q, offsets, nbrs, regular, v, b, h);
+        for (int r = 3; r < 6; ++r) h[r] *= wodd;
+        ACC sb;
+        reg += group_norms(group, h, &sb);
+        hsq += sb;
+        for (int r = 0; r < 6; ++r) cross += lane_dot64(LOAD(y2, i * 6 + r), h[r]);
+        cross -= lane_dot64(w, z);
+    }
+    if (group == GROUP_VERTEX) reg = sqrt(hsq);
+    ACC e = fid + (ACC)nu * reg;
+    gap_v[v] = e + conj + cross;
+    energy_v[v] = e;
 }
 
 /* ------------------------------------------------------------------ small helpers */

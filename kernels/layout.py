@@ -15,13 +15,20 @@ the odd rows 4-6.
 PARAMS = ("sigma", "tau", "nu", "lam", "w1", "wodd")
 PARAM_INDEX = {name: i for i, name in enumerate(PARAMS)}
 
+#: Per-iteration step sizes of the primal-dual solver, in order (one row per iteration): the dual
+#: step σ_k, the primal step τ_k and the extrapolation θ_k. The host precomputes the rows; the
+#: Warp kernels read them through ``wp.constant`` indices, the OpenCL kernels through ``-DS_<NAME>``.
+STEPS = ("sigma", "tau", "theta")
+STEP_INDEX = {name: i for i, name in enumerate(STEPS)}
+
 #: "none": elementwise |·|; "coordinate": the 6 high-pass coefficients of one vertex and one
 #: coordinate; "vertex": all 6·d coefficients of one vertex.
 GROUP_CODES = {"none": 0, "coordinate": 1, "vertex": 2}
 
 
 def cl_defines() -> list[str]:
-    """OpenCL build options that define ``P_SIGMA`` ... and ``GROUP_NONE`` ... for ``frame.cl``."""
+    """OpenCL build options that define ``P_SIGMA`` ..., ``S_SIGMA`` ... and ``GROUP_NONE`` ... for ``frame.cl``."""
     opts = [f"-DP_{name.upper()}={i}" for name, i in PARAM_INDEX.items()]
+    opts += [f"-DS_{name.upper()}={i}" for name, i in STEP_INDEX.items()] + [f"-DN_STEPS={len(STEPS)}"]
     opts += [f"-DGROUP_{name.upper()}={code}" for name, code in GROUP_CODES.items()]
     return opts

@@ -25,7 +25,7 @@ from typing import Any
 import warp as wp
 
 from .filterbank import extended_table
-from .layout import GROUP_CODES, PARAM_INDEX
+from .layout import GROUP_CODES, PARAM_INDEX, STEP_INDEX, STEPS
 
 wp.set_module_options({"enable_backward": False})
 
@@ -38,6 +38,10 @@ P_NU = wp.constant(PARAM_INDEX["nu"])
 P_LAM = wp.constant(PARAM_INDEX["lam"])
 P_W1 = wp.constant(PARAM_INDEX["w1"])
 P_WODD = wp.constant(PARAM_INDEX["wodd"])
+S_SIGMA = wp.constant(STEP_INDEX["sigma"])
+S_TAU = wp.constant(STEP_INDEX["tau"])
+S_THETA = wp.constant(STEP_INDEX["theta"])
+N_STEPS = wp.constant(len(STEPS))
 
 IntArray = wp.array(dtype=wp.int32)
 
@@ -61,6 +65,17 @@ def lane_abs_sum(x: Any):
 @wp.func
 def lane_clamp(x: Any, radius: Any):
     return type(x)(wp.clamp(x[0], -radius, radius), wp.clamp(x[1], -radius, radius), wp.clamp(x[2], -radius, radius))
+
+
+@wp.func
+def lane_soft(x: Any, t: Any):
+    """Soft-threshold per component: x − clamp(x, −t, t)."""
+    return x - lane_clamp(x, t)
+
+
+@wp.func
+def lane_dot64(x: Any, y: Any):
+    return wp.float64(x[0]) * wp.float64(y[0]) + wp.float64(x[1]) * wp.float64(y[1]) + wp.float64(x[2]) * wp.float64(y[2])
 
 
 @wp.func
@@ -110,6 +125,21 @@ def project_lanes(group: int, nu: Any, e1: Any, e2: Any, e3: Any, e4: Any, e5: A
 @wp.func
 def dot64(x: Any):
     return wp.float64(x[0]) * wp.float64(x[0]) + wp.float64(x[1]) * wp.float64(x[1]) + wp.float64(x[2]) * wp.float64(x[2])
+
+
+@wp.func
+def group_norms(group: int, h1: Any, h2: Any, h3: Any, h4: Any, h5: Any, h6: Any):
+    """Σ of the group norms of six coefficient lanes for the groups "none" and "coordinate"
+    (float64), and their Σ of squares, which the "vertex" group needs over all lanes."""
+    sq = dot64(h1) + dot64(h2) + dot64(h3) + dot64(h4) + dot64(h5) + dot64(h6)
+    reg = wp.float64(0.0)
+    if group == GROUP_NONE:
+        reg = lane_abs_sum(h1) + lane_abs_sum(h2) + lane_abs_sum(h3) + lane_abs_sum(h4) + lane_abs_sum(h5) + lane_abs_sum(h6)
+    elif group == GROUP_COORDINATE:
+        ss = wp.cw_mul(h1, h1) + wp.cw_mul(h2, h2) + wp.cw_mul(h3, h3) + wp.cw_mul(h4, h4) + wp.cw_mul(h5, h5) + wp.cw_mul(h6, h6)
+        rn = lane_sqrt(ss)
+        reg = wp.float64(rn[0]) + wp.float64(rn[1]) + wp.float64(rn[2])
+    return reg, sq
 
 
 # ----------------------------------------------------------------------------- the frame
@@ -269,6 +299,51 @@ def adjoint_at(
     return acc
 
 
+@wp.func
+def store_columns(cb: wp.array3d(dtype=Any), v: int, b: int, reg: int, deg: int, wodd: Any, e1: Any, e2: Any,
+                  e3: Any, e4: Any, e5: Any, e6: Any):
+    """Write v's per-vertex columns of (D W_high)ᵀ e, lane b, ready to gather (see prox_cols)."""
+    f4 = wodd * e4  # the adjoint of D W_high: the odd rows carry the weight once more
+    f5 = wodd * e5
+    f6 = wodd * e6
+    c0 = fcol(0, e1, e2, e3, f4, f5, f6)
+    if reg != 0:
+        cb[v, b, 0] = c0
+        cb[v, b, 1] = fcol(1, e1, e2, e3, f4, f5, f6)
+        cb[v, b, 2] = fcol(2, e1, e2, e3, f4, f5, f6)
+        cb[v, b, 3] = fcol(3, e1, e2, e3, f4, f5, f6)
+        cb[v, b, 4] = fcol(4, e1, e2, e3, f4, f5, f6)
+        cb[v, b, 5] = fcol(5, e1, e2, e3, f4, f5, f6)
+        cb[v, b, 6] = fcol(6, e1, e2, e3, f4, f5, f6)
+    else:
+        ring = fcol(7, e1, e2, e3, f4, f5, f6)
+        if deg == 0:
+            cb[v, b, 0] = c0 + ring
+        else:
+            cb[v, b, 0] = c0
+            cb[v, b, 1] = ring / type(ring[0])(deg)
+
+
+@wp.func
+def scale_columns(cb: wp.array3d(dtype=Any), q: int, v: int, f: Any):
+    for b in range(q):
+        for j in range(7):
+            cb[v, b, j] = f * cb[v, b, j]
+
+
+@wp.func
+def gather_columns(cb: wp.array3d(dtype=Any), offsets: IntArray, nbrs: IntArray, rcode: IntArray, v: int, b: int):
+    """(D W_high)ᵀ e at v, lane b, from the per-vertex columns: one lane per neighbour."""
+    wt = cb[v, b, 0]
+    for p in range(offsets[v], offsets[v + 1]):
+        code = rcode[p]
+        slot = 1
+        if code >= 0:
+            slot = code + 1
+        wt += cb[nbrs[p], b, slot]
+    return wt
+
+
 # ----------------------------------------------------------------------------- operator kernels
 # Every kernel takes the vertex count n (and the lane count q) first, with the same parameter
 # names and order as its twin in frame.cl; tests/test_kernel_sources.py checks that.
@@ -394,32 +469,11 @@ def prox_cols(
     for b in range(q):
         e1, e2, e3, e4, e5, e6, sq = projected_eta(Yb, y2, offsets, nbrs, regular, sigma, nu, wodd, group, v, b)
         total += sq
-        # the adjoint of D W_high: the odd rows carry the weight once more
-        e4 = wodd * e4
-        e5 = wodd * e5
-        e6 = wodd * e6
-        c0 = fcol(0, e1, e2, e3, e4, e5, e6)
-        if reg != 0:
-            cb[v, b, 0] = c0
-            cb[v, b, 1] = fcol(1, e1, e2, e3, e4, e5, e6)
-            cb[v, b, 2] = fcol(2, e1, e2, e3, e4, e5, e6)
-            cb[v, b, 3] = fcol(3, e1, e2, e3, e4, e5, e6)
-            cb[v, b, 4] = fcol(4, e1, e2, e3, e4, e5, e6)
-            cb[v, b, 5] = fcol(5, e1, e2, e3, e4, e5, e6)
-            cb[v, b, 6] = fcol(6, e1, e2, e3, e4, e5, e6)
-        else:
-            ring = fcol(7, e1, e2, e3, e4, e5, e6)
-            if deg == 0:
-                cb[v, b, 0] = c0 + ring
-            else:
-                cb[v, b, 0] = c0
-                cb[v, b, 1] = ring / type(ring[0])(deg)
+        store_columns(cb, v, b, reg, deg, wodd, e1, e2, e3, e4, e5, e6)
     if group == GROUP_VERTEX:
         fv = ball_factor(total, nu)
         if fv < type(nu)(1.0):
-            for b in range(q):
-                for j in range(7):
-                    cb[v, b, j] = fv * cb[v, b, j]
+            scale_columns(cb, q, v, fv)
 
 
 @wp.kernel
@@ -451,16 +505,8 @@ def apg_step_cols(
     w1 = params[P_W1]
     beta = momentum[it]
     one = type(sigma)(1.0)
-    start = offsets[v]
-    end = offsets[v + 1]
     for b in range(q):
-        wt = cb[v, b, 0]
-        for p in range(start, end):
-            code = rcode[p]
-            slot = 1
-            if code >= 0:
-                slot = code + 1
-            wt += cb[nbrs[p], b, slot]
+        wt = gather_columns(cb, offsets, nbrs, rcode, v, b)
         yb = Yb[v, b]
         st = St[v, b]
         g1 = w1 * lane_clamp(sigma * (st - yb) + y1[v, b], one)
@@ -504,14 +550,10 @@ def dual_step(
         h4 = wodd * h4
         h5 = wodd * h5
         h6 = wodd * h6
-        if group == GROUP_NONE:
-            reg += lane_abs_sum(h1) + lane_abs_sum(h2) + lane_abs_sum(h3) + lane_abs_sum(h4) + lane_abs_sum(h5) + lane_abs_sum(h6)
-        elif group == GROUP_COORDINATE:
-            ss = wp.cw_mul(h1, h1) + wp.cw_mul(h2, h2) + wp.cw_mul(h3, h3) + wp.cw_mul(h4, h4) + wp.cw_mul(h5, h5) + wp.cw_mul(h6, h6)
-            rn = lane_sqrt(ss)
-            reg += wp.float64(rn[0]) + wp.float64(rn[1]) + wp.float64(rn[2])
-        else:
-            hsq += dot64(h1) + dot64(h2) + dot64(h3) + dot64(h4) + dot64(h5) + dot64(h6)
+        rb, sb = group_norms(group, h1, h2, h3, h4, h5, h6)
+        reg += rb
+        if group == GROUP_VERTEX:
+            hsq += sb
             esq += dot64(y2[v, b, 0] - sigma * h1) + dot64(y2[v, b, 1] - sigma * h2) + dot64(y2[v, b, 2] - sigma * h3)
             esq += dot64(y2[v, b, 3] - sigma * h4) + dot64(y2[v, b, 4] - sigma * h5) + dot64(y2[v, b, 5] - sigma * h6)
     fvert = one
@@ -553,6 +595,151 @@ def dual_step(
     s = wp.float64(sigma)
     res_v[v] = res / (s * s)
     energy_v[v] = wp.float64(w1) * fid1 + wp.float64(0.5) * wp.float64(lam) * fid2 + wp.float64(nu) * reg
+
+
+# ----------------------------------------------------------------------------- primal-dual kernels
+# The accelerated primal-dual iteration (docs/design.md §3b) on min_S G(S) + F(D W_high S), with
+# G(S) = w1|S − S̃| + λ/2 (S − S̃)² and F = ν Σ_g ‖·‖. The dual variable is stored as y2 = −y
+# (the sign ALM's y2 has), so one dual step reads as ALM's: y2 ← P_ν(y2 − σ D W_high X̄).
+# steps is (k, 3): σ_k, τ_k, θ_k per iteration (layout.STEPS), precomputed on the host.
+
+
+@wp.kernel
+def pd_dual(
+    n: int,
+    q: int,
+    Xb: wp.array2d(dtype=Any),
+    y2: wp.array3d(dtype=Any),
+    offsets: IntArray,
+    nbrs: IntArray,
+    regular: IntArray,
+    params: wp.array(dtype=Any),
+    steps: wp.array(dtype=Any),
+    it: int,
+    group: int,
+    cb: wp.array3d(dtype=Any),
+):
+    """y2 ← P_ν(y2 − σ_k D W_high X̄), and cb ← the per-vertex columns of (D W_high)ᵀ y2 (as in
+    prox_cols). With σ_k = 0 it only writes the columns of a feasible y2."""
+    v = wp.tid()
+    if v >= n:
+        return
+    sigma = steps[it * N_STEPS + S_SIGMA]
+    nu = params[P_NU]
+    wodd = params[P_WODD]
+    start = offsets[v]
+    deg = offsets[v + 1] - start
+    reg = regular[v]
+    total = wp.float64(0.0)
+    for b in range(q):
+        e1, e2, e3, e4, e5, e6, sq = projected_eta(Xb, y2, offsets, nbrs, regular, sigma, nu, wodd, group, v, b)
+        total += sq
+        y2[v, b, 0] = e1
+        y2[v, b, 1] = e2
+        y2[v, b, 2] = e3
+        y2[v, b, 3] = e4
+        y2[v, b, 4] = e5
+        y2[v, b, 5] = e6
+        store_columns(cb, v, b, reg, deg, wodd, e1, e2, e3, e4, e5, e6)
+    if group == GROUP_VERTEX:
+        fv = ball_factor(total, nu)
+        if fv < type(nu)(1.0):
+            scale_columns(cb, q, v, fv)
+            for b in range(q):
+                for r in range(6):
+                    y2[v, b, r] = fv * y2[v, b, r]
+
+
+@wp.kernel
+def pd_primal(
+    n: int,
+    q: int,
+    cb: wp.array3d(dtype=Any),
+    St: wp.array2d(dtype=Any),
+    offsets: IntArray,
+    nbrs: IntArray,
+    rcode: IntArray,
+    params: wp.array(dtype=Any),
+    steps: wp.array(dtype=Any),
+    it: int,
+    X: wp.array2d(dtype=Any),
+    Xb: wp.array2d(dtype=Any),
+):
+    """X⁺ = prox_{τG}(X − τ Kᵀy) in closed form, X̄ = X⁺ + θ(X⁺ − X); Kᵀy = −(D W_high)ᵀ y2 is
+    gathered from the columns of pd_dual."""
+    v = wp.tid()
+    if v >= n:
+        return
+    tau = steps[it * N_STEPS + S_TAU]
+    theta = steps[it * N_STEPS + S_THETA]
+    lam = params[P_LAM]
+    w1 = params[P_W1]
+    one = type(tau)(1.0)
+    shrink = one / (one + tau * lam)
+    for b in range(q):
+        wt = gather_columns(cb, offsets, nbrs, rcode, v, b)
+        st = St[v, b]
+        x = X[v, b]
+        xn = st + lane_soft(shrink * (x + tau * wt - st), tau * w1 * shrink)
+        Xb[v, b] = xn + theta * (xn - x)
+        X[v, b] = xn
+
+
+@wp.kernel
+def pd_gap(
+    n: int,
+    q: int,
+    X: wp.array2d(dtype=Any),
+    St: wp.array2d(dtype=Any),
+    cb: wp.array3d(dtype=Any),
+    y2: wp.array3d(dtype=Any),
+    offsets: IntArray,
+    nbrs: IntArray,
+    regular: IntArray,
+    rcode: IntArray,
+    params: wp.array(dtype=Any),
+    group: int,
+    gap_v: wp.array(dtype=wp.float64),
+    energy_v: wp.array(dtype=wp.float64),
+):
+    """Per vertex, the duality gap of (X, y) as two Fenchel–Young sums, each term ≥ 0:
+    g(z) + g*(w) − w·z with z = X − S̃, w = (D W_high)ᵀ y2, g*(w) = max(|w| − w1, 0)²/(2λ); and
+    ν‖a‖ + ⟨y2, a⟩ with a = D W_high X. Also E(X) at v. Needs λ > 0 and cb holding y2's columns."""
+    v = wp.tid()
+    if v >= n:
+        return
+    nu = params[P_NU]
+    lam = wp.float64(params[P_LAM])
+    w1 = params[P_W1]
+    wodd = params[P_WODD]
+    fid = wp.float64(0.0)
+    conj = wp.float64(0.0)
+    cross = wp.float64(0.0)
+    reg = wp.float64(0.0)
+    hsq = wp.float64(0.0)
+    for b in range(q):
+        z = X[v, b] - St[v, b]
+        w = gather_columns(cb, offsets, nbrs, rcode, v, b)
+        over = wp.vec3d(wp.float64(wp.max(wp.abs(w[0]) - w1, type(w1)(0.0))),
+                        wp.float64(wp.max(wp.abs(w[1]) - w1, type(w1)(0.0))),
+                        wp.float64(wp.max(wp.abs(w[2]) - w1, type(w1)(0.0))))
+        fid += wp.float64(w1) * lane_abs_sum(z) + wp.float64(0.5) * lam * dot64(z)
+        conj += wp.dot(over, over) / (wp.float64(2.0) * lam)
+        h1, h2, h3, h4, h5, h6 = high_coeffs(X, offsets, nbrs, regular, v, b)
+        h4 = wodd * h4
+        h5 = wodd * h5
+        h6 = wodd * h6
+        rb, sb = group_norms(group, h1, h2, h3, h4, h5, h6)
+        reg += rb
+        hsq += sb
+        cross += lane_dot64(y2[v, b, 0], h1) + lane_dot64(y2[v, b, 1], h2) + lane_dot64(y2[v, b, 2], h3)
+        cross += lane_dot64(y2[v, b, 3], h4) + lane_dot64(y2[v, b, 4], h5) + lane_dot64(y2[v, b, 5], h6)
+        cross -= lane_dot64(w, z)
+    if group == GROUP_VERTEX:
+        reg = wp.sqrt(hsq)
+    e = fid + wp.float64(nu) * reg
+    gap_v[v] = e + conj + cross
+    energy_v[v] = e
 
 
 # ----------------------------------------------------------------------------- small helpers
@@ -606,6 +793,9 @@ def _declare_overloads():
         wp.overload(dual_step, {"X": v2, "St": v2, "y1": v2, "y2": v3, "params": a1})
         wp.overload(prox_cols, {"Yb": v2, "y2": v3, "params": a1, "cb": v3})
         wp.overload(apg_step_cols, {"cb": v3, "St": v2, "y1": v2, "params": a1, "momentum": a1, "X": v2, "Yb": v2})
+        wp.overload(pd_dual, {"Xb": v2, "y2": v3, "params": a1, "steps": a1, "cb": v3})
+        wp.overload(pd_primal, {"cb": v3, "St": v2, "params": a1, "steps": a1, "X": v2, "Xb": v2})
+        wp.overload(pd_gap, {"X": v2, "St": v2, "cb": v3, "y2": v3, "params": a1})
         wp.overload(sumsq_rows, {"x": v2})
         wp.overload(scale_rows, {"x": v2, "f": T})
 

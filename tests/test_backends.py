@@ -8,7 +8,9 @@ import warpframe as wf
 import warpframe.backends
 from warpframe.backends import warp as wb
 from warpframe.meshes import icosphere
-from warpframe.model import FrameOps, project
+from warpframe.model import FrameOps, odd_weights, project
+from warpframe.options import fidelity_weights
+from warpframe.solver import pd_steps
 from warpframe.topology import build_topology
 
 from backends import fast_backends
@@ -232,3 +234,55 @@ def test_auto_picks_the_cpu_backend_the_committed_measurements_favour():
     if has_opencl():
         assert warpframe.backends.resolve("auto") == ("warp" if wb.cuda_available() else AUTO_CPU)
     assert warpframe.backends.resolve("auto", "cpu") == "warp"
+
+
+@pytest.mark.parametrize("backend, device", BACKENDS, ids=IDS)
+@pytest.mark.parametrize("group, odd, fidelity", [("coordinate", 0.0, "l1+l2"), ("vertex", 1.0, "l1+l2"),
+                                                  ("none", 0.4, "l1+l2"), ("coordinate", 1.0, "l2")])
+def test_primal_dual_steps_and_gap_match_oracle(mixed, backend, device, group, odd, fidelity):
+    # pd_dual, pd_primal and pd_gap against the oracle's float64 iteration, step by step, on a
+    # mesh with boundary, irregular, non-manifold and isolated vertices; float64 on the device
+    _skip_no_fp64(backend, device, np.float64)
+    V, F = mixed
+    topo = build_topology(F, len(V))
+    noisy = V + 0.05 * np.random.default_rng(3).standard_normal(V.shape)
+    w1, lam = fidelity_weights(fidelity, 30.0)
+    kw = dict(lam=lam, nu=3.0, w1=w1, group=group, odd_weight=odd)
+    steps = pd_steps(0.02, 1.2, lam, 7)
+    states = [warpframe.backends.get(b).solver(warpframe.backends.get(b).mesh(topo, device=dv, dtype=np.float64),
+                                               noisy, **kw) for b, dv in ((backend, device), ("numpy", None))]
+    for block in (steps[:3], steps[3:]):
+        for st in states:
+            st.pd_iterations(block)
+        got, ref = states
+        assert rel(got.result(), ref.result()) < 1e-10
+        assert rel(got.dual()[1], ref.dual()[1]) < 1e-10
+        (g, e), (g_ref, e_ref) = got.gap(), ref.gap()
+        assert e == pytest.approx(e_ref, rel=1e-10) and g == pytest.approx(g_ref, rel=1e-8)
+        assert g > 1e-6 * e  # not yet converged: the comparison is not of two trivial states
+    assert rel(got.result(), noisy) > 1e-3  # the iterate moved
+    # the certificate is the primal minus the dual objective: recompute the dual objective
+    # −G*(−Kᵀy) from scratch with the oracle's operator and the first state's y
+    ops = FrameOps(topo)
+    D = odd_weights(odd)
+    w = ops.high_adjoint(D * got.dual()[1])  # −Kᵀy with y = −y2
+    conj = np.sum(w * noisy) + np.sum(np.maximum(np.abs(w) - w1, 0) ** 2) / (2 * lam)
+    assert g == pytest.approx(e + conj, rel=1e-9)
+
+
+@pytest.mark.parametrize("backend, device", BACKENDS, ids=IDS)
+def test_gap_after_alm_steps_matches_oracle(noisy_sphere, backend, device):
+    # after ALM steps the device writes the columns of y2 before the gap (a dual step of σ = 0)
+    _skip_no_fp64(backend, device, np.float64)
+    V, F, noisy = noisy_sphere
+    topo = build_topology(F, len(V))
+    kw = dict(lam=11.0, nu=2.0, w1=1.0, group="coordinate", odd_weight=1.0)
+    out = []
+    for b, dv in ((backend, device), ("numpy", None)):
+        be = warpframe.backends.get(b)
+        st = be.solver(be.mesh(topo, device=dv, dtype=np.float64), noisy, **kw)
+        for sigma in (1.0, 1.5, 2.25):
+            st.apg(sigma, 1.0 / (sigma * 2.3 + 11.0), 5)
+            st.dual_update(sigma)
+        out.append(st.gap())
+    assert out[0] == pytest.approx(out[1], rel=1e-9)

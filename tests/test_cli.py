@@ -460,3 +460,18 @@ def test_version():
     p = run("--version")
     assert p.returncode == 0, p.stderr
     assert p.stdout.strip() == f"warpframe {warpframe.__version__}"
+
+
+def test_unconverged_run_says_so_in_one_line_and_json_counts_operators(work, tmp_path):
+    noisy = tmp_path / "noisy.ply"
+    assert run("noise", work / "clean.ply", "-o", noisy, "--seed", "1").returncode == 0
+    p = run("denoise", noisy, "-o", tmp_path / "a.ply", "--max-outer", "2", "--backend", "numpy")
+    assert p.returncode == 0, p.stderr
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "not converged after 2 outer iterations" in lines[0] and "--max-outer" in lines[0]
+    p = run("denoise", noisy, "-o", tmp_path / "b.ply", "--backend", "numpy", "--json")
+    stats = _strict_json(p.stdout)
+    assert stats["converged"] and stats["schedule"] == "primal-dual" and p.stderr.strip() == ""
+    # one pair per iteration plus one per gap check (10 iterations per outer iteration)
+    assert stats["operator_applications"] == 11 * stats["outer_iterations"]
+    assert 0 < stats["final_gap"] <= stats["tol"] == 1e-4

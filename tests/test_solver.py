@@ -36,16 +36,27 @@ CASES = [
 # 42-vertex mesh at a relative gap of about 1e-4 (on fandisk and the 35k bunny, 2e-5 or less:
 # bench/results/schedules.md and the sweep in the issue note).
 ACCURATE = Schedule("accurate", sigma0=1.0, growth=1.5, step=0.0, inner_iters=20, sigma_max=1e4)
-@pytest.mark.parametrize("fidelity, group, nu", CASES)
-def test_reaches_the_minimum(small_noisy, fidelity, group, nu):
+
+
+# every case by ALM; the strongly convex ones (not "l1", which the primal-dual schedule refuses)
+# also by the primal-dual default
+SOLVES = [(*c, ACCURATE) for c in CASES] + [(*c, "primal-dual") for c in CASES if c[0] != "l1"]
+
+
+@pytest.mark.parametrize("fidelity, group, nu, schedule", SOLVES,
+                         ids=[f"{f}-{g}-{'alm' if s is ACCURATE else s}" for f, g, _, s in SOLVES])
+def test_reaches_the_minimum(small_noisy, fidelity, group, nu, schedule):
     V, F, noisy = small_noisy
     c, s = bbox_normalization(noisy)
     Sn = normalize(noisy, c, s)
     topo = build_topology(F, len(V))
     x = chambolle_pock(topo, Sn, lam=11.0, nu=nu, fidelity=fidelity, group=group, iters=20000)
     e_ref = energy_terms(x, Sn, topo, lam=11.0, nu=nu, fidelity=fidelity, group=group, odd_weight=1.0)["total"]
-    res = wf.denoise(noisy, F, odd_weight=1.0, displacement="free", polish=0, lam=11.0, nu=nu, fidelity=fidelity, group=group, tol=1e-8, schedule=ACCURATE, max_outer=1000, backend="numpy")
+    res = wf.denoise(noisy, F, odd_weight=1.0, displacement="free", polish=0, lam=11.0, nu=nu, fidelity=fidelity, group=group, tol=1e-6, schedule=schedule, max_outer=1000, backend="numpy")
     assert res.converged
+    if fidelity != "l1":
+        # the certificate bounds the true relative gap (e_ref ≥ E*, so this is implied by it)
+        assert (res.energy[-1] - e_ref) / e_ref <= res.gap[-1] <= 1e-6
     e = energy_terms(normalize(res.vertices, c, s), Sn, topo, lam=11.0, nu=nu, fidelity=fidelity, group=group,
                      odd_weight=1.0)["total"]
     assert e == pytest.approx(res.energy[-1], rel=1e-9)
@@ -68,13 +79,13 @@ def test_reaches_the_minimum_with_weighted_odd_rows(small_noisy, odd_weight, gro
     kw = dict(lam=11.0, nu=nu, fidelity="l1+l2", group=group)
     x = chambolle_pock(topo, Sn, odd_weight=odd_weight, iters=20000, **kw)
     e_ref = energy_terms(x, Sn, topo, odd_weight=odd_weight, **kw)["total"]
-    res = wf.denoise(noisy, F, displacement="free", polish=0, odd_weight=odd_weight, tol=1e-8, schedule=ACCURATE, max_outer=1000, backend="numpy", **kw)
+    res = wf.denoise(noisy, F, displacement="free", polish=0, odd_weight=odd_weight, tol=1e-6, max_outer=1000, backend="numpy", **kw)
     assert res.converged and res.params["odd_weight"] == odd_weight
     e = energy_terms(normalize(res.vertices, c, s), Sn, topo, odd_weight=odd_weight, **kw)["total"]
     assert e == pytest.approx(res.energy[-1], rel=1e-9)
     assert abs(e - e_ref) <= 1e-4 * e_ref
     # and it is a different minimum from the paper's model (ω = 1)
-    paper = wf.denoise(noisy, F, displacement="free", polish=0, odd_weight=1.0, tol=1e-8, schedule=ACCURATE, max_outer=500, backend="numpy", **kw)
+    paper = wf.denoise(noisy, F, displacement="free", polish=0, odd_weight=1.0, tol=1e-6, max_outer=500, backend="numpy", **kw)
     assert np.max(np.abs(paper.vertices - res.vertices)) > 1e-3 * s
 
 
@@ -92,11 +103,13 @@ def test_default_tolerance_is_within_gap(small_noisy):
 def test_paper_and_default_schedules_agree(small_noisy):
     V, F, noisy = small_noisy
     a = wf.denoise(noisy, F, odd_weight=1.0, displacement="free", polish=0, lam=11.0, nu=2.0, schedule="paper", tol=1e-6, max_outer=1000, backend="numpy")
-    b = wf.denoise(noisy, F, odd_weight=1.0, displacement="free", polish=0, lam=11.0, nu=2.0, tol=1e-8, backend="numpy")
-    assert a.converged and b.converged
-    # measured: 2.7e-5 apart (the default schedule's inexact inner solves stop a little early)
-    assert a.energy[-1] == pytest.approx(b.energy[-1], rel=1e-4)
-    assert b.inner_iterations < a.inner_iterations / 3
+    b = wf.denoise(noisy, F, odd_weight=1.0, displacement="free", polish=0, lam=11.0, nu=2.0, tol=1e-6, backend="numpy")
+    c = wf.denoise(noisy, F, odd_weight=1.0, displacement="free", polish=0, lam=11.0, nu=2.0, schedule="fast", tol=1e-6, max_outer=1000, backend="numpy")
+    assert a.converged and b.converged and c.converged
+    # each within its certified 1e-6 of the minimum, so within 2e-6 of each other
+    assert a.energy[-1] == pytest.approx(b.energy[-1], rel=2e-6)
+    assert c.energy[-1] == pytest.approx(b.energy[-1], rel=2e-6)
+    assert b.operator_applications < c.operator_applications < a.operator_applications
     # the energy is only weakly convex (λ small in the normalised frame), so positions at equal
     # energy may still differ a little: check them loosely, the energies tightly
     np.testing.assert_allclose(a.vertices, b.vertices, atol=1e-2 * np.ptp(noisy))
@@ -111,7 +124,7 @@ def test_energy_decreases_from_input(small_noisy):
 def test_paper_nu_is_a_no_op(small_noisy):
     # docs/design.md §2: on normalised meshes the paper's ν = 0.2 returns the input unchanged (paper model).
     V, F, noisy = small_noisy
-    res = wf.denoise(noisy, F, odd_weight=1.0, displacement="free", polish=0, lam=11.0, nu=0.2, tol=1e-7, backend="numpy")
+    res = wf.denoise(noisy, F, odd_weight=1.0, displacement="free", polish=0, lam=11.0, nu=0.2, tol=1e-6, backend="numpy")
     np.testing.assert_allclose(res.vertices, noisy, atol=1e-5 * np.ptp(noisy))
 
 
@@ -166,6 +179,7 @@ def test_denoise_field_shapes():
         ({"group": "face"}, ValueError, "group"),
         ({"backend": "torch"}, ValueError, "backend"),
         ({"schedule": "slow"}, ValueError, "schedule"),
+        ({"schedule": "primal-dual", "fidelity": "l1"}, ValueError, "strongly convex"),
         ({"max_outer": 0}, ValueError, "max_outer"),
         ({"inner_iters": 0}, ValueError, "inner_iters"),
         ({"odd_weight": -0.1}, ValueError, "odd_weight"),

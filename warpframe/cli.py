@@ -85,13 +85,16 @@ def _add_solver_options(p):
     g.add_argument("--device", type=_device, default=None, help="'cpu', 'cuda:0', or an OpenCL device index/name")
     g.add_argument("--dtype", default=None, choices=DTYPE_CHOICES,
                    help="working precision of the fast backends (default float32)")
-    g.add_argument("--tol", type=_number, default=o.tol, help=f"RMS constraint residual to stop at (default {o.tol:g})")
+    g.add_argument("--tol", type=_number, default=o.tol,
+                   help="stop when the duality gap certifies this relative distance to the minimum energy, "
+                        f"(E - E*)/E* (default {o.tol:g})")
     g.add_argument("--max-outer", type=int, default=o.max_outer,
-                   help=f"maximum outer (ALM) iterations (default {o.max_outer})")
+                   help=f"maximum outer iterations, i.e. convergence checks (default {o.max_outer})")
     g.add_argument("--inner-iters", type=int, default=None,
-                   help=f"APG iterations per outer iteration (default {SCHEDULES[o.schedule].inner_iters})")
-    g.add_argument("--schedule", default=o.schedule, choices=tuple(SCHEDULES),
-                   help=f"penalty (σ) schedule of the outer iterations (default {o.schedule})")
+                   help="iterations per outer iteration (default: 10 primal-dual, 5 'fast', 25 'paper')")
+    g.add_argument("--schedule", default=None, choices=tuple(SCHEDULES),
+                   help="solver: 'primal-dual' (default; 'fast' for --fidelity l1), or ALM-APG with the "
+                        "'fast' or the paper's penalty schedule")
 
 
 #: The command-line options that are fields of warpframe.Options.
@@ -139,9 +142,18 @@ def cmd_denoise(args) -> int:
     if args.json:
         print(json_text(stats))
     elif not args.quiet:
-        print(f"{args.output}: {stats['vertices']} vertices, {res.outer_iterations} outer iterations, "
+        print(f"{args.output}: {stats['vertices']} vertices, {res.operator_applications} operator applications, "
               f"{'converged' if res.converged else 'not converged'}, {res.seconds:.2f} s ({res.backend} on {res.device})")
+    if not res.converged and not args.quiet:
+        print(_unconverged_line(res), file=sys.stderr)
     return EXIT_OK
+
+
+def _unconverged_line(res) -> str:
+    """One line for a run that stopped at --max-outer: where it stands, and what to do."""
+    where = f"relative gap {res.gap[-1]:.1e}" if res.gap else f"residual {res.residual[-1]:.1e}"
+    return (f"warpframe: not converged after {res.outer_iterations} outer iterations ({where} > --tol "
+            f"{res.params['tol']:g}); the mesh was written as it stands: raise --max-outer, or loosen --tol.")
 
 
 def cmd_noise(args) -> int:

@@ -54,8 +54,14 @@ DEFAULTS = {"surface": SURFACE, "field": PAPER}
 
 @dataclass(frozen=True)
 class Schedule:
-    """Penalty schedule: σ₀, the update ``σ ← σ·growth + step`` (capped at ``sigma_max``), and
-    the number of APG iterations per outer iteration."""
+    """How the solver iterates (docs/design.md §3).
+
+    ``method="alm"``: ALM-APG with the penalty schedule σ₀, ``σ ← σ·growth + step`` (capped at
+    ``sigma_max``) and ``inner_iters`` APG iterations per outer iteration.
+    ``method="primal-dual"``: the accelerated primal-dual iteration with the first step
+    ``τ₀ = tau_scale · ḡ/ν`` (``solver.first_step``), ``inner_iters`` iterations between two duality-gap checks (one
+    "outer iteration"); ``sigma0``, ``growth`` and ``step`` are unused.
+    """
 
     name: str
     sigma0: float
@@ -65,12 +71,19 @@ class Schedule:
     sigma_max: float = math.inf
     #: Fixed APG step; None (the default) uses τ = 1/L. The paper's τ = 1 diverges for L > 2.
     tau: float | None = None
+    method: str = "alm"
+    #: Primal-dual only: the first step over ḡ/ν (solver.first_step), measured in bench/results/convergence.md.
+    tau_scale: float = 0.6
 
     def next(self, sigma: float) -> float:
         return min(sigma * self.growth + self.step, self.sigma_max)
 
 
+#: ALM's stopping rule for the "l1" fidelity: the RMS constraint residual in the normalised frame.
+RESIDUAL_TOL = 3e-7
+
 SCHEDULES = {
+    "primal-dual": Schedule("primal-dual", sigma0=0.0, growth=1.0, step=0.0, inner_iters=10, method="primal-dual"),
     "fast": Schedule("fast", sigma0=1.0, growth=1.5, step=0.0, inner_iters=5, sigma_max=1e4),
     "paper": Schedule("paper", sigma0=1.0, growth=1.0, step=1.0, inner_iters=25),
 }
@@ -128,11 +141,19 @@ def check_odd_weight(value) -> float:
     return w
 
 
-def check_schedule(schedule, inner_iters=None) -> Schedule:
+def check_schedule(schedule, inner_iters=None, fidelity: str = "l1+l2") -> Schedule:
+    """The schedule for a name or a Schedule; None picks "primal-dual", or "fast" for the
+    ``"l1"`` fidelity, whose energy is not strongly convex (no finite duality-gap certificate)."""
+    if schedule is None:
+        schedule = "fast" if fidelity == "l1" else "primal-dual"
     if isinstance(schedule, str):
         schedule = SCHEDULES[check_choice(schedule, tuple(SCHEDULES), "schedule")]
     elif not isinstance(schedule, Schedule):
         raise TypeError(f"Expected a schedule name or Schedule, but got {type(schedule).__name__}.")
+    check_choice(schedule.method, ("alm", "primal-dual"), "schedule method")
+    if schedule.method == "primal-dual" and fidelity == "l1":
+        raise ValueError("The primal-dual schedule needs a strongly convex fidelity (λ > 0): use fidelity "
+                         "'l1+l2' or 'l2', or schedule 'fast' or 'paper' with 'l1'.")
     if inner_iters is not None:
         schedule = dataclasses.replace(schedule, inner_iters=check_count(inner_iters, "inner_iters"))
     return schedule
@@ -177,11 +198,15 @@ class Options:
     dtype : {"float32", "float64"}, optional
         Working precision of the fast backends (default float32; NumPy is always float64).
     tol : float
-        Stop when the RMS constraint residual (normalised frame) falls below this.
+        Stop when the duality gap certifies a relative energy gap ``(E − E*)/E* ≤ tol``
+        (docs/design.md §3b), checked once per outer iteration. For ``"l1"``, which has no such
+        certificate, ALM stops when its RMS constraint residual falls below ``RESIDUAL_TOL``.
     max_outer : int
+        Outer iterations at most: gap checks for "primal-dual", penalty updates for ALM.
     inner_iters : int, optional
-        APG iterations per outer iteration (default from the schedule).
-    schedule : {"fast", "paper"} or Schedule
+        Iterations per outer iteration (default from the schedule: 10 primal-dual, 5 or 25 APG).
+    schedule : {"primal-dual", "fast", "paper"} or Schedule, optional
+        Default "primal-dual" ("fast" for ``"l1"``).
     normalize : bool
         Solve in the normalised frame (docs/design.md §2).
     """
@@ -197,10 +222,10 @@ class Options:
     backend: str = "auto"
     device: object = None
     dtype: object = None
-    tol: float = 3e-7
+    tol: float = 1e-4
     max_outer: int = 200
     inner_iters: int | None = None
-    schedule: object = "fast"
+    schedule: object = None
     normalize: bool = True
 
     def replace(self, **changes) -> "Options":
@@ -235,7 +260,7 @@ class Options:
             tol=check_positive(self.tol, "tol"),
             max_outer=check_count(self.max_outer, "max_outer"),
             inner_iters=None,
-            schedule=check_schedule(self.schedule, self.inner_iters),
+            schedule=check_schedule(self.schedule, self.inner_iters, fidelity),
             normalize=bool(self.normalize),
         )
 

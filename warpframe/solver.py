@@ -1,6 +1,7 @@
-"""ALM-APG for the wavelet-frame model (paper Algorithm 3, corrected as in docs/design.md §3).
+"""The solvers of the wavelet-frame model: the accelerated primal-dual iteration (the default,
+docs/design.md §3b) and ALM-APG (paper Algorithm 3, corrected as in docs/design.md §3).
 
-Splitting ``A = [I; W]``, ``C = [S̃; 0]``, ``β = [1; ν]``, ``η = σ(C − A S) + y``:
+Both stop on a duality-gap certificate of the relative energy gap. ALM-APG splits ``A = [I; W]``, ``C = [S̃; 0]``, ``β = [1; ν]``, ``η = σ(C − A S) + y``:
 
 - inner problem: APG on ``H(S) = (1/σ) Σ huber_β(η) + λ/2 ‖S − S̃‖²`` with step
   ``τ = 1/L``, ``L = σ(w1 + ‖W‖²) + λ`` (the paper's τ = 1 diverges once L > 2);
@@ -25,7 +26,7 @@ import numpy as np
 
 from . import backends
 from .model import FrameOps, component_normalization, denormalize, energy_terms, field_normalization, normalize
-from .options import SCHEDULES, Options, Schedule, fidelity_weights
+from .options import RESIDUAL_TOL, SCHEDULES, Options, Schedule, fidelity_weights
 from .refine import refine
 from .topology import Topology, build_topology, validate_vertices
 
@@ -50,11 +51,17 @@ class DenoiseResult:
         The result, in the input's dtype (float64 for integer input) and vertex order.
     energy : list of float
         E(S) after each outer iteration, in the normalised frame.
+    gap : list of float
+        After each outer iteration, the duality gap's bound on the relative energy gap
+        ``(E − E*)/E*`` (docs/design.md §3b); empty for ``"l1"``.
     residual : list of float
-        RMS constraint residual after each outer iteration (normalised frame).
+        ALM only: the RMS constraint residual after each outer iteration (normalised frame).
     outer_iterations, inner_iterations : int
+    operator_applications : int
+        W/Wᵀ pairs applied: one per iteration, plus those of the convergence checks.
     converged : bool
-        Whether the residual reached ``tol`` within ``max_outer``.
+        Whether the stopping rule (``tol`` on the gap; ``RESIDUAL_TOL`` for ``"l1"``) was met
+        within ``max_outer``.
     seconds : float
         Wall time of the denoise (tables on first use, upload, iterations, download, refine).
     model : dict
@@ -66,9 +73,11 @@ class DenoiseResult:
 
     vertices: np.ndarray
     energy: list = field(default_factory=list)
+    gap: list = field(default_factory=list)
     residual: list = field(default_factory=list)
     outer_iterations: int = 0
     inner_iterations: int = 0
+    operator_applications: int = 0
     converged: bool = False
     seconds: float = 0.0
     initial_energy: float = float("nan")
@@ -85,7 +94,9 @@ class DenoiseResult:
             "device": self.device,
             "outer_iterations": self.outer_iterations,
             "inner_iterations": self.inner_iterations,
+            "operator_applications": self.operator_applications,
             "converged": self.converged,
+            "final_gap": self.gap[-1] if self.gap else None,
             "seconds": self.seconds,
             "initial_energy": self.initial_energy,
             "final_energy": self.energy[-1] if self.energy else None,
@@ -107,19 +118,100 @@ def _params(opts: Options, kind: str) -> dict:
 # --------------------------------------------------------------------------- the outer loop
 
 
+def pd_steps(tau0: float, lipschitz: float, gamma: float, count: int) -> np.ndarray:
+    """(count, 3) rows (σ_k, τ_k, θ_k) of the accelerated primal-dual iteration (Chambolle &
+    Pock 2011, Alg. 2): σ₀τ₀L = 1, θ_k = 1/√(1 + 2γτ_k), τ_{k+1} = θ_kτ_k, σ_{k+1} = σ_k/θ_k."""
+    rows = np.empty((count, 3))
+    tau, sigma = tau0, 1.0 / (lipschitz * tau0)
+    for k in range(count):
+        theta = 1.0 / math.sqrt(1.0 + 2.0 * gamma * tau)
+        rows[k] = (sigma, tau, theta)
+        tau, sigma = tau * theta, sigma / theta
+    return rows
+
+
+def relative_gap(gap: float, energy: float, floor: float) -> float:
+    """The certified bound on (E − E*)/E*: the gap over the lower bound E − gap ≤ E*, with
+    ``floor`` standing in for a lower bound at or near 0 (an input that is already a minimiser)."""
+    return gap / max(energy - gap, floor)
+
+
+def first_step(opts: Options, lipschitz_w: float, mean_group_norm: float) -> float:
+    """τ₀ = tau_scale · ḡ/ν, at most the balanced step 1/√L.
+
+    τ₀/σ₀ = τ₀²L weighs the primal against the dual step, and should be the squared ratio of
+    their distances to the solution: the displacement, of the order of the input's mean
+    high-pass group norm ḡ = E(S̃)/(ν · groups), against the dual ball's radius ν. Measured on
+    icospheres of 10k-163k vertices (bench/results/convergence.md); an input with ḡ = 0 (already
+    a minimiser) takes the balanced step."""
+    balanced = 1.0 / math.sqrt(lipschitz_w)
+    if not mean_group_norm > 0:
+        return balanced
+    return min(opts.schedule.tau_scale * mean_group_norm / opts.nu, balanced)
+
+
+class _AlmBlocks:
+    """ALM-APG, one outer iteration per block: APG steps at penalty σ, the dual update, then the
+    duality-gap check (two operator pairs: the columns of y2 and the gap itself)."""
+
+    check_pairs = 2
+
+    def __init__(self, state, opts: Options, lipschitz_w: float):
+        self.state, self.sched = state, opts.schedule
+        self.w1, self.lam = fidelity_weights(opts.fidelity, opts.lam)
+        self.lipschitz_w = lipschitz_w
+        self.sigma = self.sched.sigma0
+
+    def run(self, k: int) -> tuple[float, float | None, float | None]:
+        """(energy, gap or None, Σ residual²) after block k."""
+        sched, sigma = self.sched, self.sigma
+        tau = sched.tau if sched.tau is not None else 1.0 / (sigma * (self.w1 + self.lipschitz_w) + self.lam)
+        self.state.apg(sigma, tau, sched.inner_iters)
+        res_sumsq, E = self.state.dual_update(sigma)
+        gap = self.state.gap()[0] if self.lam > 0 else None
+        self.sigma = sched.next(sigma)
+        return E, gap, res_sumsq if res_sumsq >= 0 else float("nan")
+
+
+class _PrimalDualBlocks:
+    """The accelerated primal-dual iteration (docs/design.md §3b): ``inner_iters`` iterations per
+    block, then the duality-gap check (one operator pair)."""
+
+    check_pairs = 1
+
+    def __init__(self, state, opts: Options, lipschitz_w: float, mean_group_norm: float):
+        self.state, self.sched = state, opts.schedule
+        _, lam = fidelity_weights(opts.fidelity, opts.lam)
+        self.steps = pd_steps(first_step(opts, lipschitz_w, mean_group_norm), lipschitz_w, lam,
+                              opts.max_outer * self.sched.inner_iters)
+
+    def run(self, k: int) -> tuple[float, float, None]:
+        m = self.sched.inner_iters
+        self.state.pd_iterations(self.steps[k * m:(k + 1) * m])
+        gap, E = self.state.gap()
+        return E, gap, None
+
+
 def iterate(state, Sn: np.ndarray, opts: Options, result: DenoiseResult, *, n_active: int | None = None,
             progress=False, callback=None) -> np.ndarray:
-    """Run ALM-APG on a solver state until the residual reaches ``opts.tol`` or ``max_outer``
-    outer iterations; fills ``result``'s histories and returns the (normalised) solution.
+    """Run the schedule's method on a solver state until the duality gap certifies a relative
+    energy gap of ``opts.tol`` (for ``"l1"``: ALM's RMS residual below ``RESIDUAL_TOL``) or
+    ``max_outer`` outer iterations; fills ``result``'s histories and returns the (normalised)
+    solution.
 
     The RMS residual is taken over the entries of the ``n_active`` vertices that some face
     references (default: all): an isolated vertex's residual is zero, and counting it would let
-    points unrelated to the mesh loosen the stopping rule."""
+    points unrelated to the mesh loosen the rule."""
     sched: Schedule = opts.schedule
     w1, lam_eff = fidelity_weights(opts.fidelity, opts.lam)
-    Lw = result.lipschitz_w
     n_rows = Sn.shape[0] if n_active is None else max(int(n_active), 1)
+    if sched.method == "primal-dual":
+        groups = {"vertex": 1, "coordinate": Sn.shape[1], "none": 6 * Sn.shape[1]}[opts.group] * n_rows
+        blocks = _PrimalDualBlocks(state, opts, result.lipschitz_w, result.initial_energy / (opts.nu * groups))
+    else:
+        blocks = _AlmBlocks(state, opts, result.lipschitz_w)
     n_entries = n_rows * Sn.shape[1] * (6 + (1 if w1 > 0 else 0))
+    floor = 1e-9 * n_rows * Sn.shape[1]
     # Any sane iterate has an energy of the order of E(S̃) or E(0); far above that is a blow-up.
     blowup = 1e3 * (result.initial_energy + w1 * float(np.abs(Sn).sum()) + 0.5 * lam_eff * float(np.square(Sn).sum())
                     + 1.0)
@@ -128,44 +220,49 @@ def iterate(state, Sn: np.ndarray, opts: Options, result: DenoiseResult, *, n_ac
         from tqdm.auto import tqdm
 
         bar = tqdm(total=opts.max_outer, desc="warpframe", unit="outer", leave=False)
-    sigma = sched.sigma0
     try:
         for k in range(opts.max_outer):
-            tau = sched.tau if sched.tau is not None else 1.0 / (sigma * (w1 + Lw) + lam_eff)
-            state.apg(sigma, tau, sched.inner_iters)
-            res_sumsq, E = state.dual_update(sigma)
-            rms = math.sqrt(res_sumsq / n_entries) if res_sumsq >= 0 else float("nan")
-            result.energy.append(E)
-            result.residual.append(rms)
-            result.outer_iterations = k + 1
-            result.inner_iterations += sched.inner_iters
-            _check_finite(k, E, rms, blowup)
+            E, gap, res_sumsq = blocks.run(k)
+            rel = relative_gap(gap, E, floor) if gap is not None else None
+            rms = math.sqrt(res_sumsq / n_entries) if res_sumsq is not None else None
+            _record(result, k, sched.inner_iters, blocks.check_pairs, E, rel, rms)
+            _check_finite(k, E, rel if rel is not None else rms, blowup)
             if bar is not None:
-                bar.set_postfix(residual=f"{rms:.2e}", energy=f"{E:.5g}")
+                bar.set_postfix(gap=f"{rel:.2e}" if rel is not None else f"{rms:.2e}", energy=f"{E:.5g}")
                 bar.update(1)
-            if callback is not None and callback({"outer": k + 1, "energy": E, "residual": rms, "sigma": sigma}):
+            if callback is not None and callback({"outer": k + 1, "energy": E, "gap": rel, "residual": rms}):
                 break
-            if rms < opts.tol:
+            if (rel <= opts.tol) if rel is not None else (rms < RESIDUAL_TOL):
                 result.converged = True
                 break
-            sigma = sched.next(sigma)
         out = state.result()
     finally:
         if bar is not None:
             bar.close()
     if not np.all(np.isfinite(out)):
-        raise DivergenceError("ALM-APG returned non-finite values; no result is returned.")
+        raise DivergenceError("The solver returned non-finite values; no result is returned.")
     return out
 
 
-def _check_finite(k: int, E: float, rms: float, blowup: float) -> None:
-    if not (math.isfinite(E) and math.isfinite(rms)):
+def _record(result: DenoiseResult, k: int, iters: int, check_pairs: int, E: float, rel, rms) -> None:
+    result.energy.append(E)
+    if rel is not None:
+        result.gap.append(rel)
+    if rms is not None:
+        result.residual.append(rms)
+    result.outer_iterations = k + 1
+    result.inner_iterations += iters
+    result.operator_applications += iters + check_pairs
+
+
+def _check_finite(k: int, E: float, measure: float, blowup: float) -> None:
+    if not (math.isfinite(E) and math.isfinite(measure)):
         raise DivergenceError(
-            f"ALM-APG produced a non-finite value at outer iteration {k + 1} "
-            f"(energy {E}, residual {rms}); no result is returned."
+            f"The solver produced a non-finite value at outer iteration {k + 1} "
+            f"(energy {E}, convergence measure {measure}); no result is returned."
         )
     if E > blowup:
-        raise DivergenceError(f"ALM-APG blew up at outer iteration {k + 1} (energy {E:.3g}); no result is returned.")
+        raise DivergenceError(f"The solver blew up at outer iteration {k + 1} (energy {E:.3g}); no result is returned.")
 
 
 def _output_dtype(original) -> np.dtype:

@@ -23,7 +23,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from ..kernels.filterbank import N_HIGH, N_ROWS, transposed_table
-from ..kernels.layout import GROUP_CODES, PARAM_INDEX, PARAMS
+from ..kernels.layout import GROUP_CODES, PARAM_INDEX, PARAMS, STEPS
 from ..topology import REGULAR, Topology, locality_permutation
 
 #: Entries per block of the fixed-order partial sums.
@@ -69,7 +69,7 @@ class Device(Protocol):
 
     def bind(self, kernel: str, size: int, args: list) -> Launch: ...
 
-    def captured(self, key, fn) -> None: ...  # run fn; a graph-capable device captures it once and replays
+    def captured(self, cache: dict, key, fn) -> None: ...  # run fn; a graph-capable device captures it into cache[key] once and replays
 
     def synchronize(self) -> None: ...
 
@@ -90,6 +90,10 @@ class SolverState(Protocol):
     def apg(self, sigma: float, tau: float, iters: int) -> None: ...
 
     def dual_update(self, sigma: float) -> tuple[float, float]: ...  # (Σ residual², energy)
+
+    def pd_iterations(self, steps: np.ndarray) -> None: ...  # primal-dual iterations, one row (σ, τ, θ) each
+
+    def gap(self) -> tuple[float, float]: ...  # (duality gap, energy) of the current iterate and y2
 
     def result(self) -> np.ndarray: ...  # (n, d)
 
@@ -310,6 +314,9 @@ class DeviceSolver:
         self.group = GROUP_CODES[group]
         self.momentum = None
         self._scratch = None
+        self._graphs: dict = {}  # captured launch sequences of this solve (CUDA), which hold its arrays
+        self._steps = None  # device copy of the current block of primal-dual step rows
+        self._columns_of_y2 = False  # whether cb holds the columns of y2 itself (after pd_dual)
         self._bind_launches()
 
     def _bind_launches(self) -> None:
@@ -319,6 +326,8 @@ class DeviceSolver:
         self.dual_step = dev.bind("dual_step", n, [n, q, self.X, self.St, self.y1, self.y2, m.offsets, m.nbrs,
                                                    m.regular, self.params, self.group, self.res_v, self.energy_v])
         self.apg_step = None  # bound once the momentum table exists (apg)
+        self.gap_step = dev.bind("pd_gap", n, [n, q, self.X, self.St, self.cb, self.y2, m.offsets, m.nbrs, m.regular,
+                                               m.rcode, self.params, self.group, self.res_v, self.energy_v])
 
     def _set_params(self, sigma: float, tau: float | None = None) -> None:
         self.params_host[PARAM_INDEX["sigma"]] = sigma
@@ -339,7 +348,8 @@ class DeviceSolver:
                                                               m.rcode, self.params, self.momentum, 0, self.X, self.Yb])
         self._set_params(sigma, tau)
         self.dev.copy(self.Yb, self.X)
-        self.dev.captured(("apg", iters, self._momentum_len), lambda: self._inner_launches(iters))
+        self._columns_of_y2 = False
+        self.dev.captured(self._graphs, ("apg", iters, self._momentum_len), lambda: self._inner_launches(iters))
 
     def _inner_launches(self, iters: int) -> None:
         it_arg = 10  # position of `it` in apg_step_cols's parameter list
@@ -354,6 +364,51 @@ class DeviceSolver:
         self.dual_step.run()
         return self.reduce(self.res_v), self.reduce(self.energy_v)
 
+    # ------------------------------------------------------------------ primal-dual (§3b)
+
+    def _bind_steps(self, k: int) -> None:
+        """A device block of k step rows and the launches that read it (X̄ lives in Yb)."""
+        m, n, q, dev = self.mesh, self.n, self.q, self.dev
+        self._steps = dev.array(np.zeros(k * len(STEPS), dtype=dev.real))
+        self._steps_len = k
+        self.pd_dual = dev.bind("pd_dual", n, [n, q, self.Yb, self.y2, m.offsets, m.nbrs, m.regular, self.params,
+                                               self._steps, 0, self.group, self.cb])
+        self.pd_primal = dev.bind("pd_primal", n, [n, q, self.cb, self.St, m.offsets, m.nbrs, m.rcode, self.params,
+                                                   self._steps, 0, self.X, self.Yb])
+
+    def pd_iterations(self, steps: np.ndarray) -> None:
+        """One primal-dual iteration per row (σ_k, τ_k, θ_k) of ``steps``; X̄ starts at X on the
+        first call."""
+        k = len(steps)
+        if self._steps is None:
+            self.dev.copy(self.Yb, self.X)
+        if self._steps is None or self._steps_len != k:
+            self._bind_steps(k)
+        self.dev.write(self._steps, np.ascontiguousarray(steps, dtype=self.dev.real).ravel())
+        self.dev.captured(self._graphs, ("pd", k, id(self._steps)), lambda: self._pd_launches(k))
+        self._columns_of_y2 = True
+
+    def _pd_launches(self, k: int) -> None:
+        it_arg = 9  # position of `it` in the parameter lists of pd_dual and pd_primal
+        for it in range(k):
+            self.pd_dual.set(it_arg, it)
+            self.pd_dual.run()
+            self.pd_primal.set(it_arg, it)
+            self.pd_primal.run()
+
+    def gap(self) -> tuple[float, float]:
+        """(duality gap, E(X)) of the current X and y2 (docs/design.md §3b). After ALM steps the
+        columns of y2 are written first, by a dual step of σ = 0."""
+        if not self._columns_of_y2:
+            if self._steps is None:
+                self._bind_steps(1)
+            self.dev.write(self._steps, np.zeros(self._steps_len * len(STEPS), dtype=self.dev.real))
+            self.pd_dual.set(9, 0)
+            self.pd_dual.run()
+            self._columns_of_y2 = True
+        self.gap_step.run()
+        return self.reduce(self.res_v), self.reduce(self.energy_v)
+
     def result(self) -> np.ndarray:
         return self.mesh.download(self.X, self.d)
 
@@ -363,6 +418,7 @@ class DeviceSolver:
     def set_dual(self, y1: np.ndarray, y2: np.ndarray) -> None:
         self.dev.write(self.y1, to_lanes(self.mesh.to_device_order(y1), self.dev.real))
         self.dev.write(self.y2, to_lanes(self.mesh.to_device_order(y2), self.dev.real))
+        self._columns_of_y2 = False
 
     def high_pass(self) -> None:
         m, n, q = self.mesh, self.n, self.q

@@ -1,4 +1,4 @@
-"""The NumPy oracle: ALM-APG in float64, written to be obviously correct rather than fast.
+"""The NumPy oracle: ALM-APG and the primal-dual iteration in float64, written to be obviously correct rather than fast.
 
 Every other backend is checked against this module. It solves with the maths of
 :mod:`warpframe.model` (the explicit-column frame operator and its scatter adjoint, the group
@@ -46,6 +46,7 @@ class SolverState:
         self.y2 = np.zeros((n, N_HIGH, d))
         self.lam, self.nu, self.w1, self.group = float(lam), float(nu), float(w1), group
         self._high = None
+        self.Xb = None  # the primal-dual extrapolation X̄, from the first pd_iterations
 
     def op_norm_sq(self, iters: int = 30, seed: int = 0) -> float:
         return _power_iteration(self.ops, iters, seed)
@@ -77,6 +78,31 @@ class SolverState:
         energy = self.w1 * float(np.sum(np.abs(r))) + 0.5 * self.lam * float(np.sum(r * r))
         energy += self.nu * group_norm_sum(high, self.group)
         return res, energy
+
+    def pd_iterations(self, steps: np.ndarray) -> None:
+        """Primal-dual iterations (docs/design.md §3b), one per row (σ, τ, θ); the dual is
+        stored as y2 = −y, like ALM's."""
+        if self.Xb is None:
+            self.Xb = self.X.copy()
+        for sigma, tau, theta in np.asarray(steps, dtype=FLOAT):
+            self.y2 = project(self.y2 - sigma * self.D * self.ops.high(self.Xb), self.nu, self.group)
+            w = self.ops.high_adjoint(self.D * self.y2)
+            shrink = 1.0 / (1.0 + tau * self.lam)
+            u = shrink * (self.X + tau * w - self.St)
+            X = self.St + u - np.clip(u, -tau * self.w1 * shrink, tau * self.w1 * shrink)
+            self.Xb = X + theta * (X - self.X)
+            self.X = X
+
+    def gap(self) -> tuple[float, float]:
+        """(duality gap, E(X)) of X and the dual y = −y2: G(X) + F(KX) + G*(−Kᵀy) with K = D W_high,
+        G the fidelity about S̃ and F* the indicator of the (feasible) ν-balls."""
+        z = self.X - self.St
+        w = self.ops.high_adjoint(self.D * self.y2)  # −Kᵀy
+        high = self.D * self.ops.high(self.X)
+        fid = self.w1 * np.abs(z) + 0.5 * self.lam * z * z
+        conj = np.maximum(np.abs(w) - self.w1, 0.0) ** 2 / (2.0 * self.lam)
+        energy = float(np.sum(fid)) + self.nu * group_norm_sum(high, self.group)
+        return energy + float(np.sum(conj) - np.sum(w * z) + np.sum(self.y2 * high)), energy
 
     def result(self) -> np.ndarray:
         return self.X.copy()

@@ -206,7 +206,7 @@ class OpenCLDevice:
     def bind(self, kernel, size, args):
         return _Launch(self, self.cl.Kernel(self.program, kernel), size, args)
 
-    def captured(self, key, fn):
+    def captured(self, cache: dict, key, fn):
         fn()
 
     def synchronize(self):

@@ -140,7 +140,6 @@ class WarpDevice:
         wp = self.wp
         self._vec = wp.vec3f if self.real == np.float32 else wp.vec3d
         self._scalar = wp.float32 if self.real == np.float32 else wp.float64
-        self._graphs = {}
         self.use_graph = wp.get_device(self.name).is_cuda
 
     def array(self, a):
@@ -175,17 +174,17 @@ class WarpDevice:
         """Compile (or load from Warp's kernel cache) the kernel module for this device."""
         self.wp.load_module(self.k, device=self.name)
 
-    def captured(self, key, fn):
+    def captured(self, cache: dict, key, fn):
         if not self.use_graph:
             fn()
             return
         wp = self.wp
-        graph = self._graphs.get(key)
+        graph = cache.get(key)
         if graph is None:
             self.load()
             with wp.ScopedCapture(device=self.name) as cap:
                 fn()
-            graph = self._graphs[key] = cap.graph
+            graph = cache[key] = cap.graph
         wp.capture_launch(graph)
 
     def synchronize(self):
