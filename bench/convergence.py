@@ -44,10 +44,9 @@ def noisy_input(V, F, family, seed=0):
 def trace(V, F, schedule, max_outer, **kw):
     """[(operator applications, seconds, energy, certified gap or None)] after each outer iteration."""
     rows, t0 = [], [time.perf_counter()]
-    per = wf.options.SCHEDULES[schedule].inner_iters + (1 if schedule == "primal-dual" else 2)
 
     def cb(info):
-        rows.append((info["outer"] * per, time.perf_counter() - t0[0], info["energy"], info["gap"]))
+        rows.append((info["operator_applications"], time.perf_counter() - t0[0], info["energy"], info["gap"]))
 
     dn = wf.Denoiser(F, len(V), backend="opencl", displacement="free", polish=0)
     dn.denoise(V, max_outer=1, schedule=schedule, **kw)  # tables, operator norm, kernels: not timed

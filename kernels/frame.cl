@@ -364,12 +364,13 @@ __kernel void apg_step_cols(int n, int q, __global const REAL *cb, __global cons
     }
 }
 
-/* y <- P_beta(sigma (C - A S) + y); per vertex sum (dy/sigma)^2 and the energy at v. */
+/* y <- P_beta(sigma (C - A S) + y); per vertex sum (dy/sigma)^2 and the energy at v; cb receives
+ * the per-vertex columns of (D W_high)^T y2 for the new y2, which pd_gap gathers. */
 __kernel void dual_step(int n, int q, __global const REAL *X, __global const REAL *St,
                         __global REAL *y1, __global REAL *y2, __global const int *offsets,
                         __global const int *nbrs, __global const int *regular,
                         __global const REAL *params, int group, __global ACC *res_v,
-                        __global ACC *energy_v) {
+                        __global ACC *energy_v, __global REAL *cb) {
     int v = get_global_id(0);
     if (v >= n) return;
     REAL sigma = params[P_SIGMA], nu = params[P_NU], lam = params[P_LAM], w1 = params[P_W1],
@@ -402,6 +403,7 @@ __kernel void dual_step(int n, int q, __global const REAL *X, __global const REA
             res += dot64(h[r] - o[r]);
             STORE(h[r], y2, i * 6 + r);
         }
+        store_columns(cb, q, v, b, regular[v], offsets[v + 1] - offsets[v], wodd, h); /* scales h's odd rows */
         real3 dr = LOAD(X, i) - LOAD(St, i);
         fid1 += lane_abs_sum(dr);
         fid2 += dot64(dr);

@@ -530,8 +530,10 @@ def dual_step(
     group: int,
     res_v: wp.array(dtype=wp.float64),
     energy_v: wp.array(dtype=wp.float64),
+    cb: wp.array3d(dtype=Any),
 ):
-    """y ← P_β(σ(C − AS) + y); per vertex, Σ(Δy/σ)² and the energy E(S) at v."""
+    """y ← P_β(σ(C − AS) + y); per vertex, Σ(Δy/σ)² and the energy E(S) at v. cb receives the
+    per-vertex columns of (D W_high)ᵀ y2 for the new y2, which pd_gap gathers."""
     v = wp.tid()
     if v >= n:
         return
@@ -586,6 +588,7 @@ def dual_step(
         y2[v, b, 3] = e4
         y2[v, b, 4] = e5
         y2[v, b, 5] = e6
+        store_columns(cb, v, b, regular[v], offsets[v + 1] - offsets[v], wodd, e1, e2, e3, e4, e5, e6)
         dr = X[v, b] - St[v, b]
         fid1 += lane_abs_sum(dr)
         fid2 += dot64(dr)
@@ -620,7 +623,7 @@ def pd_dual(
     cb: wp.array3d(dtype=Any),
 ):
     """y2 ← P_ν(y2 − σ_k D W_high X̄), and cb ← the per-vertex columns of (D W_high)ᵀ y2 (as in
-    prox_cols). With σ_k = 0 it only writes the columns of a feasible y2."""
+    prox_cols)."""
     v = wp.tid()
     if v >= n:
         return
@@ -790,7 +793,7 @@ def _declare_overloads():
         wp.overload(adjoint, {"alpha": v3, "MT": t2, "out": v2})
         wp.overload(high_pass, {"S": v2, "out": v3})
         wp.overload(high_pass_adjoint, {"alpha": v3, "MT": t2, "out": v2})
-        wp.overload(dual_step, {"X": v2, "St": v2, "y1": v2, "y2": v3, "params": a1})
+        wp.overload(dual_step, {"X": v2, "St": v2, "y1": v2, "y2": v3, "params": a1, "cb": v3})
         wp.overload(prox_cols, {"Yb": v2, "y2": v3, "params": a1, "cb": v3})
         wp.overload(apg_step_cols, {"cb": v3, "St": v2, "y1": v2, "params": a1, "momentum": a1, "X": v2, "Yb": v2})
         wp.overload(pd_dual, {"Xb": v2, "y2": v3, "params": a1, "steps": a1, "cb": v3})

@@ -272,7 +272,7 @@ def test_primal_dual_steps_and_gap_match_oracle(mixed, backend, device, group, o
 
 @pytest.mark.parametrize("backend, device", BACKENDS, ids=IDS)
 def test_gap_after_alm_steps_matches_oracle(noisy_sphere, backend, device):
-    # after ALM steps the device writes the columns of y2 before the gap (a dual step of σ = 0)
+    # after ALM steps the gap gathers the columns of y2 that dual_step wrote
     _skip_no_fp64(backend, device, np.float64)
     V, F, noisy = noisy_sphere
     topo = build_topology(F, len(V))
@@ -285,4 +285,8 @@ def test_gap_after_alm_steps_matches_oracle(noisy_sphere, backend, device):
             st.apg(sigma, 1.0 / (sigma * 2.3 + 11.0), 5)
             st.dual_update(sigma)
         out.append(st.gap())
+        if b != "numpy":  # after APG steps the columns are those of the inner iterate, not of y2
+            st.apg(1.0, 0.05, 1)
+            with pytest.raises(RuntimeError, match="columns of the current y2"):
+                st.gap()
     assert out[0] == pytest.approx(out[1], rel=1e-9)

@@ -151,10 +151,10 @@ def first_step(opts: Options, lipschitz_w: float, mean_group_norm: float) -> flo
 
 
 class _AlmBlocks:
-    """ALM-APG, one outer iteration per block: APG steps at penalty σ, the dual update, then the
-    duality-gap check (two operator pairs: the columns of y2 and the gap itself)."""
+    """ALM-APG, one outer iteration per block: APG steps at penalty σ, the dual update (which
+    also writes the columns of the new y2), then the duality-gap check (one operator pair)."""
 
-    check_pairs = 2
+    check_pairs = 1
 
     def __init__(self, state, opts: Options, lipschitz_w: float):
         self.state, self.sched = state, opts.schedule
@@ -230,7 +230,8 @@ def iterate(state, Sn: np.ndarray, opts: Options, result: DenoiseResult, *, n_ac
             if bar is not None:
                 bar.set_postfix(gap=f"{rel:.2e}" if rel is not None else f"{rms:.2e}", energy=f"{E:.5g}")
                 bar.update(1)
-            if callback is not None and callback({"outer": k + 1, "energy": E, "gap": rel, "residual": rms}):
+            if callback is not None and callback({"outer": k + 1, "energy": E, "gap": rel, "residual": rms,
+                                                "operator_applications": result.operator_applications}):
                 break
             if (rel <= opts.tol) if rel is not None else (rms < RESIDUAL_TOL):
                 result.converged = True

@@ -316,7 +316,7 @@ class DeviceSolver:
         self._scratch = None
         self._graphs: dict = {}  # captured launch sequences of this solve (CUDA), which hold its arrays
         self._steps = None  # device copy of the current block of primal-dual step rows
-        self._columns_of_y2 = False  # whether cb holds the columns of y2 itself (after pd_dual)
+        self._columns_of_y2 = False  # whether cb holds the columns of y2 itself (after pd_dual, dual_step)
         self._bind_launches()
 
     def _bind_launches(self) -> None:
@@ -324,7 +324,8 @@ class DeviceSolver:
         self.prox_cols = dev.bind("prox_cols", n, [n, q, self.Yb, self.y2, m.offsets, m.nbrs, m.regular, self.params,
                                                    self.group, self.cb])
         self.dual_step = dev.bind("dual_step", n, [n, q, self.X, self.St, self.y1, self.y2, m.offsets, m.nbrs,
-                                                   m.regular, self.params, self.group, self.res_v, self.energy_v])
+                                                   m.regular, self.params, self.group, self.res_v, self.energy_v,
+                                                   self.cb])
         self.apg_step = None  # bound once the momentum table exists (apg)
         self.gap_step = dev.bind("pd_gap", n, [n, q, self.X, self.St, self.cb, self.y2, m.offsets, m.nbrs, m.regular,
                                                m.rcode, self.params, self.group, self.res_v, self.energy_v])
@@ -362,6 +363,7 @@ class DeviceSolver:
         """y ← P_β(η); returns (Σ residual², E(S))."""
         self._set_params(sigma)
         self.dual_step.run()
+        self._columns_of_y2 = True
         return self.reduce(self.res_v), self.reduce(self.energy_v)
 
     # ------------------------------------------------------------------ primal-dual (§3b)
@@ -397,15 +399,11 @@ class DeviceSolver:
             self.pd_primal.run()
 
     def gap(self) -> tuple[float, float]:
-        """(duality gap, E(X)) of the current X and y2 (docs/design.md §3b). After ALM steps the
-        columns of y2 are written first, by a dual step of σ = 0."""
+        """(duality gap, E(X)) of the current X and y2 (docs/design.md §3b), from the columns of
+        y2 that the last dual step (``pd_iterations`` or ``dual_update``) wrote."""
         if not self._columns_of_y2:
-            if self._steps is None:
-                self._bind_steps(1)
-            self.dev.write(self._steps, np.zeros(self._steps_len * len(STEPS), dtype=self.dev.real))
-            self.pd_dual.set(9, 0)
-            self.pd_dual.run()
-            self._columns_of_y2 = True
+            raise RuntimeError("gap() needs the columns of the current y2: call it after pd_iterations or "
+                               "dual_update.")
         self.gap_step.run()
         return self.reduce(self.res_v), self.reduce(self.energy_v)
 
