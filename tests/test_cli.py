@@ -469,6 +469,10 @@ def test_unconverged_run_says_so_in_one_line_and_json_counts_operators(work, tmp
     assert p.returncode == 0, p.stderr
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and "not converged after 2 outer iterations" in lines[0] and "--max-outer" in lines[0]
+    # "l1" stops on ALM's residual, which --tol does not set: the line must not advise it
+    p = run("denoise", noisy, "-o", tmp_path / "c.ply", "--max-outer", "2", "--backend", "numpy", "--fidelity", "l1")
+    assert p.returncode == 0, p.stderr
+    assert "the rule of --fidelity l1" in p.stderr and "--tol" not in p.stderr and len(p.stderr.splitlines()) == 1
     p = run("denoise", noisy, "-o", tmp_path / "b.ply", "--backend", "numpy", "--json")
     stats = _strict_json(p.stdout)
     assert stats["converged"] and stats["schedule"] == "primal-dual" and p.stderr.strip() == ""

@@ -151,9 +151,15 @@ def cmd_denoise(args) -> int:
 
 def _unconverged_line(res) -> str:
     """One line for a run that stopped at --max-outer: where it stands, and what to do."""
-    where = f"relative gap {res.gap[-1]:.1e}" if res.gap else f"residual {res.residual[-1]:.1e}"
-    return (f"warpframe: not converged after {res.outer_iterations} outer iterations ({where} > --tol "
-            f"{res.params['tol']:g}); the mesh was written as it stands: raise --max-outer, or loosen --tol.")
+    from .options import RESIDUAL_TOL
+
+    head = f"warpframe: not converged after {res.outer_iterations} outer iterations"
+    if res.gap:
+        return (f"{head} (relative gap {res.gap[-1]:.1e} > --tol {res.params['tol']:g}); the mesh was written as "
+                "it stands: raise --max-outer, or loosen --tol.")
+    # "l1" has no gap certificate and stops on ALM's residual, which --tol does not set
+    return (f"{head} (residual {res.residual[-1]:.1e} > {RESIDUAL_TOL:g}, the rule of --fidelity l1); the mesh "
+            "was written as it stands: raise --max-outer.")
 
 
 def cmd_noise(args) -> int:
