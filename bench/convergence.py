@@ -159,7 +159,7 @@ def main():
         "certified 1e-7 included. Defaults (surface model, OpenCL, float32), solved without the refine stages. "
         "Last column: where the default stopping rule (duality gap ≤ 1e-4) stopped the primal-dual run. "
         "\"not reached\": not within the run's budget (primal-dual 100 outer iterations = 1,100 pairs, 80 at 655k; "
-        "fast 400 = 2,800, 300 at 655k; paper 200 = 5,400, skipped at 655k).", "",
+        "fast 400 = 2,400, 300 = 1,800 at 655k; paper 200 = 5,200, skipped at 655k).", "",
         md_table(heads, rows), "", "![convergence](convergence.png)"])
 
 
