@@ -118,11 +118,12 @@ def _params(opts: Options, kind: str) -> dict:
 # --------------------------------------------------------------------------- the outer loop
 
 
-def pd_steps(tau0: float, lipschitz: float, gamma: float, count: int) -> np.ndarray:
+def pd_steps(tau0: float, lipschitz: float, gamma: float, count: int, sigma0: float | None = None) -> np.ndarray:
     """(count, 3) rows (σ_k, τ_k, θ_k) of the accelerated primal-dual iteration (Chambolle &
-    Pock 2011, Alg. 2): σ₀τ₀L = 1, θ_k = 1/√(1 + 2γτ_k), τ_{k+1} = θ_kτ_k, σ_{k+1} = σ_k/θ_k."""
+    Pock 2011, Alg. 2): σ₀τ₀L = 1, θ_k = 1/√(1 + 2γτ_k), τ_{k+1} = θ_kτ_k, σ_{k+1} = σ_k/θ_k.
+    ``sigma0`` continues a sequence from a row (τ, σ) already stepped to."""
     rows = np.empty((count, 3))
-    tau, sigma = tau0, 1.0 / (lipschitz * tau0)
+    tau, sigma = tau0, 1.0 / (lipschitz * tau0) if sigma0 is None else sigma0
     for k in range(count):
         theta = 1.0 / math.sqrt(1.0 + 2.0 * gamma * tau)
         rows[k] = (sigma, tau, theta)
@@ -181,13 +182,16 @@ class _PrimalDualBlocks:
 
     def __init__(self, state, opts: Options, lipschitz_w: float, mean_group_norm: float):
         self.state, self.sched = state, opts.schedule
-        _, lam = fidelity_weights(opts.fidelity, opts.lam)
-        self.steps = pd_steps(first_step(opts, lipschitz_w, mean_group_norm), lipschitz_w, lam,
-                              opts.max_outer * self.sched.inner_iters)
+        _, self.gamma = fidelity_weights(opts.fidelity, opts.lam)
+        self.lipschitz_w = lipschitz_w
+        self.tau, self.sigma = first_step(opts, lipschitz_w, mean_group_norm), None
 
     def run(self, k: int) -> tuple[float, float, None]:
-        m = self.sched.inner_iters
-        self.state.pd_iterations(self.steps[k * m:(k + 1) * m])
+        # the block's step rows, continuing the sequence (computed per block: max_outer may be huge)
+        rows = pd_steps(self.tau, self.lipschitz_w, self.gamma, self.sched.inner_iters, self.sigma)
+        sigma, tau, theta = rows[-1]
+        self.tau, self.sigma = tau * theta, sigma / theta
+        self.state.pd_iterations(rows)
         gap, E = self.state.gap()
         return E, gap, None
 
