@@ -421,6 +421,25 @@ def test_quiet_libraries_covers_distributed_and_restores(capfd):
     assert {k: os.environ.get(k) for k in cli._QUIET_ENV} == env_before
 
 
+def test_native_stderr_is_held_and_the_cli_lines_pass():
+    """A native library's write to file descriptor 2 (PoCL's compiler printed "1 error generated."
+    when Ctrl-C interrupted it) is dropped; the CLI's own lines still reach stderr, and descriptor 2
+    is restored afterwards."""
+    code = ("import os, sys\n"
+            "from warpframe import cli\n"
+            "with cli._native_stderr_held():\n"
+            "    os.write(2, b'native noise\\n')\n"
+            "    print('warpframe: own line', file=sys.stderr)\n"
+            "os.write(2, b'after\\n')\n")
+    env = {k: v for k, v in os.environ.items() if k != "WARPFRAME_VERBOSE"}
+    p = subprocess.run([PY, "-c", code], capture_output=True, text=True, cwd=NEUTRAL, env=env, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert p.stderr == "warpframe: own line\nafter\n"
+    p = subprocess.run([PY, "-c", code], capture_output=True, text=True, cwd=NEUTRAL, timeout=120,
+                       env=dict(env, WARPFRAME_VERBOSE="1"))
+    assert p.stderr == "native noise\nwarpframe: own line\nafter\n"
+
+
 def test_bench_quick_prints_tables_not_dicts(tmp_path):
     from warpframe.benchmark import run as bench_run
 

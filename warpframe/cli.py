@@ -14,6 +14,7 @@ import logging
 import os
 import signal
 import sys
+import tempfile
 import threading
 import warnings
 
@@ -534,6 +535,39 @@ def _quiet_libraries():
             root.removeHandler(null)
 
 
+@contextlib.contextmanager
+def _native_stderr_held():
+    """Native libraries write to file descriptor 2 directly, past ``sys.stderr``: PoCL's
+    in-process compiler, interrupted in a system call by Ctrl-C, prints clang's ``1 error
+    generated.``. While the CLI runs, descriptor 2 points at an unlinked temporary file, which is
+    dropped afterwards, and ``sys.stderr`` writes to the real stream through a duplicate of it, so
+    the CLI's own lines are still all there is. WARPFRAME_VERBOSE=1 keeps native output."""
+    if os.environ.get("WARPFRAME_VERBOSE"):
+        yield
+        return
+    try:
+        sys.stderr.flush()
+        rebind = sys.stderr.fileno() == 2  # a real stream on fd 2 (not a test's capture object)
+    except (AttributeError, OSError, ValueError):
+        rebind = False
+    real = os.dup(2)
+    hold = tempfile.TemporaryFile()
+    os.dup2(hold.fileno(), 2)
+    old = sys.stderr
+    if rebind:
+        sys.stderr = open(real, "w", buffering=1, encoding=old.encoding, errors=old.errors, closefd=False)
+    try:
+        yield
+    finally:
+        if rebind:
+            sys.stderr.flush()
+            sys.stderr.close()
+            sys.stderr = old
+        os.dup2(real, 2)
+        os.close(real)
+        hold.close()
+
+
 def _first_line(exc) -> str:
     text = str(exc).strip()
     return text.splitlines()[0] if text else type(exc).__name__
@@ -541,7 +575,7 @@ def _first_line(exc) -> str:
 
 def main(argv=None) -> int:
     guard = _InterruptGuard()
-    with guard, _quiet_libraries():
+    with guard, _quiet_libraries(), _native_stderr_held():
         try:
             code = _run(argv)
             if guard.interrupted:  # a library swallowed the KeyboardInterrupt: still an interrupt
