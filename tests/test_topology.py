@@ -4,6 +4,7 @@ import pytest
 from warpframe.meshes import icosphere, tri_grid
 from warpframe.topology import (
     BOUNDARY,
+    IRREGULAR,
     ISOLATED,
     NONMANIFOLD,
     REGULAR,
@@ -165,3 +166,96 @@ def test_vertex_validation(verts, exc, match):
 def test_integer_and_float16_vertices_are_accepted():
     assert validate_vertices(np.ones((3, 3), dtype=np.int32)).dtype == np.float64
     assert validate_vertices(np.ones((3, 3), dtype=np.float16)).dtype == np.float32
+
+
+def _reference_topology(F, n):
+    """Per vertex, with Python loops: the neighbours, the faces on each edge, the fans (connected
+    components of the vertex's corners, joined through shared neighbours) and the class."""
+    faces_on = {}
+    forward = {}
+    for f in F.tolist():
+        for i in range(3):
+            a, b = f[i], f[(i + 1) % 3]
+            e = (min(a, b), max(a, b))
+            faces_on[e] = faces_on.get(e, 0) + 1
+            forward[e] = forward.get(e, 0) + (a < b)
+    nbrs = {v: set() for v in range(n)}
+    corners = {v: [] for v in range(n)}
+    for f in F.tolist():
+        for i in range(3):
+            v, b, c = f[i], f[(i + 1) % 3], f[(i + 2) % 3]
+            nbrs[v] |= {b, c}
+            corners[v].append((b, c))
+    kinds = []
+    for v in range(n):
+        if not nbrs[v]:
+            kinds.append(ISOLATED)
+            continue
+        parent = {u: u for u in nbrs[v]}
+
+        def root(u):
+            while parent[u] != u:
+                u = parent[u]
+            return u
+
+        for b, c in corners[v]:
+            parent[root(b)] = root(c)
+        fans = len({root(u) for u in nbrs[v]})
+        counts = [faces_on[(min(v, u), max(v, u))] for u in nbrs[v]]
+        flipped = any(faces_on[(min(v, u), max(v, u))] == 2 and forward[(min(v, u), max(v, u))] != 1 for u in nbrs[v])
+        if fans != 1 or max(counts) > 2:
+            kinds.append(NONMANIFOLD)
+        elif min(counts) == 1:
+            kinds.append(BOUNDARY)
+        elif len(nbrs[v]) == 6 and not flipped:
+            kinds.append(REGULAR)
+        else:
+            kinds.append(IRREGULAR)
+    return nbrs, np.array(kinds), faces_on
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_tables_match_a_per_vertex_reference_on_damaged_meshes(seed):
+    """Holes, flipped faces, duplicated faces and rewired corners (bowties, non-manifold edges):
+    the vectorised build agrees with a per-vertex loop on every class and edge count, each row
+    holds the vertex's neighbours, every ordered row follows its faces, and ``reverse`` inverts."""
+    rng = np.random.default_rng(seed)
+    V, F = icosphere(2) if seed % 2 else tri_grid(9, 8)
+    n, m = len(V), len(F)
+    F = F[rng.random(m) > 0.15]
+    flip = rng.random(len(F)) < 0.05
+    F[flip] = F[flip][:, ::-1]
+    F = np.concatenate([F, F[rng.integers(0, len(F), 3)]])
+    k = rng.integers(0, len(F), 6)
+    F[k, 0] = rng.integers(0, n, k.size)
+    F = F[(F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 0] != F[:, 2])]
+    t = build_topology(F, n + 2)
+    nbrs, kinds, faces_on = _reference_topology(F, n + 2)
+    np.testing.assert_array_equal(t.kind, kinds)
+    assert t.boundary_edges == sum(c == 1 for c in faces_on.values())
+    assert t.nonmanifold_edges == sum(c > 2 for c in faces_on.values())
+    corners = oriented_corners(F)
+    for v in range(n + 2):
+        row = t.ring(v).tolist()
+        assert sorted(row) == sorted(nbrs[v])
+        if t.ring_ordered[v]:
+            k = len(row)
+            closed = t.kind[v] != BOUNDARY
+            assert all((v, row[i], row[(i + 1) % k]) in corners for i in range(k if closed else k - 1))
+        else:
+            assert row == sorted(row)
+    rows = t.row_of_entries()
+    np.testing.assert_array_equal(t.neighbors[t.reverse], rows)
+    np.testing.assert_array_equal(rows[t.reverse], t.neighbors)
+
+
+def test_two_closed_fans_on_one_vertex_are_non_manifold():
+    """Two closed surfaces pinched at one vertex: every edge there is in two faces, consistently
+    oriented, yet the vertex has two fans, so its row cannot be one ring."""
+    _, F = icosphere(1)
+    G = F + 42
+    G[G == 42] = 0  # the second sphere's vertex 0 is the first one's vertex 0
+    t = build_topology(np.concatenate([F, G]), 84)
+    assert t.kind[0] == NONMANIFOLD and not t.ring_ordered[0]
+    assert t.counts()["non-manifold"] == 1 and t.boundary_edges == 0 and t.flipped_edges == 0
+    assert sorted(t.ring(0).tolist()) == sorted(set(F[(F == 0).any(1)].ravel()) - {0}) + sorted(set(G[(G == 0).any(1)].ravel()) - {0})

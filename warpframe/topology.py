@@ -1,7 +1,7 @@
 """Mesh validation, ordered one-rings and the neighbour tables the frame operator reads.
 
 Everything here is vectorised NumPy/SciPy: no Python loop runs over vertices or faces, so the
-tables for a 1M-vertex mesh build in seconds.
+tables for a 1M-vertex mesh build in about a second (no global sort: see :func:`_edge_table`).
 
 The primary layout is CSR: ``offsets (n+1,)`` and ``neighbors (2E,)``, where the row of vertex
 ``v`` is ``neighbors[offsets[v]:offsets[v+1]]``. A regular vertex's row holds its six
@@ -222,28 +222,29 @@ def build_topology(faces, n_vertices: int | None = None, *, allow_empty: bool = 
     """
     n = _default_vertex_count(faces) if n_vertices is None else int(n_vertices)
     F = validate_faces(faces, n, allow_empty=allow_empty)
-    cv, cb, cc = _corners(F)
-    et = _edge_table(cv, cb, n)
+    et = _edge_table(F, n)
     flags = _vertex_flags(et)
-    # Fan nodes are CSR entries: corner (v, b, c) links the entry (v, b) with the entry (v, c).
-    node_b, node_c = _entry_position(et, cv, cb), _entry_position(et, cv, cc)
-    kind, orientable = _classify(et.valence, _fan_count(et, node_b, node_c), flags)
-    ok = orientable[cv]
-    nxt, has_pred = _successors(et, node_b[ok], node_c[ok])
-    neighbors, ring_ordered = _order_rings(et, nxt, has_pred, orientable, flags.boundary)
-    kind[(kind == REGULAR) & orientable & ~ring_ordered] = IRREGULAR  # walk failed: demote
+    node_b, node_c = _corner_nodes(et)
+    walkable = (et.valence > 0) & ~flags.nonmanifold_edge & ~flags.flipped
+    ok = walkable[F.reshape(-1)]
+    nxt, has_pred = _successors(et.n_entries, node_b[ok], node_c[ok])
+    source, ring_ordered = _order_rings(et, nxt, has_pred, walkable, flags.boundary)
+    single_fan = ring_ordered | _single_fans(et, node_b, node_c, flags.flipped & ~flags.nonmanifold_edge, F)
+    kind = _classify(et.valence, single_fan, ring_ordered, flags)
+    new_of_old = np.empty_like(source)
+    new_of_old[source] = np.arange(source.shape[0])
     return Topology(
         n_vertices=n,
         faces=F,
         offsets=et.offsets,
-        neighbors=neighbors.astype(np.int32),
-        reverse=_reverse_table(neighbors, et.src, n),
+        neighbors=et.dst[source].astype(np.int32),
+        reverse=new_of_old[et.reverse[source]].astype(np.int32),
         valence=et.valence,
         kind=kind,
         ring_ordered=ring_ordered,
-        flipped_edges=int(et.flipped.sum()),
-        boundary_edges=int(et.boundary.sum()),
-        nonmanifold_edges=int(et.nonmanifold.sum()),
+        flipped_edges=int(et.flipped.sum()) // 2,
+        boundary_edges=int(et.boundary.sum()) // 2,
+        nonmanifold_edges=int(et.nonmanifold.sum()) // 2,
     )
 
 
@@ -257,71 +258,81 @@ def _default_vertex_count(faces) -> int:
     return 1
 
 
-def _corners(F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The ``3m`` corners ``(cv, cb, cc)``: corner (f, i) is vertex ``cv = F[f, i]`` followed by
-    the face's next two vertices ``cb``, ``cc``; going from ``cb`` to ``cc`` turns
-    counter-clockwise around ``cv``."""
-    cv = F.reshape(-1)
-    cb = F[:, [1, 2, 0]].reshape(-1)
-    cc = F[:, [2, 0, 1]].reshape(-1)
-    return cv, cb, cc
-
-
 class _EdgeTable(NamedTuple):
-    """Undirected edges of a mesh (E of them) and its directed CSR entries (2E, sorted by
-    ``(src, dst)``)."""
+    """The directed CSR entries of a mesh (2E of them, sorted by ``(src, dst)``; entry ``(a, b)``
+    and entry ``(b, a)`` both exist for every edge) and the faces on each edge."""
 
     n: int  #: number of vertices
-    boundary: np.ndarray  #: (E,) bool, edge in one face
-    nonmanifold: np.ndarray  #: (E,) bool, edge in more than two faces
-    flipped: np.ndarray  #: (E,) bool, interior edge whose two faces run it the same way
     src: np.ndarray  #: (2E,) int64, row vertex of each entry
     dst: np.ndarray  #: (2E,) int64, neighbour of each entry (rows sorted by index)
-    key: np.ndarray  #: (2E,) int64, ``src * n + dst``, ascending
-    edge_of_entry: np.ndarray  #: (2E,) int64, undirected edge of each entry
+    reverse: np.ndarray  #: (2E,) int64, position of the entry (dst, src)
+    boundary: np.ndarray  #: (2E,) bool, edge in one face
+    nonmanifold: np.ndarray  #: (2E,) bool, edge in more than two faces
+    flipped: np.ndarray  #: (2E,) bool, edge in two faces that run it the same way
     valence: np.ndarray  #: (n,) int32
     offsets: np.ndarray  #: (n+1,) int64, CSR row pointers
+    node: np.ndarray  #: (3m,) int64, the entry (a, b) of each half-edge a -> b (corner order)
+
+    @property
+    def n_entries(self) -> int:
+        return int(self.dst.shape[0])
 
 
-def _edge_table(cv: np.ndarray, cb: np.ndarray, n: int) -> _EdgeTable:
-    """Undirected edges from the half-edges ``cv -> cb`` (one per corner), their face counts
-    and orientation flags, and the sorted directed CSR entries."""
-    lo = np.minimum(cv, cb)
-    hi = np.maximum(cv, cb)
-    ukey, einv, ecount = np.unique(lo * n + hi, return_inverse=True, return_counts=True)
-    # How many of an edge's half-edges run from its smaller to its larger vertex: exactly one
-    # of the two on a consistently oriented interior edge.
-    forward = (cv < cb).astype(np.int64)
-    fsum = np.bincount(einv, weights=forward, minlength=ukey.shape[0])
-
-    # Each undirected edge a-b gives the entries (a, b) and (b, a).
-    ea = ukey // n
-    eb = ukey % n
-    src = np.concatenate([ea, eb])
-    dst = np.concatenate([eb, ea])
-    order = np.lexsort((dst, src))
-    src = src[order]
-    dst = dst[order]
-    valence = np.bincount(src, minlength=n).astype(np.int32)
-    offsets = np.zeros(n + 1, dtype=np.int64)
-    np.cumsum(valence, out=offsets[1:])
+def _edge_table(F: np.ndarray, n: int) -> _EdgeTable:
+    """The sorted entries from the half-edges ``F[:, i] -> F[:, i+1]``, with no global sort:
+    each half-edge ``a -> b`` is listed as ``(a, b)`` and, reversed, as ``(b, a)``; SciPy's
+    compressed assembly groups the list by row (a counting sort), a sort within each row orders
+    it by neighbour, and the runs of equal neighbours are the entries."""
+    h = F.shape[0] * 3
+    a = F.reshape(-1)
+    b = F[:, [1, 2, 0]].reshape(-1)
+    idx = np.int32 if max(n, 2 * h) < 2**31 else np.int64
+    rows, cols = np.concatenate([a, b]).astype(idx), np.concatenate([b, a]).astype(idx)
+    # Row grouping: the tags are distinct column indices, so nothing is merged.
+    by_row = sp.csr_array((cols, (rows, np.arange(2 * h, dtype=idx))), shape=(n, 2 * h))
+    grouped = sp.csr_array((by_row.indices, by_row.data, by_row.indptr), shape=(n, n))
+    grouped.sort_indices()  # within each row, by neighbour; data: the tag of each item
+    nbr, tag = grouped.indices, grouped.data
+    row_start = np.zeros(2 * h, dtype=bool)
+    row_start[grouped.indptr[:-1][np.diff(grouped.indptr) > 0]] = True
+    first = row_start.copy()
+    first[1:] |= nbr[1:] != nbr[:-1]
+    before = np.zeros(2 * h + 1, dtype=np.int64)  # entries before each item
+    np.cumsum(first, out=before[1:])
+    entry = before[1:] - 1  # the entry of each item
+    entry_of_tag = np.empty(2 * h, dtype=np.int64)
+    entry_of_tag[tag] = entry
+    offsets = before[grouped.indptr]
+    n_entries = int(offsets[-1])
+    forward = np.bincount(entry[tag < h], minlength=n_entries)
+    faces_on_edge = np.bincount(entry, minlength=n_entries)
+    reverse = np.empty(n_entries, dtype=np.int64)
+    reverse[entry_of_tag[:h]] = entry_of_tag[h:]
+    reverse[entry_of_tag[h:]] = entry_of_tag[:h]
+    valence = np.diff(offsets).astype(np.int32)
     return _EdgeTable(
         n=n,
-        boundary=ecount == 1,
-        nonmanifold=ecount > 2,
-        flipped=(ecount == 2) & (fsum != 1),
-        src=src,
-        dst=dst,
-        key=src * n + dst,
-        edge_of_entry=np.concatenate([np.arange(ukey.shape[0])] * 2)[order],
+        src=np.repeat(np.arange(n, dtype=np.int64), valence),
+        dst=nbr[first].astype(np.int64),
+        reverse=reverse,
+        boundary=faces_on_edge == 1,
+        nonmanifold=faces_on_edge > 2,
+        flipped=(faces_on_edge == 2) & (forward != 1),
         valence=valence,
         offsets=offsets,
+        node=entry_of_tag[:h],
     )
 
 
-def _entry_position(et: _EdgeTable, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """CSR position of the entry ``(a, b)`` (which must exist)."""
-    return np.searchsorted(et.key, a * et.n + b)
+def _corner_nodes(et: _EdgeTable) -> tuple[np.ndarray, np.ndarray]:
+    """The fan links of the ``3m`` corners. Corner ``(f, i)`` is vertex ``v = F[f, i]`` with the
+    face's next two vertices ``b``, ``c`` (``b -> c`` turns counter-clockwise around ``v``); it
+    links the entries ``(v, b)`` and ``(v, c)``, returned as ``(node_b, node_c)``. ``(v, b)`` is
+    the entry of the half-edge ``v -> b``; ``(v, c)`` is the reverse of the entry of ``c -> v``,
+    the face's half-edge at its corner ``c``."""
+    node_b = et.node
+    node_c = et.reverse[node_b.reshape(-1, 3)[:, [2, 0, 1]].reshape(-1)]
+    return node_b, node_c
 
 
 class _VertexFlags(NamedTuple):
@@ -341,51 +352,50 @@ def _vertex_flags(et: _EdgeTable) -> _VertexFlags:
     )
 
 
-def _touches(et: _EdgeTable, edge_mask: np.ndarray) -> np.ndarray:
-    """(n,) bool: the vertices with at least one edge in ``edge_mask``."""
+def _touches(et: _EdgeTable, entry_mask: np.ndarray) -> np.ndarray:
+    """(n,) bool: the vertices with at least one entry in ``entry_mask``."""
     out = np.zeros(et.n, dtype=bool)
-    if np.any(edge_mask):
-        out[et.src[edge_mask[et.edge_of_entry]]] = True
+    out[et.src[entry_mask]] = True
     return out
 
 
-def _fan_count(et: _EdgeTable, node_b: np.ndarray, node_c: np.ndarray) -> np.ndarray:
-    """(n,) number of fans of each vertex: the connected components, per vertex, of the corner
-    graph whose nodes are the CSR entries and whose links are the corners ``node_b -> node_c``."""
-    n_entries = et.src.shape[0]
-    g = sp.coo_matrix(
-        (np.ones(node_b.shape[0], dtype=np.int8), (node_b, node_c)), shape=(n_entries, n_entries)
-    ).tocsr()
+def _single_fans(et: _EdgeTable, node_b: np.ndarray, node_c: np.ndarray, which: np.ndarray,
+                 F: np.ndarray) -> np.ndarray:
+    """(n,) bool: the vertices of ``which`` whose corners form one fan, that is one connected
+    component of the corner graph (nodes: the vertex's entries; links: its corners). For the
+    vertices the ring walk cannot follow (a flipped edge gives a node two successors); the
+    others' fans are counted by the walk."""
+    out = np.zeros(et.n, dtype=bool)
+    if not np.any(which):
+        return out
+    sel = which[F.reshape(-1)]
+    g = sp.coo_array((np.ones(int(sel.sum()), dtype=np.int8), (node_b[sel], node_c[sel])),
+                     shape=(et.n_entries, et.n_entries)).tocsr()
     ncomp, labels = connected_components(g, directed=True, connection="weak")
     comp_vertex = np.zeros(ncomp, dtype=np.int64)
     comp_vertex[labels] = et.src
-    return np.bincount(comp_vertex, minlength=et.n)
+    out[which & (np.bincount(comp_vertex, minlength=et.n) == 1)] = True
+    return out
 
 
-def _classify(valence: np.ndarray, n_fans: np.ndarray, flags: _VertexFlags) -> tuple[np.ndarray, np.ndarray]:
-    """Vertex kinds ``(n,) int8`` and the ``(n,) bool`` mask of orientable vertices (one fan,
-    no non-manifold or flipped edge), whose rings can be put in order.
-
-    Isolated beats non-manifold beats boundary beats irregular; REGULAR is an orientable
-    interior vertex of valence 6.
-    """
+def _classify(valence: np.ndarray, single_fan: np.ndarray, ring_ordered: np.ndarray, flags: _VertexFlags) -> np.ndarray:
+    """Vertex kinds ``(n,) int8``. Isolated beats non-manifold (more than one fan, or an edge in
+    more than two faces) beats boundary beats irregular; REGULAR is an interior vertex of valence
+    6 whose ring is in order (one fan, consistently oriented)."""
     isolated = valence == 0
-    single_fan = (n_fans == 1) & ~flags.nonmanifold_edge
-    nonmanifold = ~isolated & ~single_fan
+    nonmanifold = ~isolated & ~(single_fan & ~flags.nonmanifold_edge)
     kind = np.full(valence.shape[0], IRREGULAR, dtype=np.int8)
     kind[flags.boundary] = BOUNDARY
     kind[nonmanifold] = NONMANIFOLD
     kind[isolated] = ISOLATED
-    orientable = single_fan & ~flags.flipped & ~isolated
-    kind[(kind == IRREGULAR) & (valence == 6) & orientable] = REGULAR
-    return kind, orientable
+    kind[(kind == IRREGULAR) & (valence == 6) & ring_ordered] = REGULAR
+    return kind
 
 
-def _successors(et: _EdgeTable, node_b: np.ndarray, node_c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _successors(n_entries: int, node_b: np.ndarray, node_c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Successor of each fan node around its vertex, ``-1`` where none, and whether a node has
-    a predecessor, from the corners ``node_b -> node_c`` of the orientable vertices (on which
-    both are unique)."""
-    n_entries = et.src.shape[0]
+    a predecessor, from the corners ``node_b -> node_c`` of the walkable vertices (no flipped or
+    non-manifold edge: every node has at most one successor and one predecessor)."""
     nxt = np.full(n_entries, -1, dtype=np.int64)
     nxt[node_b] = node_c
     has_pred = np.zeros(n_entries, dtype=bool)
@@ -394,65 +404,59 @@ def _successors(et: _EdgeTable, node_b: np.ndarray, node_c: np.ndarray) -> tuple
 
 
 def _order_rings(
-    et: _EdgeTable, nxt: np.ndarray, has_pred: np.ndarray, orientable: np.ndarray, v_boundary: np.ndarray
+    et: _EdgeTable, nxt: np.ndarray, has_pred: np.ndarray, walkable: np.ndarray, v_boundary: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Walk each orientable fan from its start node and write the ordered rows.
+    """Walk the fan of each walkable vertex from its start node and put its row in that order.
 
-    Returns ``(neighbors, ring_ordered)``: the (2E,) int64 neighbour column, where the row of
-    each vertex whose walk succeeded follows its fan and every other row stays sorted by
-    index, and the (n,) bool mask of those vertices.
+    Returns ``(source, ring_ordered)``: the (2E,) int64 sorted position each entry of the new
+    table comes from, where the row of each vertex whose walk went round its one fan follows
+    that fan and every other row stays sorted by index, and the (n,) bool mask of those
+    vertices.
     """
-    neighbors = et.dst.copy()
+    source = np.arange(et.n_entries, dtype=np.int64)
     ring_ordered = np.zeros(et.n, dtype=bool)
-    walk_v = np.flatnonzero(orientable)
+    walk_v = np.flatnonzero(walkable)
     if not walk_v.size:
-        return neighbors, ring_ordered
-    start = _walk_starts(et, walk_v, has_pred, orientable, v_boundary)
+        return source, ring_ordered
+    start = _walk_starts(et, walk_v, has_pred, v_boundary)
     lengths = et.valence[walk_v].astype(np.int64)
     # Longest walks first: the walks still running at any step are then a prefix.
     order_v = np.argsort(-lengths, kind="stable")
     walk_v, start, lengths = walk_v[order_v], start[order_v], lengths[order_v]
     out_off = np.zeros(walk_v.size + 1, dtype=np.int64)
     np.cumsum(lengths, out=out_off[1:])
-    ordered, valid = _walk(et.dst, nxt, start, lengths, out_off)
-    # A correct walk visits every neighbour once.
+    ordered, valid = _walk(nxt, start, lengths, out_off)
+    # Write the ordered rows of the vertices whose walk succeeded over their sorted rows.
     seg = np.repeat(np.arange(walk_v.size), lengths)  # the walk of each entry of `ordered`
-    key = np.sort(seg * et.n + ordered)
-    same = key[1:] == key[:-1]
-    valid[key[1:][same] // et.n] = False
-    # Scatter the ordered rows of the vertices whose walk succeeded back into the CSR rows.
     keep = valid[seg]
     local = np.arange(ordered.shape[0]) - out_off[seg]
-    neighbors[(et.offsets[walk_v][seg] + local)[keep]] = ordered[keep]
+    source[(et.offsets[walk_v][seg] + local)[keep]] = ordered[keep]
     ring_ordered[walk_v[valid]] = True
-    return neighbors, ring_ordered
+    return source, ring_ordered
 
 
-def _walk_starts(
-    et: _EdgeTable, walk_v: np.ndarray, has_pred: np.ndarray, orientable: np.ndarray, v_boundary: np.ndarray
-) -> np.ndarray:
+def _walk_starts(et: _EdgeTable, walk_v: np.ndarray, has_pred: np.ndarray, v_boundary: np.ndarray) -> np.ndarray:
     """Start node of each walk: the smallest neighbour (the row's first entry) for a closed fan,
-    the chain's first node (the one without predecessor) for a boundary vertex; -1 if none."""
+    a node without predecessor (the chain's first) for a boundary vertex; -1 if none."""
     start = et.offsets[walk_v]
     bnd = v_boundary[walk_v]
     if np.any(bnd):
-        heads = np.flatnonzero(~has_pred)
-        rows = et.src[heads]  # nodes without predecessor, one per orientable boundary vertex
-        sel = orientable[rows] & v_boundary[rows]
         head_of = np.full(et.n, -1, dtype=np.int64)
-        head_of[rows[sel]] = heads[sel]
+        rows = np.zeros(et.n, dtype=bool)
+        rows[walk_v[bnd]] = True
+        heads = np.flatnonzero(~has_pred & rows[et.src])
+        head_of[et.src[heads]] = heads
         start[bnd] = head_of[walk_v[bnd]]
     return start
 
 
-def _walk(
-    dst: np.ndarray, nxt: np.ndarray, start: np.ndarray, lengths: np.ndarray, out_off: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+def _walk(nxt: np.ndarray, start: np.ndarray, lengths: np.ndarray, out_off: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Follow ``nxt`` from ``start`` for ``lengths`` steps, all walks at once (``lengths``
-    non-increasing); walk ``i`` writes its neighbours to ``ordered[out_off[i]:out_off[i+1]]``.
+    non-increasing); walk ``i`` writes the nodes it visits to ``ordered[out_off[i]:out_off[i+1]]``.
 
     Returns ``(ordered, valid)``, ``valid`` false for the walks that ran off a chain (reached
-    ``-1``) before their length.
+    ``-1``) or came back to their start before their length. No node has two predecessors, so
+    a walk that does neither visits ``lengths`` distinct nodes: all of its vertex's entries.
     """
     cur = start.copy()
     ordered = np.zeros(int(lengths.sum()), dtype=np.int64)
@@ -464,21 +468,12 @@ def _walk(
         if not active:
             break
         c = cur[:active]
-        bad = c < 0
+        bad = (c < 0) | ((c == start[:active]) if step else False)
         valid[:active] &= ~bad
         cs = np.where(bad, 0, c)
-        ordered[out_off[:active] + step] = dst[cs]
+        ordered[out_off[:active] + step] = cs
         cur[:active] = np.where(bad, -1, nxt[cs])
     return ordered, valid
-
-
-def _reverse_table(neighbors: np.ndarray, rows: np.ndarray, n: int) -> np.ndarray:
-    """(2E,) int32: for each entry ``(rows[p], neighbors[p])``, the position of the entry
-    ``(neighbors[p], rows[p])``."""
-    key = rows.astype(np.int64) * n + neighbors.astype(np.int64)
-    sorter = np.argsort(key, kind="stable")
-    q = np.searchsorted(key[sorter], neighbors.astype(np.int64) * n + rows)
-    return sorter[q].astype(np.int32)
 
 
 def locality_permutation(topo: Topology) -> tuple[np.ndarray, np.ndarray]:
