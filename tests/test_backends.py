@@ -8,7 +8,7 @@ import warpframe as wf
 import warpframe.backends
 from warpframe.backends import warp as wb
 from warpframe.meshes import icosphere
-from warpframe.model import FrameOps, odd_weights, project
+from warpframe.model import FrameOps, energy_terms, odd_weights, project
 from warpframe.options import fidelity_weights
 from warpframe.solver import pd_steps
 from warpframe.topology import build_topology
@@ -268,6 +268,28 @@ def test_primal_dual_steps_and_gap_match_oracle(mixed, backend, device, group, o
     w = ops.high_adjoint(D * got.dual()[1])  # −Kᵀy with y = −y2
     conj = np.sum(w * noisy) + np.sum(np.maximum(np.abs(w) - w1, 0) ** 2) / (2 * lam)
     assert g == pytest.approx(e + conj, rel=1e-9)
+
+
+@pytest.mark.parametrize("backend, device", BACKENDS, ids=IDS)
+@pytest.mark.parametrize("fidelity, group, odd", [("l1+l2", "coordinate", 0.0), ("l1", "vertex", 1.0),
+                                                  ("l2", "none", 0.4)])
+def test_energy_on_the_device_matches_the_model(mixed, backend, device, fidelity, group, odd):
+    # the initial energy E(S̃) that the solver now takes from the backend, and E(X) after steps,
+    # against the model's energy_terms on the host (also for "l1", where λ = 0)
+    _skip_no_fp64(backend, device, np.float64)
+    V, F = mixed
+    topo = build_topology(F, len(V))
+    noisy = V + 0.05 * np.random.default_rng(4).standard_normal(V.shape)
+    w1, lam = fidelity_weights(fidelity, 30.0)
+    be = warpframe.backends.get(backend)
+    st = be.solver(be.mesh(topo, device=device, dtype=np.float64), noisy, lam=lam, nu=3.0, w1=w1, group=group,
+                   odd_weight=odd)
+    model = dict(lam=30.0, nu=3.0, fidelity=fidelity, group=group, odd_weight=odd)
+    assert st.energy() == pytest.approx(energy_terms(noisy, noisy, topo, **model)["total"], rel=1e-12)
+    st.apg(1.0, 0.01, 4)
+    X = st.result()
+    assert rel(X, noisy) > 1e-4
+    assert st.energy() == pytest.approx(energy_terms(X, noisy, topo, **model)["total"], rel=1e-10)
 
 
 @pytest.mark.parametrize("backend, device", BACKENDS, ids=IDS)

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import backends
-from .model import FrameOps, component_normalization, denormalize, energy_terms, field_normalization, normalize
+from .model import component_normalization, denormalize, field_normalization, normalize
 from .options import RESIDUAL_TOL, SCHEDULES, Options, Schedule, fidelity_weights
 from .refine import refine
 from .topology import Topology, build_topology, validate_vertices
@@ -314,7 +314,6 @@ class Denoiser:
         self.options = _merge(options, overrides)
         self.options.resolve("surface")  # fail early on a bad option
         self._meshes: dict = {}
-        self._ops = None
 
     @property
     def n_vertices(self) -> int:
@@ -382,9 +381,7 @@ class Denoiser:
             # ‖D W_high‖ ≤ ‖W_high‖ for ω ≤ 1, so the full operator's norm is a safe Lipschitz bound
             # (for ω = 0 it is 1-30 % above the exact one on fandisk, rockerarm and twelve).
             tables.lipschitz_w = state.op_norm_sq(POWER_ITERS, 0) * LIPSCHITZ_SAFETY
-        if self._ops is None:
-            self._ops = FrameOps(self.topology)  # the host's operator, for the initial energy
-        E0 = energy_terms(Sn, Sn, self.topology, **opts.model(), ops=self._ops)["total"]
+        E0 = state.energy()  # at S̃, by the backend
         res = DenoiseResult(vertices=S, initial_energy=E0, lipschitz_w=tables.lipschitz_w, backend=tables.backend.name,
                             device=state.device_name, params=_params(opts, kind),
                             model={**opts.model(), "frame": (centre, scale)})

@@ -95,6 +95,8 @@ class SolverState(Protocol):
 
     def gap(self) -> tuple[float, float]: ...  # (duality gap, energy) of the current iterate and y2
 
+    def energy(self) -> float: ...  # E(X) of the current iterate
+
     def result(self) -> np.ndarray: ...  # (n, d)
 
     def dual(self) -> tuple[np.ndarray, np.ndarray]: ...  # (y1 (n, d), y2 (n, 6, d))
@@ -406,6 +408,12 @@ class DeviceSolver:
                                "dual_update.")
         self.gap_step.run()
         return self.reduce(self.res_v), self.reduce(self.energy_v)
+
+    def energy(self) -> float:
+        """E(X) of the current iterate, on the device: the gap kernel's energy sum, which does not
+        read y2 (its gap sum, which does, is not returned)."""
+        self.gap_step.run()
+        return self.reduce(self.energy_v)
 
     def result(self) -> np.ndarray:
         return self.mesh.download(self.X, self.d)

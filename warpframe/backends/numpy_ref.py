@@ -74,10 +74,7 @@ class SolverState:
         y2 = project(self.y2 - sigma * high, self.nu, self.group)
         res = (float(np.sum((y1 - self.y1) ** 2)) + float(np.sum((y2 - self.y2) ** 2))) / sigma**2
         self.y1, self.y2 = y1, y2
-        r = self.X - self.St
-        energy = self.w1 * float(np.sum(np.abs(r))) + 0.5 * self.lam * float(np.sum(r * r))
-        energy += self.nu * group_norm_sum(high, self.group)
-        return res, energy
+        return res, self._energy(self.X - self.St, high)
 
     def pd_iterations(self, steps: np.ndarray) -> None:
         """Primal-dual iterations (docs/design.md §3b), one per row (σ, τ, θ); the dual is
@@ -99,10 +96,17 @@ class SolverState:
         z = self.X - self.St
         w = self.ops.high_adjoint(self.D * self.y2)  # −Kᵀy
         high = self.D * self.ops.high(self.X)
-        fid = self.w1 * np.abs(z) + 0.5 * self.lam * z * z
         conj = np.maximum(np.abs(w) - self.w1, 0.0) ** 2 / (2.0 * self.lam)
-        energy = float(np.sum(fid)) + self.nu * group_norm_sum(high, self.group)
+        energy = self._energy(z, high)
         return energy + float(np.sum(conj) - np.sum(w * z) + np.sum(self.y2 * high)), energy
+
+    def energy(self) -> float:
+        """E(X) of the current iterate."""
+        return self._energy(self.X - self.St, self.D * self.ops.high(self.X))
+
+    def _energy(self, z: np.ndarray, high: np.ndarray) -> float:
+        fid = self.w1 * float(np.sum(np.abs(z))) + 0.5 * self.lam * float(np.sum(z * z))
+        return fid + self.nu * group_norm_sum(high, self.group)
 
     def result(self) -> np.ndarray:
         return self.X.copy()
