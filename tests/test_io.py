@@ -385,3 +385,22 @@ def test_output_that_is_a_directory_says_so(tmp_path):
             line = assert_one_line_error(p, match="is a directory")
             assert "--force" not in line, line
     assert os.listdir(tmp_path / "somedir") == []
+
+
+def test_truncated_or_faceless_ascii_ply_is_named(tmp_path):
+    """PLY files are parsed without trimesh's scene round trip; a cut-off ASCII file, whose parse
+    holds no faces, is still reported as unreadable, and a point cloud as having no faces."""
+    head = ("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+            "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n")
+    whole = tmp_path / "whole.ply"
+    whole.write_text(head + "3 0 1 2\n")
+    m = load_mesh(whole)
+    assert m.faces.tolist() == [[0, 1, 2]] and np.asarray(m.vertices).shape == (3, 3)
+    cut = tmp_path / "cut.ply"
+    cut.write_text(head)
+    with pytest.raises(MeshFileError, match=r"cut.ply: not a readable PLY mesh \(the header declares 1 face, none"):
+        load_mesh(cut)
+    cloud = tmp_path / "cloud.ply"
+    cloud.write_text(head.replace("element face 1\nproperty list uchar int vertex_indices\n", ""))
+    with pytest.raises(MeshFileError, match="cloud.ply: the mesh has no faces"):
+        load_mesh(cloud)

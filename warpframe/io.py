@@ -274,6 +274,19 @@ def welded(mesh, *, weld: bool | None = None):
     return V[first], Fw[ok], inverse
 
 
+def _read_ply(p: Path):
+    """trimesh's PLY parser without the scene round trip of ``trimesh.load``, which wraps the
+    mesh in a Scene and deep-copies it back out: a quarter of the time at 4M vertices
+    (bench/results/io_large.md)."""
+    import trimesh
+    from trimesh.exchange.ply import load_ply
+
+    with open(p, "rb") as fh:
+        kwargs = load_ply(fh, resolver=trimesh.resolvers.FilePathResolver(str(p)))
+    kwargs.pop("process", None)
+    return trimesh.Trimesh(**kwargs, process=False)
+
+
 def load_mesh(path, *, notices: list | None = None):
     """Load a triangle mesh (PLY, OBJ, OFF, STL, GLB) and check it.
 
@@ -324,6 +337,8 @@ def load_mesh(path, *, notices: list | None = None):
                 mesh = trimesh.load(io.BytesIO(fixed), file_type="obj", resolver=resolver, process=False, force="mesh")
             else:
                 mesh = trimesh.load(p, process=False, force="mesh")
+        elif ext == "ply":
+            mesh = _read_ply(p)
         else:
             mesh = trimesh.load(p, process=False, force="mesh")
     except MeshFileError:
@@ -333,7 +348,11 @@ def load_mesh(path, *, notices: list | None = None):
         raise MeshFileError(f"{p}: not a readable {ext.upper()} mesh ({msg})") from None
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.vertices) == 0:
         raise MeshFileError(f"{p}: contains no triangle mesh")
+    declared = _declared_faces(p, ext, data)
     if len(mesh.faces) == 0:
+        if declared:  # a truncated ASCII PLY parses to no faces
+            raise MeshFileError(f"{p}: not a readable {ext.upper()} mesh (the header declares {declared} face{'s' if declared != 1 else ''}, "
+                                "none could be read)")
         raise MeshFileError(f"{p}: the mesh has no faces")
     faces = np.asarray(mesh.faces)
     if faces.ndim != 2 or faces.shape[1] != 3:
@@ -343,7 +362,6 @@ def load_mesh(path, *, notices: list | None = None):
         validate_faces(faces, len(mesh.vertices))
     except (ValueError, TypeError) as exc:
         raise MeshFileError(f"{p}: {exc}") from None
-    declared = _declared_faces(p, ext, data)
     if declared is not None and declared < len(faces) and notices is not None:
         notices.append(f"{p}: {declared} polygon faces were triangulated into {len(faces)} triangles")
     rec: dict = {"format": ext, "dtype": "float32" if ext in ("stl", "glb") else "float64"}

@@ -1,0 +1,153 @@
+"""Where the time of one default denoise goes: each host stage next to the solve.
+
+    python bench/host_stages.py [--baseline PKGDIR] [--sizes 163842,655362,1000000]
+
+One `wf.denoise(noisy, faces)` per mesh with the defaults (backend "auto", float32), kernels
+warm, under the quality protocol's mixed noise. The stages are timed by wrapping the functions
+that run them (whichever of them the package in use has):
+
+- topology: `build_topology`, the neighbour tables from the faces;
+- tables: the backend's `mesh`, the device tables and their upload;
+- power iteration: `op_norm_sq`, ‖W_high‖² for the step sizes;
+- initial energy: E(S̃), on the device (`SolverState.energy`) or, before that, on the host
+  (`energy_terms` with its `FrameOps`);
+- solve: `iterate`, the primal-dual or ALM loop;
+- refine: `refine`, the normals, polish and displacement stages;
+- other: the rest of the wall time (normalisation, validation, downloads).
+
+``--baseline PKGDIR`` runs the same measurement, in the same run and one after the other, on a
+package installed in PKGDIR (for example an earlier commit, `pip install --no-deps --target
+PKGDIR <checkout>`), and the table gives both. Writes bench/results/host_stages.{md,json}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+STAGES = ("topology", "tables", "power iteration", "initial energy", "solve", "refine")
+#: (stage, module, attribute) wrapped when present; nested calls of one stage count once
+WRAPPED = (
+    ("topology", "warpframe.solver", "build_topology"),
+    ("tables", "warpframe.backends.core", "DeviceBackend.mesh"),
+    ("power iteration", "warpframe.backends.core", "DeviceMesh.op_norm_sq"),
+    ("initial energy", "warpframe.backends.core", "DeviceSolver.energy"),
+    ("initial energy", "warpframe.solver", "energy_terms"),
+    ("initial energy", "warpframe.solver", "FrameOps"),
+    ("solve", "warpframe.solver", "iterate"),
+    ("refine", "warpframe.solver", "refine"),
+)
+
+
+def mesh_of_size(n: int):
+    """An icosphere when ``n`` is one (10·4^k + 2), else a torus lattice of about ``n`` vertices."""
+    from warpframe.meshes import icosphere, torus
+
+    for k in range(12):
+        if 10 * 4**k + 2 == n:
+            return icosphere(k)
+    a = int(round(np.sqrt(n * 1.6)))
+    return torus(a, max(3, int(round(n / a))))
+
+
+def install_timers(clock: dict):
+    import importlib
+
+    def wrap(stage, fn):
+        def timed(*a, **kw):
+            if clock.get("_in") == stage:
+                return fn(*a, **kw)
+            outer, clock["_in"] = clock.get("_in"), stage
+            t = time.perf_counter()
+            try:
+                return fn(*a, **kw)
+            finally:
+                clock[stage] = clock.get(stage, 0.0) + time.perf_counter() - t
+                clock["_in"] = outer
+        return timed
+
+    for stage, module, attr in WRAPPED:
+        mod = importlib.import_module(module)
+        owner, name = (getattr(mod, attr.split(".")[0], None), attr.split(".")[1]) if "." in attr else (mod, attr)
+        if owner is not None and hasattr(owner, name):
+            setattr(owner, name, wrap(stage, getattr(owner, name)))
+
+
+def measure(sizes: list[int]) -> list[dict]:
+    import warpframe as wf
+
+    clock: dict = {}
+    install_timers(clock)
+    wf.denoise(np.eye(3), np.array([[0, 1, 2]]))  # load the kernel modules before timing
+    out = []
+    for n in sizes:
+        V, F = mesh_of_size(n)
+        noisy, _ = wf.add_mixed_noise(V, F, impulse_ratio=0.2, sigma=0.2, amplitude=1.0, seed=0)
+        clock.clear()
+        t = time.perf_counter()
+        res = wf.denoise(noisy, F)
+        total = time.perf_counter() - t
+        rec = {"n": len(V), "total": total, "backend": res.backend, "converged": bool(res.converged),
+               "operator_applications": getattr(res, "operator_applications", None),
+               "snr": wf.snr(res.vertices, V)}
+        rec.update({s: clock.get(s, 0.0) for s in STAGES})
+        rec["other"] = total - sum(clock.get(s, 0.0) for s in STAGES)
+        print(json.dumps(rec), flush=True)
+        out.append(rec)
+    return out
+
+
+def run_elsewhere(pkgdir: str, sizes: list[int]) -> list[dict]:
+    """The same measurement in a fresh interpreter that imports the package in ``pkgdir``."""
+    env = dict(os.environ, PYTHONPATH=pkgdir)
+    p = subprocess.run([sys.executable, __file__, "--child", "--sizes", ",".join(map(str, sizes))],
+                       env=env, cwd="/", capture_output=True, text=True, check=True)
+    return [json.loads(line) for line in p.stdout.splitlines() if line.startswith("{")]
+
+
+def report(new: list[dict], base: list[dict] | None) -> None:
+    sys.path.insert(0, str(HERE))
+    from common import machine_line, md_table, write_json, write_report
+
+    cols = STAGES + ("other",)
+    rows = []
+    for label, recs in (("baseline", base or []), ("this tree", new)):
+        for r in recs:
+            host = sum(r[s] for s in cols if s != "solve")
+            rows.append([label, r["n"], f"{r['total']:.2f}"] + [f"{r[s]:.2f}" for s in cols]
+                        + [f"{100 * host / r['total']:.0f} %", r["operator_applications"] or "",
+                           f"{r['snr']:.2f}"])
+    table = md_table(["code", "n", "total (s)"] + [f"{s} (s)" for s in cols]
+                     + ["host share", "W/Wᵀ pairs", "SNR (dB)"], rows)
+    lines = [machine_line(), "",
+             "One default `wf.denoise` per mesh (backend auto, float32, kernels warm), mixed noise "
+             "(20 % impulses within ±1 edge, Gaussian 0.2 edges, seed 0). Host share: every stage "
+             "but the solve, as a share of the total.", "", table]
+    write_report("host_stages.md", "Host stages of one denoise", lines)
+    write_json("host_stages.json", {"this_tree": new, "baseline": base})
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", default="163842,655362,1000000")
+    ap.add_argument("--baseline", help="a directory holding an installed earlier warpframe")
+    ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    a = ap.parse_args()
+    sizes = [int(s) for s in a.sizes.split(",")]
+    if a.child:
+        measure(sizes)
+        return
+    base = run_elsewhere(a.baseline, sizes) if a.baseline else None
+    report(measure(sizes), base)
+
+
+if __name__ == "__main__":
+    main()
