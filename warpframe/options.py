@@ -72,8 +72,9 @@ class Schedule:
     #: Fixed APG step; None (the default) uses τ = 1/L. The paper's τ = 1 diverges for L > 2.
     tau: float | None = None
     method: str = "alm"
-    #: Primal-dual only: the first step over ḡ/ν (solver.first_step), measured in bench/results/convergence.md.
-    tau_scale: float = 0.6
+    #: Primal-dual only: the first step over ḡ/ν (solver.first_step), fitted on a training split of
+    #: procedural meshes and noise families and reported on real models in bench/results/first_step.md.
+    tau_scale: float = 3.0
 
     def next(self, sigma: float) -> float:
         return min(sigma * self.growth + self.step, self.sigma_max)

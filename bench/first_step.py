@@ -1,0 +1,125 @@
+"""The primal-dual first step τ₀ = tau_scale · ḡ/ν, fitted on a training split, reported on the rest.
+
+    python bench/first_step.py [--quick]
+
+The default solver's work to the default tolerance (W/Wᵀ pairs, certificate included, until
+the certified relative gap is 1e-4) for candidate values of ``Schedule.tau_scale``; "balanced"
+is the cap τ₀ = 1/√L alone. Training split: procedural meshes (icospheres, tori), seed 0. Report
+split: the shared real models (scans, CAD, sculptures), seed 1. Noise families: the mixed protocol
+(20 % impulses within ±1 edge, Gaussian 0.2 edges), low Gaussian noise (0.05 edges), light
+impulses (5 % within ±1 edge, Gaussian 0.02 edges) and tangential jitter (0.3 edges in the
+tangent plane, 0.05 edges along the normal). The fitted value minimises the worst ratio, over the
+training cases, of a candidate's pairs to the best candidate's. Writes
+bench/results/first_step.{md,json}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+
+import numpy as np
+
+import warpframe as wf
+from common import MESHES, load_mesh, md_table, write_json, write_report
+from warpframe.meshes import icosphere, torus
+from warpframe.metrics import mean_edge_length, vertex_normals
+from warpframe.options import SCHEDULES
+
+CANDIDATES = (0.6, 1.0, 3.0, 5.0, 10.0, math.inf)
+FAMILIES = ("mixed", "low", "light impulses", "tangential")
+REPORT = ["pairs/bunny/original.ply", "clean/armadillo_43k.ply", "real/angel_scan.ply", "real/iron_scan.ply",
+          "real/rabbit_scan.ply", "pairs/twelve/original.ply", "pairs/fandisk/original.ply"]
+MAX_OUTER = 300
+
+
+def tori(n: int):
+    a = int(round(np.sqrt(n * 1.6)))
+    return torus(a, max(3, int(round(n / a))))
+
+
+def training_meshes(quick: bool) -> list:
+    out = [("icosphere 10k", *icosphere(5)), ("torus 10k", *tori(10_000)),
+           ("icosphere 41k", *icosphere(6)), ("torus 40k", *tori(40_000))]
+    if not quick:
+        out += [("icosphere 163k", *icosphere(7)), ("torus 160k", *tori(160_000))]
+    return out
+
+
+def noisy(V, F, family: str, seed: int) -> np.ndarray:
+    if family == "mixed":
+        return wf.add_mixed_noise(V, F, impulse_ratio=0.2, sigma=0.2, amplitude=1.0, seed=seed)[0]
+    if family == "low":
+        return wf.add_mixed_noise(V, F, impulse_ratio=0.0, sigma=0.05, amplitude=1.0, seed=seed)[0]
+    if family == "light impulses":
+        return wf.add_mixed_noise(V, F, impulse_ratio=0.05, sigma=0.02, amplitude=1.0, seed=seed)[0]
+    rng = np.random.default_rng(seed)
+    N = vertex_normals(V, F)
+    g = rng.standard_normal(V.shape)
+    tangential = g - N * np.sum(g * N, axis=1, keepdims=True)
+    return V + mean_edge_length(V, F) * (0.3 * tangential + 0.05 * rng.standard_normal((len(V), 1)) * N)
+
+
+def pairs(V_noisy, F, tau_scale: float) -> tuple[int, bool]:
+    sched = dataclasses.replace(SCHEDULES["primal-dual"], tau_scale=tau_scale)
+    r = wf.denoise(V_noisy, F, schedule=sched, max_outer=MAX_OUTER)
+    return r.operator_applications, bool(r.converged)
+
+
+def sweep(cases, candidates, seed: int) -> list[dict]:
+    recs = []
+    for name, V, F in cases:
+        for fam in FAMILIES:
+            Vn = noisy(V, F, fam, seed)
+            row = {"mesh": name, "n": len(V), "family": fam, "pairs": {}, "converged": {}}
+            for c in candidates:
+                p, ok = pairs(Vn, F, c)
+                row["pairs"][str(c)], row["converged"][str(c)] = p, ok
+            print(row, flush=True)
+            recs.append(row)
+    return recs
+
+
+def worst_ratio(recs, c) -> float:
+    return max(r["pairs"][str(c)] / min(r["pairs"].values()) for r in recs)
+
+
+def table(recs, candidates) -> str:
+    label = {str(c): ("balanced" if c == math.inf else f"{c:g}") for c in candidates}
+    rows = []
+    for r in recs:
+        best = min(r["pairs"].values())
+        rows.append([r["mesh"], r["n"], r["family"]] + [
+            f"{'**' if r['pairs'][str(c)] == best else ''}{r['pairs'][str(c)]}{'' if r['converged'][str(c)] else '+'}"
+            f"{'**' if r['pairs'][str(c)] == best else ''}" for c in candidates])
+    rows.append(["worst ratio to the best", "", ""] + [f"{worst_ratio(recs, c):.2f}" for c in candidates])
+    rows.append(["most pairs", "", ""] + [str(max(r["pairs"][str(c)] for r in recs)) for c in candidates])
+    return md_table(["mesh", "n", "noise"] + [label[str(c)] for c in candidates], rows)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="training meshes up to 41k only")
+    a = ap.parse_args()
+    train = sweep(training_meshes(a.quick), CANDIDATES, seed=0)
+    fitted = min(CANDIDATES, key=lambda c: (worst_ratio(train, c), max(r["pairs"][str(c)] for r in train)))
+    report_meshes = [(rel.split("/")[-2] if rel.startswith("pairs/") else rel.split("/")[-1].split(".")[0],
+                      *load_mesh(rel)) for rel in REPORT if (MESHES / rel).exists()]
+    shown = [0.6, fitted, math.inf] if fitted not in (0.6, math.inf) else [0.6, math.inf]
+    report = sweep(report_meshes, shown, seed=1)
+    lines = [f"Command: `python bench/first_step.py{' --quick' if a.quick else ''}`"
+             f"{' (training meshes up to 41k vertices)' if a.quick else ''}.", "",
+             f"Fitted on the training split: **tau_scale = {fitted:g}** (the smallest worst ratio to the best "
+             f"candidate, then the fewest pairs). 0.6 was the value before, fitted on mixed-noise icospheres.", "",
+             "W/Wᵀ pairs to the certified relative gap 1e-4 (bold: the case's best; +: not reached within "
+             f"{MAX_OUTER} checks). Backend auto (OpenCL here), float32, default model.", "",
+             "## Training split (procedural meshes, seed 0)", "", table(train, CANDIDATES), "",
+             "## Report split (shared real models, seed 1)", "",
+             "The ratios here are to the best of the three candidates shown.", "", table(report, shown)]
+    write_report("first_step.md", "The primal-dual first step: fitted on a training split", lines)
+    write_json("first_step.json", {"fitted": str(fitted), "train": train, "report": report})
+
+
+if __name__ == "__main__":
+    main()
