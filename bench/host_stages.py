@@ -113,9 +113,9 @@ def run_elsewhere(pkgdir: str, sizes: list[int]) -> list[dict]:
     return [json.loads(line) for line in p.stdout.splitlines() if line.startswith("{")]
 
 
-def report(new: list[dict], base: list[dict] | None) -> None:
+def report(new: list[dict], base: list[dict] | None, base_label: str = "baseline") -> None:
     sys.path.insert(0, str(HERE))
-    from common import machine_line, md_table, write_json, write_report
+    from common import md_table, write_json, write_report
 
     cols = STAGES + ("other",)
     rows = []
@@ -123,14 +123,15 @@ def report(new: list[dict], base: list[dict] | None) -> None:
         for r in recs:
             host = sum(r[s] for s in cols if s != "solve")
             rows.append([label, r["n"], f"{r['total']:.2f}"] + [f"{r[s]:.2f}" for s in cols]
-                        + [f"{100 * host / r['total']:.0f} %", r["operator_applications"] or "",
+                        + [f"{100 * host / r['total']:.0f} %",
+                           f"{r['operator_applications'] or ''}{'' if r['converged'] else ' (not converged)'}",
                            f"{r['snr']:.2f}"])
     table = md_table(["code", "n", "total (s)"] + [f"{s} (s)" for s in cols]
                      + ["host share", "W/Wᵀ pairs", "SNR (dB)"], rows)
-    lines = [machine_line(), "",
-             "One default `wf.denoise` per mesh (backend auto, float32, kernels warm), mixed noise "
+    lines = ["One default `wf.denoise` per mesh (backend auto, float32, kernels warm), mixed noise "
              "(20 % impulses within ±1 edge, Gaussian 0.2 edges, seed 0). Host share: every stage "
-             "but the solve, as a share of the total.", "", table]
+             "but the solve, as a share of the total. Meshes: icospheres at 10·4^k + 2 vertices, torus lattices "
+             "otherwise." + (f" Baseline: {base_label}." if base else ""), "", table]
     write_report("host_stages.md", "Host stages of one denoise", lines)
     write_json("host_stages.json", {"this_tree": new, "baseline": base})
 
@@ -139,6 +140,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="163842,655362,1000000")
     ap.add_argument("--baseline", help="a directory holding an installed earlier warpframe")
+    ap.add_argument("--baseline-label", default="baseline", help="how the table names the baseline")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args()
     sizes = [int(s) for s in a.sizes.split(",")]
@@ -146,7 +148,7 @@ def main():
         measure(sizes)
         return
     base = run_elsewhere(a.baseline, sizes) if a.baseline else None
-    report(measure(sizes), base)
+    report(measure(sizes), base, a.baseline_label)
 
 
 if __name__ == "__main__":
