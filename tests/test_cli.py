@@ -498,3 +498,15 @@ def test_unconverged_run_says_so_in_one_line_and_json_counts_operators(work, tmp
     # one pair per iteration plus one per gap check (10 iterations per outer iteration)
     assert stats["operator_applications"] == 11 * stats["outer_iterations"]
     assert 0 < stats["final_gap"] <= stats["tol"] == 1e-4
+
+
+def test_runs_with_stderr_closed(tmp_path):
+    """A cron job or a daemon may start the CLI with no descriptor 2 (``2>&-``): Python then has
+    no sys.stderr, and the run must still denoise and write its output."""
+    V, F = icosphere(2)
+    src, out = tmp_path / "m.ply", tmp_path / "out.ply"
+    trimesh.Trimesh(V, F, process=False).export(src)
+    p = subprocess.run(["bash", "-c", f'"{PY}" -m warpframe.cli denoise "{src}" -o "{out}" 2>&-'],
+                       capture_output=True, text=True, cwd=NEUTRAL, timeout=300)
+    assert p.returncode == 0, p.stdout
+    assert out.exists() and "converged" in p.stdout

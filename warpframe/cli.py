@@ -135,7 +135,7 @@ def cmd_denoise(args) -> int:
     from .io import json_text, save_mesh
 
     mesh = _load_for_output(args)
-    progress = (not args.quiet) and sys.stderr.isatty()
+    progress = (not args.quiet) and _stderr_is_terminal()
     out, res = denoise_mesh(mesh, progress=progress, return_result=True, **_solver_kwargs(args))
     save_mesh(out, args.output, inputs=[args.input], force=args.force)
     stats = {"input": str(args.input), "output": str(args.output), "vertices": len(mesh.vertices),
@@ -274,7 +274,7 @@ def cmd_batch(args) -> int:
             _notice(msg, args)
 
     recs = denoise_many(paths, dst, args.scheduler or None, input_root=src, workers=args.workers, noise=noise,
-                        force=args.force, notices=_PrintNow(), progress=(not args.quiet) and sys.stderr.isatty(),
+                        force=args.force, notices=_PrintNow(), progress=(not args.quiet) and _stderr_is_terminal(),
                         **_solver_kwargs(args))
     ok = sum(r["status"] == "ok" for r in recs)
     skipped = sum(bool(r.get("skipped")) for r in recs)
@@ -550,7 +550,11 @@ def _native_stderr_held():
         rebind = sys.stderr.fileno() == 2  # a real stream on fd 2 (not a test's capture object)
     except (AttributeError, OSError, ValueError):
         rebind = False
-    real = os.dup(2)
+    try:
+        real = os.dup(2)
+    except OSError:  # no descriptor 2 (stderr closed): nothing to hold
+        yield
+        return
     hold = tempfile.TemporaryFile()
     os.dup2(hold.fileno(), 2)
     old = sys.stderr
@@ -566,6 +570,11 @@ def _native_stderr_held():
         os.dup2(real, 2)
         os.close(real)
         hold.close()
+
+
+def _stderr_is_terminal() -> bool:
+    """Whether stderr is a terminal (progress bars go there); False when it is closed."""
+    return sys.stderr is not None and sys.stderr.isatty()
 
 
 def _first_line(exc) -> str:
