@@ -5,9 +5,10 @@ import pytest
 
 import warpframe as wf
 from warpframe.options import SCHEDULES, Schedule
-from warpframe.meshes import icosphere, omega1
+from warpframe.meshes import icosphere, omega1, tri_grid
+from warpframe.metrics import face_normals, surface_changes
 from warpframe.model import bbox_normalization, energy_terms, normalize
-from warpframe.topology import build_topology
+from warpframe.topology import REGULAR, build_topology
 
 from reference_solvers import chambolle_pock
 
@@ -199,3 +200,32 @@ def test_field_length_mismatch():
     V, F = icosphere(1)
     with pytest.raises(ValueError, match="out of range"):
         wf.denoise_field(np.zeros(len(V) - 1), F)
+
+
+def test_surface_changes_count_folds_and_travel():
+    """A vertex of a flat grid pushed across its ring folds exactly the faces whose normal then
+    points down; the largest displacement is that push, in mean edge lengths."""
+    V, F = tri_grid(6, 6)
+    t = build_topology(F, len(V))
+    v = int(np.flatnonzero(t.kind == REGULAR)[0])
+    ring = t.ring(v)
+    W = V.copy()
+    W[v, :2] = 2.0 * V[ring[0], :2] - V[v, :2]  # the mirror image of v through its first neighbour
+    out = surface_changes(V, W, F, t.offsets, t.neighbors)
+    n_in, n_out = face_normals(V, F), face_normals(W, F)
+    expect = sum(1 for a, b in zip(n_in, n_out) if a @ b < 0)
+    assert out["flipped_faces"] == expect > 0
+    edges = {tuple(sorted(e)) for f in F.tolist() for e in ((f[0], f[1]), (f[1], f[2]), (f[2], f[0]))}
+    mean_edge = np.mean([np.linalg.norm(V[a] - V[b]) for a, b in edges])
+    assert out["max_displacement"] == pytest.approx(np.linalg.norm(W[v] - V[v]) / mean_edge, rel=1e-12)
+    assert surface_changes(V, V, F, t.offsets, t.neighbors) == {"flipped_faces": 0, "max_displacement": 0.0}
+
+
+def test_denoise_reports_surface_changes():
+    V, F = icosphere(3)
+    noisy, _ = wf.add_mixed_noise(V, F, impulse_ratio=0.3, sigma=0.2, amplitude=1.0, seed=2)
+    res = wf.denoise(noisy, F, backend="numpy", max_outer=3)
+    t = build_topology(F, len(V))
+    expect = surface_changes(noisy, res.vertices, F, t.offsets, t.neighbors)
+    assert res.surface() == expect and {k: res.stats()[k] for k in expect} == expect
+    assert wf.denoise_field(noisy[:, 0], F, backend="numpy", max_outer=2).surface() is None

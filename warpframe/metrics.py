@@ -45,6 +45,28 @@ def mean_edge_length(vertices, faces) -> float:
     return float(np.mean(np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1)))
 
 
+def surface_changes(before, after, faces, offsets, neighbors) -> dict:
+    """How far a result moved from its input, and whether it folded.
+
+    ``flipped_faces``: faces whose normal turned by more than 90° (both normals defined);
+    ``max_displacement``: the largest vertex displacement, in mean edge lengths of ``before``
+    (from the CSR tables ``offsets``, ``neighbors``: each edge once); None if every edge has
+    length 0.
+    """
+    A = np.asarray(before, dtype=np.float64)
+    B = np.asarray(after, dtype=np.float64)
+    F = np.asarray(faces, dtype=np.int64)
+    na, nb = face_normals(A, F), face_normals(B, F)
+    defined = np.any(na != 0, axis=1) & np.any(nb != 0, axis=1)
+    flipped = int(np.count_nonzero(defined & (np.sum(na * nb, axis=1) < 0)))
+    rows = np.repeat(np.arange(len(A)), np.diff(np.asarray(offsets)))
+    nbrs = np.asarray(neighbors, dtype=np.int64)
+    once = rows < nbrs
+    edge = float(np.mean(np.linalg.norm(A[rows[once]] - A[nbrs[once]], axis=1))) if np.any(once) else 0.0
+    travel = float(np.max(np.linalg.norm(B - A, axis=1))) if len(A) else 0.0
+    return {"flipped_faces": flipped, "max_displacement": travel / edge if edge > 0 else None}
+
+
 def _shape_check(S, S_true):
     S = np.asarray(S, dtype=np.float64)
     T = np.asarray(S_true, dtype=np.float64)

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import backends
+from .metrics import surface_changes
 from .model import component_normalization, denormalize, field_normalization, normalize
 from .options import RESIDUAL_TOL, SCHEDULES, Options, Schedule, fidelity_weights
 from .refine import refine
@@ -69,6 +70,8 @@ class DenoiseResult:
         normalised ``frame``: ``wf.energy(S, S_noisy, faces, **result.model)``.
     params : dict
         Every resolved option (JSON-ready).
+
+    For vertex positions, :meth:`surface` (also in :meth:`stats`) says how the surface changed.
     """
 
     vertices: np.ndarray
@@ -86,10 +89,23 @@ class DenoiseResult:
     device: str = ""
     model: dict = field(default_factory=dict)
     params: dict = field(default_factory=dict)
+    #: (input, output, faces, offsets, neighbors) of a surface denoise, for :meth:`surface`
+    #: (the output as the Denoiser returned it: a caller may map ``vertices`` onward)
+    _surface_inputs: tuple | None = field(default=None, repr=False, compare=False)
+    _surface: dict | None = field(default=None, repr=False, compare=False)
+
+    def surface(self) -> dict | None:
+        """For vertex positions, ``{"flipped_faces", "max_displacement"}``: the faces whose
+        normal turned by more than 90° from the input's, and the largest vertex displacement in
+        mean edge lengths of the input (computed on first call); None for a field."""
+        if self._surface is None and self._surface_inputs is not None:
+            self._surface = surface_changes(*self._surface_inputs)
+        return self._surface
 
     def stats(self) -> dict:
         """JSON-ready statistics (no arrays)."""
         return {
+            **(self.surface() or {}),
             "backend": self.backend,
             "device": self.device,
             "outer_iterations": self.outer_iterations,
@@ -337,6 +353,8 @@ class Denoiser:
                      displacement=opts.displacement)
         res.vertices = out.astype(_output_dtype(vertices), copy=False)
         res.seconds = time.perf_counter() - t0
+        t = self.topology
+        res._surface_inputs = (V, res.vertices, t.faces, t.offsets, t.neighbors)
         return res
 
     def denoise_field(self, values, options: Options | None = None, *, progress: bool = False, callback=None,
