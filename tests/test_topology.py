@@ -259,3 +259,17 @@ def test_two_closed_fans_on_one_vertex_are_non_manifold():
     assert t.kind[0] == NONMANIFOLD and not t.ring_ordered[0]
     assert t.counts()["non-manifold"] == 1 and t.boundary_edges == 0 and t.flipped_edges == 0
     assert sorted(t.ring(0).tolist()) == sorted(set(F[(F == 0).any(1)].ravel()) - {0}) + sorted(set(G[(G == 0).any(1)].ravel()) - {0})
+
+
+@pytest.mark.parametrize("nu, nv", [(24, 12), (81, 41)])
+def test_torus_is_regular_and_its_seam_is_short(nu, nv):
+    """The procedural torus: every vertex regular, and no long edge where the sheared lattice
+    closes round the tube (it used to join each column there to one nv/2 columns away)."""
+    from warpframe.meshes import torus
+
+    V, F = torus(nu, nv)
+    t = build_topology(F, len(V))
+    assert t.counts()["regular"] == len(V)
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    length = np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1)
+    assert length.max() < 2.0 * np.median(length)

@@ -136,12 +136,16 @@ def omega1(subdivisions: int = 4, scale: float = 1.0):
 
 
 def torus(nu: int = 24, nv: int = 12, R: float = 1.0, r: float = 0.35):
-    """A torus from a periodic triangular lattice: every vertex is regular (valence 6)."""
+    """A torus from a periodic triangular lattice: every vertex is regular (valence 6).
+
+    Row ``j`` of the lattice is shifted by half a column per row, so going once round the tube
+    (``j → j + nv``) shifts the columns by ``nv // 2``: the seam joins each vertex to the ones
+    next to it (exactly for an even ``nv``, within half a column for an odd one)."""
     i, j = np.meshgrid(np.arange(nu), np.arange(nv), indexing="ij")
     u = 2 * np.pi * (i + 0.5 * j) / nu
     v = 2 * np.pi * j / nv
     V = np.stack([(R + r * np.cos(v)) * np.cos(u), (R + r * np.cos(v)) * np.sin(u), r * np.sin(v)], -1).reshape(-1, 3)
-    idx = lambda a, b: (a % nu) * nv + (b % nv)  # noqa: E731
+    idx = lambda a, b: ((a + (b // nv) * (nv // 2)) % nu) * nv + (b % nv)  # noqa: E731
     a, b = i.ravel(), j.ravel()
     F = np.concatenate(
         [np.stack([idx(a, b), idx(a + 1, b), idx(a, b + 1)], 1),
