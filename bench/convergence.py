@@ -48,7 +48,7 @@ def trace(V, F, schedule, max_outer, **kw):
     def cb(info):
         rows.append((info["operator_applications"], time.perf_counter() - t0[0], info["energy"], info["gap"]))
 
-    dn = wf.Denoiser(F, len(V), backend="opencl", displacement="free", polish=0)
+    dn = wf.Denoiser(F, len(V), backend="opencl", displacement="free", polish=0, unfold=False)
     dn.denoise(V, max_outer=1, schedule=schedule, **kw)  # tables, operator norm, kernels: not timed
     t0[0] = time.perf_counter()
     res = dn.denoise(V, schedule=schedule, tol=1e-12, max_outer=max_outer, callback=cb, **kw)
@@ -75,7 +75,7 @@ def stop_point(rows):
 
 def run_case(name, V, F, family, solvers, budget):
     Vn = noisy_input(V, F, family)
-    ref = wf.Denoiser(F, len(V), backend="opencl", dtype="float64", displacement="free", polish=0)
+    ref = wf.Denoiser(F, len(V), backend="opencl", dtype="float64", displacement="free", polish=0, unfold=False)
     rres = ref.denoise(Vn, tol=1e-7, max_outer=budget["ref"])
     traces = {s: trace(Vn, F, s, budget[s]) for s in solvers}
     e_star = min([rres.energy[-1]] + [min(r[2] for r in t[0]) for t in traces.values()])

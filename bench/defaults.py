@@ -65,7 +65,7 @@ def main():
             s0, th0 = wf.snr(noisy, V), wf.normal_error(noisy, F, V)
             for w, lam, nu in itertools.product(odds, lams, nus):
                 res = dn.denoise(noisy, lam=lam, nu=nu, odd_weight=w, fidelity=args.fidelity, polish=0,
-                                 displacement="free")
+                                 displacement="free", unfold=False)
                 for p, sh, disp in itertools.product(polishes, sharps, ("free", "normal")):
                     if p == 0 and sh != sharps[0]:
                         continue  # sharpness only weighs the polish

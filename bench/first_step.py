@@ -4,8 +4,11 @@
 
 The default solver's work to the default tolerance (W/Wᵀ pairs, certificate included, until
 the certified relative gap is 1e-4) for candidate values of ``Schedule.tau_scale``; "balanced"
-is the cap τ₀ = 1/√L alone. Training split: procedural meshes (icospheres, tori), seed 0. Report
-split: the shared real models (scans, CAD, sculptures), seed 1. Noise families: the mixed protocol
+is the cap τ₀ = 1/√L alone. Training split: procedural meshes (icospheres, tori) and three
+shared models (the bunny, the armadillo, the angel scan), seed 0. Report split: the other
+shared models (two scans, a sculpture, a CAD part), seed 1. Procedural meshes alone are not
+enough to fit on: they are regular and smooth, and the value they pick (1) takes up to 3× the
+best candidate's pairs on the angel scan. Noise families: the mixed protocol
 (20 % impulses within ±1 edge, Gaussian 0.2 edges), low Gaussian noise (0.05 edges), light
 impulses (5 % within ±1 edge, Gaussian 0.02 edges) and tangential jitter (0.3 edges in the
 tangent plane, 0.05 edges along the normal). The fitted value minimises the worst ratio, over the
@@ -29,8 +32,8 @@ from warpframe.options import SCHEDULES
 
 CANDIDATES = (0.6, 1.0, 3.0, 5.0, 10.0, math.inf)
 FAMILIES = ("mixed", "low", "light impulses", "tangential")
-REPORT = ["pairs/bunny/original.ply", "clean/armadillo_43k.ply", "real/angel_scan.ply", "real/iron_scan.ply",
-          "real/rabbit_scan.ply", "pairs/twelve/original.ply", "pairs/fandisk/original.ply"]
+TRAIN_SHARED = ["pairs/bunny/original.ply", "clean/armadillo_43k.ply", "real/angel_scan.ply"]
+REPORT = ["real/iron_scan.ply", "real/rabbit_scan.ply", "pairs/twelve/original.ply", "pairs/fandisk/original.ply"]
 MAX_OUTER = 300
 
 
@@ -39,12 +42,17 @@ def tori(n: int):
     return torus(a, max(3, int(round(n / a))))
 
 
+def shared(rels: list[str]) -> list:
+    return [(rel.split("/")[-2] if rel.startswith("pairs/") else rel.split("/")[-1].split(".")[0], *load_mesh(rel))
+            for rel in rels if (MESHES / rel).exists()]
+
+
 def training_meshes(quick: bool) -> list:
     out = [("icosphere 10k", *icosphere(5)), ("torus 10k", *tori(10_000)),
            ("icosphere 41k", *icosphere(6)), ("torus 40k", *tori(40_000))]
     if not quick:
         out += [("icosphere 163k", *icosphere(7)), ("torus 160k", *tori(160_000))]
-    return out
+    return out + shared(TRAIN_SHARED)
 
 
 def noisy(V, F, family: str, seed: int) -> np.ndarray:
@@ -104,8 +112,7 @@ def main():
     a = ap.parse_args()
     train = sweep(training_meshes(a.quick), CANDIDATES, seed=0)
     fitted = min(CANDIDATES, key=lambda c: (worst_ratio(train, c), max(r["pairs"][str(c)] for r in train)))
-    report_meshes = [(rel.split("/")[-2] if rel.startswith("pairs/") else rel.split("/")[-1].split(".")[0],
-                      *load_mesh(rel)) for rel in REPORT if (MESHES / rel).exists()]
+    report_meshes = shared(REPORT)
     shown = [0.6, fitted, math.inf] if fitted not in (0.6, math.inf) else [0.6, math.inf]
     report = sweep(report_meshes, shown, seed=1)
     lines = [f"Command: `python bench/first_step.py{' --quick' if a.quick else ''}`"
@@ -114,8 +121,8 @@ def main():
              f"candidate, then the fewest pairs). 0.6 was the value before, fitted on mixed-noise icospheres.", "",
              "W/Wᵀ pairs to the certified relative gap 1e-4 (bold: the case's best; +: not reached within "
              f"{MAX_OUTER} checks). Backend auto (OpenCL here), float32, default model.", "",
-             "## Training split (procedural meshes, seed 0)", "", table(train, CANDIDATES), "",
-             "## Report split (shared real models, seed 1)", "",
+             "## Training split (procedural meshes and three shared models, seed 0)", "", table(train, CANDIDATES), "",
+             "## Report split (the other shared models, seed 1)", "",
              "The ratios here are to the best of the three candidates shown.", "", table(report, shown)]
     write_report("first_step.md", "The primal-dual first step: fitted on a training split", lines)
     write_json("first_step.json", {"fitted": str(fitted), "train": train, "report": report})

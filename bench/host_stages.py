@@ -27,6 +27,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -81,7 +82,9 @@ def install_timers(clock: dict):
             setattr(owner, name, wrap(stage, getattr(owner, name)))
 
 
-def measure(sizes: list[int]) -> list[dict]:
+def measure(sizes: list[int], mesh_dir: str | None = None) -> list[dict]:
+    """One timed denoise per size; the meshes come from ``mesh_dir`` when given (so that a
+    baseline package solves the very meshes this tree builds)."""
     import warpframe as wf
 
     clock: dict = {}
@@ -89,7 +92,11 @@ def measure(sizes: list[int]) -> list[dict]:
     wf.denoise(np.eye(3), np.array([[0, 1, 2]]))  # load the kernel modules before timing
     out = []
     for n in sizes:
-        V, F = mesh_of_size(n)
+        if mesh_dir:
+            with np.load(Path(mesh_dir) / f"{n}.npz") as z:
+                V, F = z["V"], z["F"]
+        else:
+            V, F = mesh_of_size(n)
         noisy, _ = wf.add_mixed_noise(V, F, impulse_ratio=0.2, sigma=0.2, amplitude=1.0, seed=0)
         clock.clear()
         t = time.perf_counter()
@@ -106,10 +113,15 @@ def measure(sizes: list[int]) -> list[dict]:
 
 
 def run_elsewhere(pkgdir: str, sizes: list[int]) -> list[dict]:
-    """The same measurement in a fresh interpreter that imports the package in ``pkgdir``."""
+    """The same measurement in a fresh interpreter that imports the package in ``pkgdir``, on
+    the meshes that this tree builds."""
     env = dict(os.environ, PYTHONPATH=pkgdir)
-    p = subprocess.run([sys.executable, __file__, "--child", "--sizes", ",".join(map(str, sizes))],
-                       env=env, cwd="/", capture_output=True, text=True, check=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in sizes:
+            V, F = mesh_of_size(n)
+            np.savez(Path(tmp) / f"{n}.npz", V=V, F=F)
+        p = subprocess.run([sys.executable, __file__, "--child", "--sizes", ",".join(map(str, sizes)),
+                            "--mesh-dir", tmp], env=env, cwd="/", capture_output=True, text=True, check=True)
     return [json.loads(line) for line in p.stdout.splitlines() if line.startswith("{")]
 
 
@@ -142,10 +154,11 @@ def main():
     ap.add_argument("--baseline", help="a directory holding an installed earlier warpframe")
     ap.add_argument("--baseline-label", default="baseline", help="how the table names the baseline")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--mesh-dir", help=argparse.SUPPRESS)
     a = ap.parse_args()
     sizes = [int(s) for s in a.sizes.split(",")]
     if a.child:
-        measure(sizes)
+        measure(sizes, a.mesh_dir)
         return
     base = run_elsewhere(a.baseline, sizes) if a.baseline else None
     report(measure(sizes), base, a.baseline_label)

@@ -49,6 +49,9 @@ def test_options_are_frozen_and_checked():
         Options(lam=-1.0).resolve()
     with pytest.raises(ValueError, match="polish"):
         Options(polish=-1).resolve()
+    with pytest.raises(TypeError, match="'unfold'"):
+        Options(unfold="yes").resolve()
+    assert Options().resolve().unfold is True and Options().resolve("field").unfold is False
     with pytest.raises(ValueError, match="Unknown kind"):
         o.resolve("volume")
     with pytest.raises(TypeError, match="warpframe.Options"):

@@ -60,7 +60,7 @@ def test_generated_meshes(mesh):
         assert np.linalg.norm(got - ref) <= 1e-5 * np.linalg.norm(ref)
     # denoise: finite output, energy not above the input's
     noisy = V + 0.02 * rng.standard_normal(V.shape)
-    res = wf.denoise(noisy, F, lam=100.0, nu=2.0, odd_weight=1.0, displacement="free", polish=0, backend="auto", dtype=np.float64)
+    res = wf.denoise(noisy, F, lam=100.0, nu=2.0, odd_weight=1.0, displacement="free", polish=0, unfold=False, backend="auto", dtype=np.float64)
     assert np.all(np.isfinite(res.vertices))
     c, s = bbox_normalization(noisy)
     topo = build_topology(F, n)

@@ -5,8 +5,8 @@ import pytest
 
 import warpframe as wf
 from warpframe.meshes import box, icosphere, torus, tri_grid
-from warpframe.metrics import vertex_normals
-from warpframe.refine import normal_displacement, taubin, umbrella
+from warpframe.metrics import folded_faces, mean_edge_length, vertex_normals
+from warpframe.refine import normal_displacement, taubin, umbrella, unfold
 from warpframe.topology import build_topology
 
 
@@ -89,17 +89,23 @@ def test_normal_displacement_keeps_a_vertex_without_normal():
 
 @pytest.fixture(scope="module")
 def noisy_torus():
+    """A torus sampled irregularly (its lattice jittered by 0.3 edges in the tangent planes, as
+    a scan's sampling is uneven), under mixed noise along the normals."""
     V, F = torus(80, 40)
+    N = vertex_normals(V, F)
+    g = np.random.default_rng(0).standard_normal(V.shape)
+    V = V + 0.3 * mean_edge_length(V, F) * (g - N * np.sum(g * N, axis=1, keepdims=True))
     noisy, _ = wf.add_mixed_noise(V, F, impulse_ratio=0.2, sigma=0.2, amplitude=1.0, seed=3)
     return V, F, noisy
 
 
 def test_normal_displacement_beats_the_free_minimiser(noisy_torus):
     V, F, noisy = noisy_torus
-    free = wf.denoise(noisy, F, displacement="free", polish=0)
-    normal = wf.denoise(noisy, F, displacement="normal", polish=0)
+    free = wf.denoise(noisy, F, displacement="free", polish=0, unfold=False)
+    normal = wf.denoise(noisy, F, displacement="normal", polish=0, unfold=False)
     assert normal.params["displacement"] == "normal" and free.params["displacement"] == "free"
-    assert wf.snr(normal.vertices, V) > wf.snr(free.vertices, V) + 3.0  # measured with the defaults: +8.7 dB
+    # the regulariser evens out the sampling, which costs vertex accuracy: measured +8.2 dB
+    assert wf.snr(normal.vertices, V) > wf.snr(free.vertices, V) + 3.0
     np.testing.assert_allclose(normal.vertices, normal_displacement(noisy, free.vertices, F), atol=1e-12)
 
 
@@ -124,3 +130,40 @@ def test_refine_parameter_validation(noisy_torus, kw, exc, match):
     V, F, noisy = noisy_torus
     with pytest.raises(exc, match=match):
         wf.denoise(noisy, F, **kw)
+
+
+def sliver_grid():
+    """A wavy grid of triangles ten times longer than wide, under strong mixed noise: without the
+    fold guard the default denoise folds dozens of its slivers."""
+    V, F = tri_grid(30, 30)
+    V = V * np.array([10.0, 1.0, 1.0])
+    V[:, 2] += 0.02 * np.sin(0.3 * V[:, 0])
+    noisy, _ = wf.add_mixed_noise(V, F, impulse_ratio=0.2, sigma=0.3, amplitude=1.5, seed=1)
+    return V, F, noisy
+
+
+def test_fold_guard_leaves_no_new_fold():
+    V, F, noisy = sliver_grid()
+    before = folded_faces(noisy, F)
+    raw = wf.denoise(noisy, F, unfold=False)
+    guarded = wf.denoise(noisy, F)
+    assert guarded.params["unfold"] is True and raw.params["unfold"] is False
+    assert np.count_nonzero(folded_faces(raw.vertices, F) & ~before) > 10  # the guard has work to do
+    assert not np.any(folded_faces(guarded.vertices, F) & ~before)
+    assert guarded.surface()["new_folds"] == 0
+    # the fallback alone (no averaging rounds: the input's positions around each fold) also ends
+    # with none
+    topo = build_topology(F, len(V))
+    assert not np.any(folded_faces(unfold(noisy, raw.vertices, topo, rounds=0), F) & ~before)
+    # it only touches the neighbourhoods of folds: most vertices are those of the raw result
+    moved = np.any(guarded.vertices != raw.vertices, axis=1)
+    assert 0 < moved.sum() < 0.1 * len(V)
+
+
+def test_fold_guard_keeps_the_folds_of_the_input():
+    """Folds that the input has (creases sharper than 90° among them) are not the guard's: given
+    the input itself it changes nothing."""
+    V, F, noisy = sliver_grid()
+    topo = build_topology(F, len(V))
+    assert folded_faces(noisy, F).any()
+    np.testing.assert_array_equal(unfold(noisy, noisy, topo), noisy)

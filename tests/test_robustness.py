@@ -161,7 +161,7 @@ def test_extreme_parameters(lam, nu, backend):
     # τ = 1/L keeps ALM-APG stable at any weights: no DivergenceError, and the iterate either
     # is the input (no regularisation to speak of) or lowers the energy the solver minimises
     V, F = noisy_grid()
-    r = wf.denoise(V, F, lam=lam, nu=nu, backend=backend, max_outer=60, polish=0, displacement="free")
+    r = wf.denoise(V, F, lam=lam, nu=nu, backend=backend, max_outer=60, polish=0, displacement="free", unfold=False)
     assert np.all(np.isfinite(r.vertices))
     if nu == 1e-8:  # no regularisation: the input comes back
         np.testing.assert_allclose(r.vertices, V, atol=1e-5 * np.ptp(V))

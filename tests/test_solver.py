@@ -6,7 +6,7 @@ import pytest
 import warpframe as wf
 from warpframe.options import SCHEDULES, Schedule
 from warpframe.meshes import icosphere, omega1, tri_grid
-from warpframe.metrics import face_normals, surface_changes
+from warpframe.metrics import surface_changes
 from warpframe.model import bbox_normalization, energy_terms, normalize
 from warpframe.topology import REGULAR, build_topology
 
@@ -53,7 +53,7 @@ def test_reaches_the_minimum(small_noisy, fidelity, group, nu, schedule):
     topo = build_topology(F, len(V))
     x = chambolle_pock(topo, Sn, lam=11.0, nu=nu, fidelity=fidelity, group=group, iters=20000)
     e_ref = energy_terms(x, Sn, topo, lam=11.0, nu=nu, fidelity=fidelity, group=group, odd_weight=1.0)["total"]
-    res = wf.denoise(noisy, F, odd_weight=1.0, displacement="free", polish=0, lam=11.0, nu=nu, fidelity=fidelity, group=group, tol=1e-6, schedule=schedule, max_outer=1000, backend="numpy")
+    res = wf.denoise(noisy, F, odd_weight=1.0, displacement="free", polish=0, unfold=False, lam=11.0, nu=nu, fidelity=fidelity, group=group, tol=1e-6, schedule=schedule, max_outer=1000, backend="numpy")
     assert res.converged
     if fidelity != "l1":
         # the certificate bounds the true relative gap (e_ref ≥ E*, so this is implied by it)
@@ -80,13 +80,13 @@ def test_reaches_the_minimum_with_weighted_odd_rows(small_noisy, odd_weight, gro
     kw = dict(lam=11.0, nu=nu, fidelity="l1+l2", group=group)
     x = chambolle_pock(topo, Sn, odd_weight=odd_weight, iters=20000, **kw)
     e_ref = energy_terms(x, Sn, topo, odd_weight=odd_weight, **kw)["total"]
-    res = wf.denoise(noisy, F, displacement="free", polish=0, odd_weight=odd_weight, tol=1e-6, max_outer=1000, backend="numpy", **kw)
+    res = wf.denoise(noisy, F, displacement="free", polish=0, unfold=False, odd_weight=odd_weight, tol=1e-6, max_outer=1000, backend="numpy", **kw)
     assert res.converged and res.params["odd_weight"] == odd_weight
     e = energy_terms(normalize(res.vertices, c, s), Sn, topo, odd_weight=odd_weight, **kw)["total"]
     assert e == pytest.approx(res.energy[-1], rel=1e-9)
     assert abs(e - e_ref) <= 1e-4 * e_ref
     # and it is a different minimum from the paper's model (ω = 1)
-    paper = wf.denoise(noisy, F, displacement="free", polish=0, odd_weight=1.0, tol=1e-6, max_outer=500, backend="numpy", **kw)
+    paper = wf.denoise(noisy, F, displacement="free", polish=0, unfold=False, odd_weight=1.0, tol=1e-6, max_outer=500, backend="numpy", **kw)
     assert np.max(np.abs(paper.vertices - res.vertices)) > 1e-3 * s
 
 
@@ -97,15 +97,15 @@ def test_default_tolerance_is_within_gap(small_noisy):
     topo = build_topology(F, len(V))
     x = chambolle_pock(topo, Sn, lam=11.0, nu=2.0, fidelity="l1+l2", group="coordinate", iters=20000)
     e_ref = energy_terms(x, Sn, topo, lam=11.0, nu=2.0, odd_weight=1.0)["total"]
-    res = wf.denoise(noisy, F, odd_weight=1.0, displacement="free", polish=0, lam=11.0, nu=2.0, backend="numpy")
+    res = wf.denoise(noisy, F, odd_weight=1.0, displacement="free", polish=0, unfold=False, lam=11.0, nu=2.0, backend="numpy")
     assert res.converged and abs(res.energy[-1] - e_ref) <= 1e-4 * e_ref
 
 
 def test_paper_and_default_schedules_agree(small_noisy):
     V, F, noisy = small_noisy
-    a = wf.denoise(noisy, F, odd_weight=1.0, displacement="free", polish=0, lam=11.0, nu=2.0, schedule="paper", tol=1e-6, max_outer=1000, backend="numpy")
-    b = wf.denoise(noisy, F, odd_weight=1.0, displacement="free", polish=0, lam=11.0, nu=2.0, tol=1e-6, backend="numpy")
-    c = wf.denoise(noisy, F, odd_weight=1.0, displacement="free", polish=0, lam=11.0, nu=2.0, schedule="fast", tol=1e-6, max_outer=1000, backend="numpy")
+    a = wf.denoise(noisy, F, odd_weight=1.0, displacement="free", polish=0, unfold=False, lam=11.0, nu=2.0, schedule="paper", tol=1e-6, max_outer=1000, backend="numpy")
+    b = wf.denoise(noisy, F, odd_weight=1.0, displacement="free", polish=0, unfold=False, lam=11.0, nu=2.0, tol=1e-6, backend="numpy")
+    c = wf.denoise(noisy, F, odd_weight=1.0, displacement="free", polish=0, unfold=False, lam=11.0, nu=2.0, schedule="fast", tol=1e-6, max_outer=1000, backend="numpy")
     assert a.converged and b.converged and c.converged
     # each within its certified 1e-6 of the minimum, so within 2e-6 of each other
     assert a.energy[-1] == pytest.approx(b.energy[-1], rel=2e-6)
@@ -127,7 +127,7 @@ def test_energy_decreases_from_input(small_noisy):
 def test_paper_nu_is_a_no_op(small_noisy):
     # docs/design.md §2: on normalised meshes the paper's ν = 0.2 returns the input unchanged (paper model).
     V, F, noisy = small_noisy
-    res = wf.denoise(noisy, F, odd_weight=1.0, displacement="free", polish=0, lam=11.0, nu=0.2, tol=1e-6, backend="numpy")
+    res = wf.denoise(noisy, F, odd_weight=1.0, displacement="free", polish=0, unfold=False, lam=11.0, nu=0.2, tol=1e-6, backend="numpy")
     np.testing.assert_allclose(res.vertices, noisy, atol=1e-5 * np.ptp(noisy))
 
 
@@ -202,23 +202,35 @@ def test_field_length_mismatch():
         wf.denoise_field(np.zeros(len(V) - 1), F)
 
 
+def _folded_by_loops(V, F):
+    """The folds of metrics.folded_faces, with loops: a face whose unit normal has a negative dot
+    product with the sum of its corners' area-weighted vertex normals."""
+    cross = [np.cross(V[b] - V[a], V[c] - V[a]) for a, b, c in F.tolist()]
+    vn = np.zeros_like(V)
+    for f, c in zip(F.tolist(), cross):
+        for v in f:
+            vn[v] += c
+    vn = [x / np.linalg.norm(x) if np.linalg.norm(x) > 0 else x for x in vn]
+    return np.array([c @ (vn[a] + vn[b] + vn[d]) < 0 for (a, b, d), c in zip(F.tolist(), cross)])
+
+
 def test_surface_changes_count_folds_and_travel():
-    """A vertex of a flat grid pushed across its ring folds exactly the faces whose normal then
-    points down; the largest displacement is that push, in mean edge lengths."""
+    """A vertex of a wavy grid pushed across its ring folds faces; the counts agree with a loop
+    over the faces, and the largest displacement is that push, in mean edge lengths."""
     V, F = tri_grid(6, 6)
+    V = V + 0.05 * np.sin(3 * V[:, [1, 0, 0]]) * np.array([0.0, 0.0, 1.0])
     t = build_topology(F, len(V))
     v = int(np.flatnonzero(t.kind == REGULAR)[0])
-    ring = t.ring(v)
     W = V.copy()
-    W[v, :2] = 2.0 * V[ring[0], :2] - V[v, :2]  # the mirror image of v through its first neighbour
+    W[v, :2] = 2.0 * V[t.ring(v)[0], :2] - V[v, :2]  # the mirror image of v through a neighbour
     out = surface_changes(V, W, F, t.offsets, t.neighbors)
-    n_in, n_out = face_normals(V, F), face_normals(W, F)
-    expect = sum(1 for a, b in zip(n_in, n_out) if a @ b < 0)
-    assert out["flipped_faces"] == expect > 0
+    before, after = _folded_by_loops(V, F), _folded_by_loops(W, F)
+    assert out["folded_faces"] == after.sum() > 0 and out["new_folds"] == (after & ~before).sum() > 0
     edges = {tuple(sorted(e)) for f in F.tolist() for e in ((f[0], f[1]), (f[1], f[2]), (f[2], f[0]))}
     mean_edge = np.mean([np.linalg.norm(V[a] - V[b]) for a, b in edges])
     assert out["max_displacement"] == pytest.approx(np.linalg.norm(W[v] - V[v]) / mean_edge, rel=1e-12)
-    assert surface_changes(V, V, F, t.offsets, t.neighbors) == {"flipped_faces": 0, "max_displacement": 0.0}
+    same = surface_changes(V, V, F, t.offsets, t.neighbors)
+    assert same == {"folded_faces": int(before.sum()), "new_folds": 0, "max_displacement": 0.0}
 
 
 def test_denoise_reports_surface_changes():

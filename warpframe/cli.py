@@ -80,6 +80,8 @@ def _add_solver_options(p):
     g.add_argument("--displacement", default=None, choices=DISPLACEMENTS,
                    help="'normal': vertices move only along the denoised normals, keeping the input's sampling "
                         f"(default {SURFACE.displacement})")
+    g.add_argument("--unfold", default=None, action=argparse.BooleanOptionalAction,
+                   help="the fold guard: no folded face that the input does not have (default on)")
     g.add_argument("--backend", default=o.backend, choices=BACKEND_CHOICES,
                    help="solver backend; 'auto' picks Warp on CUDA when present, else OpenCL when a platform is "
                         "found, else Warp on the CPU (default auto)")
@@ -99,7 +101,8 @@ def _add_solver_options(p):
 
 
 #: The command-line options that are fields of warpframe.Options.
-_OPTION_ARGS = ("lam", "nu", "fidelity", "group", "odd_weight", "polish", "sharpness", "displacement", "backend",
+_OPTION_ARGS = ("lam", "nu", "fidelity", "group", "odd_weight", "polish", "sharpness", "displacement", "unfold",
+                "backend",
                 "device", "dtype", "tol", "max_outer", "inner_iters", "schedule")
 
 

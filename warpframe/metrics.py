@@ -29,8 +29,10 @@ def vertex_normals(vertices, faces) -> np.ndarray:
     """(n, 3) area-weighted unit vertex normals (zero where undefined)."""
     V = np.asarray(vertices, dtype=np.float64)
     F = np.asarray(faces, dtype=np.int64)
-    c = _area_vectors(V, F)
-    n = len(V)
+    return _vertex_normals_from(_area_vectors(V, F), F, len(V))
+
+
+def _vertex_normals_from(c: np.ndarray, F: np.ndarray, n: int) -> np.ndarray:
     idx = F.T.ravel()  # every face's contribution goes to its three corners
     N = np.stack([np.bincount(idx, weights=np.tile(c[:, j], 3), minlength=n) for j in range(3)], axis=1)
     nrm = np.linalg.norm(N, axis=1, keepdims=True)
@@ -45,10 +47,23 @@ def mean_edge_length(vertices, faces) -> float:
     return float(np.mean(np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1)))
 
 
+def folded_faces(vertices, faces) -> np.ndarray:
+    """(m,) bool: the faces whose normal points against the surface around them, that is against
+    the sum of their three corners' area-weighted vertex normals (a fold, or a crease sharper
+    than about 90°)."""
+    V = np.asarray(vertices, dtype=np.float64)
+    F = np.asarray(faces, dtype=np.int64)
+    c = _area_vectors(V, F)  # the sign of the dot product needs no unit face normal
+    vn = _vertex_normals_from(c, F, len(V))
+    around = vn[F[:, 0]] + vn[F[:, 1]] + vn[F[:, 2]]
+    return np.einsum("ij,ij->i", c, around) < 0
+
+
 def surface_changes(before, after, faces, offsets, neighbors) -> dict:
     """How far a result moved from its input, and whether it folded.
 
-    ``flipped_faces``: faces whose normal turned by more than 90° (both normals defined);
+    ``folded_faces``: the faces of ``after`` that :func:`folded_faces` flags;
+    ``new_folds``: those of them that are not folded in ``before``;
     ``max_displacement``: the largest vertex displacement, in mean edge lengths of ``before``
     (from the CSR tables ``offsets``, ``neighbors``: each edge once); None if every edge has
     length 0.
@@ -56,15 +71,15 @@ def surface_changes(before, after, faces, offsets, neighbors) -> dict:
     A = np.asarray(before, dtype=np.float64)
     B = np.asarray(after, dtype=np.float64)
     F = np.asarray(faces, dtype=np.int64)
-    na, nb = face_normals(A, F), face_normals(B, F)
-    defined = np.any(na != 0, axis=1) & np.any(nb != 0, axis=1)
-    flipped = int(np.count_nonzero(defined & (np.sum(na * nb, axis=1) < 0)))
+    folds = folded_faces(B, F)
+    new = folds & ~folded_faces(A, F)
     rows = np.repeat(np.arange(len(A)), np.diff(np.asarray(offsets)))
     nbrs = np.asarray(neighbors, dtype=np.int64)
     once = rows < nbrs
     edge = float(np.mean(np.linalg.norm(A[rows[once]] - A[nbrs[once]], axis=1))) if np.any(once) else 0.0
     travel = float(np.max(np.linalg.norm(B - A, axis=1))) if len(A) else 0.0
-    return {"flipped_faces": flipped, "max_displacement": travel / edge if edge > 0 else None}
+    return {"folded_faces": int(folds.sum()), "new_folds": int(new.sum()),
+            "max_displacement": travel / edge if edge > 0 else None}
 
 
 def _shape_check(S, S_true):

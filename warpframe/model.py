@@ -156,7 +156,7 @@ def energy(S, S_noisy, faces, *, lam, nu, odd_weight, fidelity="l1+l2", group="c
 
     ``wf.energy(S, S_noisy, faces, **result.model)`` evaluates the model that a
     :class:`~warpframe.DenoiseResult` came from, in the frame it was solved in; for a result
-    without refine stages (``polish=0, displacement="free"``) that is ``result.energy[-1]``.
+    without refine stages (``polish=0, displacement="free", unfold=False``) that is ``result.energy[-1]``.
 
     Parameters
     ----------

@@ -37,6 +37,7 @@ class ModelDefaults:
     polish: int = 0
     sharpness: float = 0.0
     displacement: str = "free"
+    unfold: bool = False
 
     def keywords(self, fidelity: str = "l1+l2") -> dict:
         """The model keywords ``lam``, ``nu`` and ``odd_weight`` of these defaults."""
@@ -48,7 +49,7 @@ PAPER = ModelDefaults(lam=11.0, nu={"l1+l2": 2.0, "l1": 2.0, "l2": 0.005}, odd_w
 #: Surfaces, measured with every option (bench/results/defaults.md); λ and ν only for "l1+l2",
 #: the other fidelities keep the paper model's values.
 SURFACE = ModelDefaults(lam=100.0, nu={"l1+l2": 6.0, "l1": 2.0, "l2": 0.005}, odd_weight=0.0, polish=8,
-                        sharpness=8.0, displacement="normal")
+                        sharpness=8.0, displacement="normal", unfold=True)
 DEFAULTS = {"surface": SURFACE, "field": PAPER}
 
 
@@ -127,6 +128,12 @@ def check_weight(value, what: str) -> float:
     return v
 
 
+def check_flag(value, what: str) -> bool:
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"Expected True or False for '{what}', but got {type(value).__name__}.")
+    return bool(value)
+
+
 def check_count(value, what: str, *, minimum: int = 1) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
         kind = "positive" if minimum == 1 else "non-negative"
@@ -193,6 +200,9 @@ class Options:
         Exponent p of the polish's neighbour weights ``max(n_i·n_j, 0)^p`` (0: uniform).
     displacement : {"normal", "free"}, optional
         ``"normal"`` keeps only each vertex's motion along the denoised normal (surfaces only).
+    unfold : bool, optional
+        The fold guard (surfaces only; default on, off for the paper's model): the result gets
+        no folded face that the input does not have (:func:`warpframe.refine.unfold`).
     backend : {"auto", "warp", "opencl", "numpy"}
     device : str or int, optional
         ``"cpu"``/``"cuda:0"`` for Warp, an index or name for OpenCL.
@@ -220,6 +230,7 @@ class Options:
     polish: int | None = None
     sharpness: float | None = None
     displacement: str | None = None
+    unfold: bool | None = None
     backend: str = "auto"
     device: object = None
     dtype: object = None
@@ -255,6 +266,7 @@ class Options:
             polish=check_count(pick(self.polish, d.polish), "polish", minimum=0),
             sharpness=check_positive(pick(self.sharpness, d.sharpness), "sharpness", allow_zero=True),
             displacement=check_choice(pick(self.displacement, d.displacement), DISPLACEMENTS, "displacement"),
+            unfold=check_flag(pick(self.unfold, d.unfold), "unfold"),
             backend=check_choice(self.backend, BACKEND_CHOICES, "backend"),
             device=self.device,
             dtype=self.dtype,

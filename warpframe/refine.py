@@ -22,11 +22,13 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from .metrics import vertex_normals
+from .metrics import folded_faces, vertex_normals
 from .topology import Topology
 
 TAUBIN_LAMBDA = 0.5
 TAUBIN_MU = -0.53
+#: Rounds of the fold guard's local averaging before it falls back on the input's positions.
+UNFOLD_ROUNDS = 10
 
 
 def umbrella(topo: Topology, normals: np.ndarray | None = None, sharpness: float = 0.0) -> sp.csr_matrix:
@@ -65,9 +67,10 @@ def taubin(S: np.ndarray, topo: Topology, iterations: int, *, lam: float = TAUBI
 
 
 def refine(S_noisy: np.ndarray, S: np.ndarray, topo: Topology, *, polish: int, sharpness: float,
-           displacement: str) -> np.ndarray:
+           displacement: str, unfold_folds: bool = False) -> np.ndarray:
     """The stages after the solve, in order: normal displacement (when asked), polish over
-    weights from the normals of that surface, normal displacement again."""
+    weights from the normals of that surface, normal displacement again, the fold guard (when
+    asked)."""
     X = np.asarray(S, dtype=np.float64)
     if displacement == "normal":
         X = normal_displacement(S_noisy, X, topo.faces)
@@ -76,6 +79,46 @@ def refine(S_noisy: np.ndarray, S: np.ndarray, topo: Topology, *, polish: int, s
         X = taubin(X, topo, polish, normals=N, sharpness=sharpness)
         if displacement == "normal":
             X = normal_displacement(S_noisy, X, topo.faces)
+    if unfold_folds:
+        X = unfold(S_noisy, X, topo)
+    return X
+
+
+def unfold(S_noisy: np.ndarray, S: np.ndarray, topo: Topology, rounds: int = UNFOLD_ROUNDS) -> np.ndarray:
+    """The fold guard: the result has no fold that the input does not have.
+
+    A fold is a face that :func:`~warpframe.metrics.folded_faces` flags (its normal against the
+    surface around it); thin slivers of scans fold when their vertices move by a fraction of an
+    edge. Each round moves the vertices of the new folds to the mean of their neighbours, for
+    at most ``rounds`` rounds; the vertices of any fold still new, and their neighbours, then
+    take the input's positions, until none is left (a face whose neighbourhood is the input's
+    folds only where the input does, so this ends). Folds of the input stay: they may be
+    creases sharper than 90°.
+    """
+    F = topo.faces
+    X = np.array(S, dtype=np.float64)
+    new = folded_faces(X, F)
+    if not np.any(new):  # the common case costs one evaluation
+        return X
+    allowed = folded_faces(S_noisy, F)
+    new &= ~allowed
+    if not np.any(new):
+        return X
+    P = umbrella(topo)
+    for _ in range(rounds):
+        v = np.unique(F[new])
+        X[v] = P[v] @ X
+        new = folded_faces(X, F) & ~allowed
+        if not np.any(new):
+            return X
+    St = np.asarray(S_noisy, dtype=np.float64)
+    fixed = np.zeros(len(X), dtype=bool)
+    while np.any(new):
+        v = np.unique(F[new])
+        fixed[v] = True
+        fixed[P[v].indices] = True  # and their neighbours
+        X[fixed] = St[fixed]
+        new = folded_faces(X, F) & ~allowed
     return X
 
 

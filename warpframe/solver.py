@@ -127,7 +127,7 @@ def _params(opts: Options, kind: str) -> dict:
     out = {**opts.model(), "tol": opts.tol, "max_outer": opts.max_outer, "schedule": opts.schedule.name,
            "inner_iters": opts.schedule.inner_iters}
     if kind == "surface":
-        out.update(polish=opts.polish, sharpness=opts.sharpness, displacement=opts.displacement)
+        out.update(polish=opts.polish, sharpness=opts.sharpness, displacement=opts.displacement, unfold=opts.unfold)
     return out
 
 
@@ -350,7 +350,7 @@ class Denoiser:
         opts = _merge(options or self.options, overrides).resolve("surface")
         res = self._solve(V, opts, component_normalization, "surface", progress, callback)
         out = refine(V, res.vertices, self.topology, polish=opts.polish, sharpness=opts.sharpness,
-                     displacement=opts.displacement)
+                     displacement=opts.displacement, unfold_folds=opts.unfold)
         res.vertices = out.astype(_output_dtype(vertices), copy=False)
         res.seconds = time.perf_counter() - t0
         t = self.topology
@@ -425,7 +425,7 @@ def denoise(vertices, faces, options: Options | None = None, *, progress: bool =
             **overrides) -> DenoiseResult:
     """Denoise vertex positions with the ℓ1+ℓ2 wavelet-frame model (paper eq. 6), by default
     without its first-difference rows and followed by the refine stages (measured defaults;
-    ``odd_weight=1, lam=11, nu=2, polish=0, displacement="free"`` is the paper's model).
+    ``odd_weight=1, lam=11, nu=2, polish=0, displacement="free", unfold=False`` is the paper's model).
 
     .. math::
 
