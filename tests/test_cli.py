@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import trimesh
 
+import warpframe as wf
 from warpframe.meshes import cad_part, icosphere
 
 PY = sys.executable
@@ -510,3 +511,21 @@ def test_runs_with_stderr_closed(tmp_path):
                        capture_output=True, text=True, cwd=NEUTRAL, timeout=300)
     assert p.returncode == 0, p.stdout
     assert out.exists() and "converged" in p.stdout
+
+
+def test_folds_get_a_notice_and_unfold_removes_them(tmp_path):
+    from warpframe.meshes import tri_grid
+
+    V, F = tri_grid(30, 30)
+    V = V * np.array([10.0, 1.0, 1.0])  # slivers, which fold under strong noise
+    V[:, 2] += 0.02 * np.sin(0.3 * V[:, 0])
+    noisy, _ = wf.add_mixed_noise(V, F, impulse_ratio=0.2, sigma=0.3, amplitude=1.5, seed=1)
+    src = tmp_path / "slivers.ply"
+    trimesh.Trimesh(noisy, F, process=False).export(src)
+    p = subprocess.run([PY, "-m", "warpframe.cli", "denoise", str(src), "-o", str(tmp_path / "a.ply"), "--json"],
+                       capture_output=True, text=True, cwd=NEUTRAL, timeout=300)
+    assert p.returncode == 0 and json.loads(p.stdout)["new_folds"] > 0
+    assert "faces of the output fold where the input's did not; --unfold removes them" in p.stderr
+    p = subprocess.run([PY, "-m", "warpframe.cli", "denoise", str(src), "-o", str(tmp_path / "b.ply"), "--json",
+                        "--unfold"], capture_output=True, text=True, cwd=NEUTRAL, timeout=300)
+    assert p.returncode == 0 and json.loads(p.stdout)["new_folds"] == 0 and p.stderr == ""

@@ -51,7 +51,7 @@ def test_options_are_frozen_and_checked():
         Options(polish=-1).resolve()
     with pytest.raises(TypeError, match="'unfold'"):
         Options(unfold="yes").resolve()
-    assert Options().resolve().unfold is True and Options().resolve("field").unfold is False
+    assert Options().resolve().unfold is False and Options(unfold=True).resolve().unfold is True
     with pytest.raises(ValueError, match="Unknown kind"):
         o.resolve("volume")
     with pytest.raises(TypeError, match="warpframe.Options"):

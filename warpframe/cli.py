@@ -81,7 +81,8 @@ def _add_solver_options(p):
                    help="'normal': vertices move only along the denoised normals, keeping the input's sampling "
                         f"(default {SURFACE.displacement})")
     g.add_argument("--unfold", default=None, action=argparse.BooleanOptionalAction,
-                   help="the fold guard: no folded face that the input does not have (default on)")
+                   help="the fold guard: no folded face that the input does not have (default off: it costs "
+                        "sharp parts accuracy)")
     g.add_argument("--backend", default=o.backend, choices=BACKEND_CHOICES,
                    help="solver backend; 'auto' picks Warp on CUDA when present, else OpenCL when a platform is "
                         "found, else Warp on the CPU (default auto)")
@@ -150,6 +151,9 @@ def cmd_denoise(args) -> int:
               f"{'converged' if res.converged else 'not converged'}, {res.seconds:.2f} s ({res.backend} on {res.device})")
     if not res.converged and not args.quiet:
         print(_unconverged_line(res), file=sys.stderr)
+    if stats.get("new_folds") and not args.quiet:
+        print(f"warpframe: {stats['new_folds']} faces of the output fold where the input's did not; --unfold "
+              "removes them", file=sys.stderr)
     return EXIT_OK
 
 

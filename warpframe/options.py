@@ -49,7 +49,7 @@ PAPER = ModelDefaults(lam=11.0, nu={"l1+l2": 2.0, "l1": 2.0, "l2": 0.005}, odd_w
 #: Surfaces, measured with every option (bench/results/defaults.md); λ and ν only for "l1+l2",
 #: the other fidelities keep the paper model's values.
 SURFACE = ModelDefaults(lam=100.0, nu={"l1+l2": 6.0, "l1": 2.0, "l2": 0.005}, odd_weight=0.0, polish=8,
-                        sharpness=8.0, displacement="normal", unfold=True)
+                        sharpness=8.0, displacement="normal")
 DEFAULTS = {"surface": SURFACE, "field": PAPER}
 
 
@@ -201,8 +201,9 @@ class Options:
     displacement : {"normal", "free"}, optional
         ``"normal"`` keeps only each vertex's motion along the denoised normal (surfaces only).
     unfold : bool, optional
-        The fold guard (surfaces only; default on, off for the paper's model): the result gets
-        no folded face that the input does not have (:func:`warpframe.refine.unfold`).
+        The fold guard (surfaces only; default off): the result gets no folded face that the
+        input does not have (:func:`warpframe.refine.unfold`). Off by default because it costs
+        sharp parts accuracy (bench/results/folds.md).
     backend : {"auto", "warp", "opencl", "numpy"}
     device : str or int, optional
         ``"cpu"``/``"cuda:0"`` for Warp, an index or name for OpenCL.
