@@ -488,11 +488,14 @@ def test_unconverged_run_says_so_in_one_line_and_json_counts_operators(work, tmp
     p = run("denoise", noisy, "-o", tmp_path / "a.ply", "--max-outer", "2", "--backend", "numpy")
     assert p.returncode == 0, p.stderr
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and "not converged after 2 outer iterations" in lines[0] and "--max-outer" in lines[0]
+    assert "not converged after 2 outer iterations" in lines[0] and "--max-outer" in lines[0]
+    assert all("of the output fold" in ln for ln in lines[1:])  # the only other line: a fold notice
     # "l1" stops on ALM's residual, which --tol does not set: the line must not advise it
     p = run("denoise", noisy, "-o", tmp_path / "c.ply", "--max-outer", "2", "--backend", "numpy", "--fidelity", "l1")
     assert p.returncode == 0, p.stderr
-    assert "the rule of --fidelity l1" in p.stderr and "--tol" not in p.stderr and len(p.stderr.splitlines()) == 1
+    first, *rest = p.stderr.splitlines()
+    assert "the rule of --fidelity l1" in first and "--tol" not in first
+    assert all("of the output fold" in ln for ln in rest)
     p = run("denoise", noisy, "-o", tmp_path / "b.ply", "--backend", "numpy", "--json")
     stats = _strict_json(p.stdout)
     assert stats["converged"] and stats["schedule"] == "primal-dual" and p.stderr.strip() == ""
@@ -525,7 +528,7 @@ def test_folds_get_a_notice_and_unfold_removes_them(tmp_path):
     p = subprocess.run([PY, "-m", "warpframe.cli", "denoise", str(src), "-o", str(tmp_path / "a.ply"), "--json"],
                        capture_output=True, text=True, cwd=NEUTRAL, timeout=300)
     assert p.returncode == 0 and json.loads(p.stdout)["new_folds"] > 0
-    assert "faces of the output fold where the input's did not; --unfold removes them" in p.stderr
+    assert "of the output fold where the input's did not; --unfold removes them" in p.stderr
     p = subprocess.run([PY, "-m", "warpframe.cli", "denoise", str(src), "-o", str(tmp_path / "b.ply"), "--json",
                         "--unfold"], capture_output=True, text=True, cwd=NEUTRAL, timeout=300)
     assert p.returncode == 0 and json.loads(p.stdout)["new_folds"] == 0 and p.stderr == ""

@@ -152,8 +152,9 @@ def cmd_denoise(args) -> int:
     if not res.converged and not args.quiet:
         print(_unconverged_line(res), file=sys.stderr)
     if stats.get("new_folds") and not args.quiet:
-        print(f"warpframe: {stats['new_folds']} faces of the output fold where the input's did not; --unfold "
-              "removes them", file=sys.stderr)
+        k = stats["new_folds"]
+        print(f"warpframe: {k} face{'s' if k != 1 else ''} of the output fold{'' if k != 1 else 's'} where the "
+              "input's did not; --unfold removes them", file=sys.stderr)
     return EXIT_OK
 
 
