@@ -6,7 +6,7 @@ import pytest
 import warpframe as wf
 from warpframe.options import SCHEDULES, Schedule
 from warpframe.meshes import icosphere, omega1, tri_grid
-from warpframe.metrics import surface_changes
+from warpframe.metrics import mean_edge_length, surface_changes
 from warpframe.model import bbox_normalization, energy_terms, normalize
 from warpframe.topology import REGULAR, build_topology
 
@@ -223,13 +223,14 @@ def test_surface_changes_count_folds_and_travel():
     v = int(np.flatnonzero(t.kind == REGULAR)[0])
     W = V.copy()
     W[v, :2] = 2.0 * V[t.ring(v)[0], :2] - V[v, :2]  # the mirror image of v through a neighbour
-    out = surface_changes(V, W, F, t.offsets, t.neighbors)
+    out = surface_changes(V, W, t)
     before, after = _folded_by_loops(V, F), _folded_by_loops(W, F)
     assert out["folded_faces"] == after.sum() > 0 and out["new_folds"] == (after & ~before).sum() > 0
     edges = {tuple(sorted(e)) for f in F.tolist() for e in ((f[0], f[1]), (f[1], f[2]), (f[2], f[0]))}
     mean_edge = np.mean([np.linalg.norm(V[a] - V[b]) for a, b in edges])
+    assert mean_edge_length(V, t) == pytest.approx(mean_edge, rel=1e-12) == mean_edge_length(V, F)
     assert out["max_displacement"] == pytest.approx(np.linalg.norm(W[v] - V[v]) / mean_edge, rel=1e-12)
-    same = surface_changes(V, V, F, t.offsets, t.neighbors)
+    same = surface_changes(V, V, t)
     assert same == {"folded_faces": int(before.sum()), "new_folds": 0, "max_displacement": 0.0}
 
 
@@ -238,6 +239,6 @@ def test_denoise_reports_surface_changes():
     noisy, _ = wf.add_mixed_noise(V, F, impulse_ratio=0.3, sigma=0.2, amplitude=1.0, seed=2)
     res = wf.denoise(noisy, F, backend="numpy", max_outer=3)
     t = build_topology(F, len(V))
-    expect = surface_changes(noisy, res.vertices, F, t.offsets, t.neighbors)
+    expect = surface_changes(noisy, res.vertices, t)
     assert res.surface() == expect and {k: res.stats()[k] for k in expect} == expect
     assert wf.denoise_field(noisy[:, 0], F, backend="numpy", max_outer=2).surface() is None

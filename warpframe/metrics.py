@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from .model import bbox_normalization
+from .topology import Topology
 
 
 def _area_vectors(V: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -40,11 +41,19 @@ def _vertex_normals_from(c: np.ndarray, F: np.ndarray, n: int) -> np.ndarray:
 
 
 def mean_edge_length(vertices, faces) -> float:
+    """Mean length of the undirected edges. ``faces`` may be a :class:`Topology`, whose CSR
+    tables list each edge twice, so that no sort is needed."""
     V = np.asarray(vertices, dtype=np.float64)
-    F = np.asarray(faces, dtype=np.int64)
-    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    e = np.unique(np.sort(e, axis=1), axis=0)
-    return float(np.mean(np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1)))
+    if isinstance(faces, Topology):
+        rows, nbrs = faces.row_of_entries(), faces.neighbors.astype(np.int64)
+        once = rows < nbrs
+        a, b = rows[once], nbrs[once]
+    else:
+        F = np.asarray(faces, dtype=np.int64)
+        e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+        e = np.unique(np.sort(e, axis=1), axis=0)
+        a, b = e[:, 0], e[:, 1]
+    return float(np.mean(np.linalg.norm(V[a] - V[b], axis=1)))
 
 
 def folded_faces(vertices, faces) -> np.ndarray:
@@ -59,24 +68,19 @@ def folded_faces(vertices, faces) -> np.ndarray:
     return np.einsum("ij,ij->i", c, around) < 0
 
 
-def surface_changes(before, after, faces, offsets, neighbors) -> dict:
-    """How far a result moved from its input, and whether it folded.
+def surface_changes(before, after, topo: Topology) -> dict:
+    """How far a result moved from its input on the mesh ``topo``, and whether it folded.
 
     ``folded_faces``: the faces of ``after`` that :func:`folded_faces` flags;
     ``new_folds``: those of them that are not folded in ``before``;
-    ``max_displacement``: the largest vertex displacement, in mean edge lengths of ``before``
-    (from the CSR tables ``offsets``, ``neighbors``: each edge once); None if every edge has
-    length 0.
+    ``max_displacement``: the largest vertex displacement, in mean edge lengths of ``before``;
+    None if every edge has length 0.
     """
     A = np.asarray(before, dtype=np.float64)
     B = np.asarray(after, dtype=np.float64)
-    F = np.asarray(faces, dtype=np.int64)
-    folds = folded_faces(B, F)
-    new = folds & ~folded_faces(A, F)
-    rows = np.repeat(np.arange(len(A)), np.diff(np.asarray(offsets)))
-    nbrs = np.asarray(neighbors, dtype=np.int64)
-    once = rows < nbrs
-    edge = float(np.mean(np.linalg.norm(A[rows[once]] - A[nbrs[once]], axis=1))) if np.any(once) else 0.0
+    folds = folded_faces(B, topo.faces)
+    new = folds & ~folded_faces(A, topo.faces)
+    edge = mean_edge_length(A, topo) if topo.n_entries else 0.0
     travel = float(np.max(np.linalg.norm(B - A, axis=1))) if len(A) else 0.0
     return {"folded_faces": int(folds.sum()), "new_folds": int(new.sum()),
             "max_displacement": travel / edge if edge > 0 else None}

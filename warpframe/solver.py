@@ -89,7 +89,7 @@ class DenoiseResult:
     device: str = ""
     model: dict = field(default_factory=dict)
     params: dict = field(default_factory=dict)
-    #: (input, output, faces, offsets, neighbors) of a surface denoise, for :meth:`surface`
+    #: (input, output, topology) of a surface denoise, for :meth:`surface`
     #: (the output as the Denoiser returned it: a caller may map ``vertices`` onward)
     _surface_inputs: tuple | None = field(default=None, repr=False, compare=False)
     _surface: dict | None = field(default=None, repr=False, compare=False)
@@ -353,8 +353,7 @@ class Denoiser:
                      displacement=opts.displacement, unfold_folds=opts.unfold)
         res.vertices = out.astype(_output_dtype(vertices), copy=False)
         res.seconds = time.perf_counter() - t0
-        t = self.topology
-        res._surface_inputs = (V, res.vertices, t.faces, t.offsets, t.neighbors)
+        res._surface_inputs = (V, res.vertices, self.topology)
         return res
 
     def denoise_field(self, values, options: Options | None = None, *, progress: bool = False, callback=None,
