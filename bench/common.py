@@ -26,6 +26,15 @@ def load_mesh(rel: str):
     return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
 
 
+def torus_of_size(n: int):
+    """A torus lattice (``warpframe.meshes.torus``) of about ``n`` vertices, its tube sampled
+    1.6 times less densely than its ring."""
+    from warpframe.meshes import torus
+
+    a = int(round(np.sqrt(n * 1.6)))
+    return torus(a, max(3, int(round(n / a))))
+
+
 def mixed_noise(V, F, impulse_ratio, *, sigma=0.2, amplitude=1.0, seed=0):
     """The quality protocol: Gaussian σ (edge lengths) + impulses uniform in ±amplitude edges."""
     import warpframe as wf

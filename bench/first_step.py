@@ -25,8 +25,8 @@ import math
 import numpy as np
 
 import warpframe as wf
-from common import MESHES, load_mesh, md_table, write_json, write_report
-from warpframe.meshes import icosphere, torus
+from common import MESHES, load_mesh, md_table, torus_of_size, write_json, write_report
+from warpframe.meshes import icosphere
 from warpframe.metrics import mean_edge_length, vertex_normals
 from warpframe.options import SCHEDULES
 
@@ -37,21 +37,16 @@ REPORT = ["real/iron_scan.ply", "real/rabbit_scan.ply", "pairs/twelve/original.p
 MAX_OUTER = 300
 
 
-def tori(n: int):
-    a = int(round(np.sqrt(n * 1.6)))
-    return torus(a, max(3, int(round(n / a))))
-
-
 def shared(rels: list[str]) -> list:
     return [(rel.split("/")[-2] if rel.startswith("pairs/") else rel.split("/")[-1].split(".")[0], *load_mesh(rel))
             for rel in rels if (MESHES / rel).exists()]
 
 
 def training_meshes(quick: bool) -> list:
-    out = [("icosphere 10k", *icosphere(5)), ("torus 10k", *tori(10_000)),
-           ("icosphere 41k", *icosphere(6)), ("torus 40k", *tori(40_000))]
+    out = [("icosphere 10k", *icosphere(5)), ("torus 10k", *torus_of_size(10_000)),
+           ("icosphere 41k", *icosphere(6)), ("torus 40k", *torus_of_size(40_000))]
     if not quick:
-        out += [("icosphere 163k", *icosphere(7)), ("torus 160k", *tori(160_000))]
+        out += [("icosphere 163k", *icosphere(7)), ("torus 160k", *torus_of_size(160_000))]
     return out + shared(TRAIN_SHARED)
 
 

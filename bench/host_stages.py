@@ -50,13 +50,13 @@ WRAPPED = (
 
 def mesh_of_size(n: int):
     """An icosphere when ``n`` is one (10·4^k + 2), else a torus lattice of about ``n`` vertices."""
-    from warpframe.meshes import icosphere, torus
+    from common import torus_of_size
+    from warpframe.meshes import icosphere
 
     for k in range(12):
         if 10 * 4**k + 2 == n:
             return icosphere(k)
-    a = int(round(np.sqrt(n * 1.6)))
-    return torus(a, max(3, int(round(n / a))))
+    return torus_of_size(n)
 
 
 def install_timers(clock: dict):

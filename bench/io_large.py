@@ -22,10 +22,9 @@ import numpy as np
 import trimesh
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import md_table, write_json, write_report  # noqa: E402
+from common import md_table, torus_of_size, write_json, write_report  # noqa: E402
 
 from warpframe.io import load_mesh, save_mesh  # noqa: E402
-from warpframe.meshes import torus  # noqa: E402
 
 
 def best_of(fn, repeats: int = 3) -> float:
@@ -88,8 +87,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=4_000_000)
     a = ap.parse_args()
-    side = int(round(np.sqrt(a.n * 1.6)))
-    V, F = torus(side, int(round(a.n / side)))
+    V, F = torus_of_size(a.n)
     recs = []
     with tempfile.TemporaryDirectory() as tmp:
         for dt in (np.float32, np.float64):
