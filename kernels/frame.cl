@@ -157,6 +157,14 @@ static inline void high_coeffs(__global const REAL *S, int q, __global const int
     h[5] = frow(6, col);
 }
 
+/* Rows 1-6 of (D W_high S) at vertex v, lane b: the odd rows 4-6 weighted by wodd. */
+static inline void weighted_high_coeffs(__global const REAL *S, int q, __global const int *offsets,
+                                        __global const int *nbrs, __global const int *regular, REAL wodd,
+                                        int v, int b, real3 *h) {
+    high_coeffs(S, q, offsets, nbrs, regular, v, b, h);
+    for (int r = 3; r < 6; ++r) h[r] *= wodd;
+}
+
 /* h = eta = y2 - sigma D W_high S at vertex v, lane b, projected for the "none" and "coordinate"
  * groups; returns sum |eta|^2 for the "vertex" group (else 0), which scales all lanes after. */
 static inline ACC projected_eta(__global const REAL *S, int q, __global const REAL *y2,
@@ -378,8 +386,7 @@ __kernel void dual_step(int n, int q, __global const REAL *X, __global const REA
     ACC reg = 0, hsq = 0, esq = 0;
     for (int b = 0; b < q; ++b) {
         real3 h[6];
-        high_coeffs(X, q, offsets, nbrs, regular, v, b, h);
-        for (int r = 3; r < 6; ++r) h[r] *= wodd;
+        weighted_high_coeffs(X, q, offsets, nbrs, regular, wodd, v, b, h);
         ACC sb;
         reg += group_norms(group, h, &sb);
         hsq += sb;
@@ -492,8 +499,7 @@ __kernel void pd_gap(int n, int q, __global const REAL *X, __global const REAL *
         fid += (ACC)w1 * lane_abs_sum(z) + (ACC)0.5 * lam * dot64(z);
         conj += dot64(over) / ((ACC)2 * lam);
         real3 h[6];
-        high_coeffs(X, q, offsets, nbrs, regular, v, b, h);
-        for (int r = 3; r < 6; ++r) h[r] *= wodd;
+        weighted_high_coeffs(X, q, offsets, nbrs, regular, wodd, v, b, h);
         ACC sb;
         reg += group_norms(group, h, &sb);
         hsq += sb;

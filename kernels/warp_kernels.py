@@ -203,6 +203,14 @@ def high_coeffs(S: wp.array2d(dtype=Any), offsets: IntArray, nbrs: IntArray, reg
 
 
 @wp.func
+def weighted_high_coeffs(S: wp.array2d(dtype=Any), offsets: IntArray, nbrs: IntArray, regular: IntArray,
+                         wodd: Any, v: int, b: int):
+    """Rows 1-6 of (D W_high S) at vertex v, lane b: the odd rows 4-6 weighted by wodd."""
+    h1, h2, h3, h4, h5, h6 = high_coeffs(S, offsets, nbrs, regular, v, b)
+    return h1, h2, h3, wodd * h4, wodd * h5, wodd * h6
+
+
+@wp.func
 def projected_eta(
     S: wp.array2d(dtype=Any),
     y2: wp.array3d(dtype=Any),
@@ -548,10 +556,7 @@ def dual_step(
     esq = wp.float64(0.0)
     # first pass: the regulariser's value and, for the vertex group, the norm of η
     for b in range(q):
-        h1, h2, h3, h4, h5, h6 = high_coeffs(X, offsets, nbrs, regular, v, b)
-        h4 = wodd * h4
-        h5 = wodd * h5
-        h6 = wodd * h6
+        h1, h2, h3, h4, h5, h6 = weighted_high_coeffs(X, offsets, nbrs, regular, wodd, v, b)
         rb, sb = group_norms(group, h1, h2, h3, h4, h5, h6)
         reg += rb
         if group == GROUP_VERTEX:
@@ -728,10 +733,7 @@ def pd_gap(
                         wp.float64(wp.max(wp.abs(w[2]) - w1, type(w1)(0.0))))
         fid += wp.float64(w1) * lane_abs_sum(z) + wp.float64(0.5) * lam * dot64(z)
         conj += wp.dot(over, over) / (wp.float64(2.0) * lam)
-        h1, h2, h3, h4, h5, h6 = high_coeffs(X, offsets, nbrs, regular, v, b)
-        h4 = wodd * h4
-        h5 = wodd * h5
-        h6 = wodd * h6
+        h1, h2, h3, h4, h5, h6 = weighted_high_coeffs(X, offsets, nbrs, regular, wodd, v, b)
         rb, sb = group_norms(group, h1, h2, h3, h4, h5, h6)
         reg += rb
         hsq += sb
