@@ -157,21 +157,31 @@ static inline void high_coeffs(__global const REAL *S, int q, __global const int
     h[5] = frow(6, col);
 }
 
-/* Rows 1-6 of (D W_high S) at vertex v, lane b: the odd rows 4-6 weighted by wodd. */
-static inline void weighted_high_coeffs(__global const REAL *S, int q, __global const int *offsets,
-                                        __global const int *nbrs, __global const int *regular, REAL wodd,
-                                        int v, int b, real3 *h) {
-    high_coeffs(S, q, offsets, nbrs, regular, v, b, h);
+/* High-pass rows 1-6 of W (St + Z) at vertex v, lane b, as Ht + W_high Z: the solver's iterate is
+ * the displacement Z, and Ht holds W_high St (docs/design.md §6). */
+static inline void offset_high_coeffs(__global const REAL *Ht, __global const REAL *Z, int q,
+                                      __global const int *offsets, __global const int *nbrs,
+                                      __global const int *regular, int v, int b, real3 *h) {
+    high_coeffs(Z, q, offsets, nbrs, regular, v, b, h);
+    for (int r = 0; r < 6; ++r) h[r] += LOAD(Ht, LANE(v, b) * 6 + r);
+}
+
+/* Rows 1-6 of D W_high (St + Z) at vertex v, lane b: the odd rows 4-6 weighted by wodd. */
+static inline void weighted_high_coeffs(__global const REAL *Ht, __global const REAL *Z, int q,
+                                        __global const int *offsets, __global const int *nbrs,
+                                        __global const int *regular, REAL wodd, int v, int b, real3 *h) {
+    offset_high_coeffs(Ht, Z, q, offsets, nbrs, regular, v, b, h);
     for (int r = 3; r < 6; ++r) h[r] *= wodd;
 }
 
-/* h = eta = y2 - sigma D W_high S at vertex v, lane b, projected for the "none" and "coordinate"
- * groups; returns sum |eta|^2 for the "vertex" group (else 0), which scales all lanes after. */
-static inline ACC projected_eta(__global const REAL *S, int q, __global const REAL *y2,
+/* h = eta = y2 - sigma D W_high (St + Z) at vertex v, lane b, projected for the "none" and
+ * "coordinate" groups; returns sum |eta|^2 for the "vertex" group (else 0), which scales all
+ * lanes after. */
+static inline ACC projected_eta(__global const REAL *Ht, __global const REAL *Z, int q, __global const REAL *y2,
                                 __global const int *offsets, __global const int *nbrs,
                                 __global const int *regular, REAL sigma, REAL nu, REAL wodd, int group,
                                 int v, int b, real3 *h) {
-    high_coeffs(S, q, offsets, nbrs, regular, v, b, h);
+    offset_high_coeffs(Ht, Z, q, offsets, nbrs, regular, v, b, h);
     real3 ss = (real3)(0);
     ACC sq = 0;
     for (int r = 0; r < 6; ++r) {
@@ -322,13 +332,16 @@ __kernel void high_pass_adjoint(int n, int q, __global const REAL *alpha, __cons
 }
 
 /* ------------------------------------------------------------------ solver kernels */
+/* Every iterate (X, Yb, Xb) is the displacement from St, and Ht = W_high St (rows 1-6): the
+ * fidelity is evaluated on small numbers, so float32 keeps its relative precision on meshes whose
+ * noise is tiny against their coordinates (docs/design.md §6). */
 
-/* cb = per-vertex columns of (D W_high)^T applied to g2 = P_nu(y2 - sigma D W Ybar), ready to
- * gather. Slot 0: v's own column. Regular v: slots 1-6 are the columns of its ring, so neighbour
- * m at slot t reads slot t + 1. Non-regular v: slot 1 holds the ring total divided by the
- * valence; an isolated vertex folds the ring into slot 0. The fused step then gathers one lane
- * per neighbour instead of six. */
-__kernel void prox_cols(int n, int q, __global const REAL *Yb, __global const REAL *y2,
+/* cb = per-vertex columns of (D W_high)^T applied to g2 = P_nu(y2 - sigma D W (St + Ybar)), ready
+ * to gather (Ybar, like every iterate on the device, is a displacement from St). Slot 0: v's own
+ * column. Regular v: slots 1-6 are the columns of its ring, so neighbour m at slot t reads slot
+ * t + 1. Non-regular v: slot 1 holds the ring total divided by the valence; an isolated vertex
+ * folds the ring into slot 0. The fused step then gathers one lane per neighbour instead of six. */
+__kernel void prox_cols(int n, int q, __global const REAL *Ht, __global const REAL *Yb, __global const REAL *y2,
                         __global const int *offsets, __global const int *nbrs,
                         __global const int *regular, __global const REAL *params, int group,
                         __global REAL *cb) {
@@ -340,7 +353,7 @@ __kernel void prox_cols(int n, int q, __global const REAL *Yb, __global const RE
     ACC total = 0;
     for (int b = 0; b < q; ++b) {
         real3 h[6];
-        total += projected_eta(Yb, q, y2, offsets, nbrs, regular, sigma, nu, wodd, group, v, b, h);
+        total += projected_eta(Ht, Yb, q, y2, offsets, nbrs, regular, sigma, nu, wodd, group, v, b, h);
         store_columns(cb, q, v, b, reg, deg, wodd, h);
     }
     if (group == GROUP_VERTEX) {
@@ -351,8 +364,7 @@ __kernel void prox_cols(int n, int q, __global const REAL *Yb, __global const RE
 
 /* S+ = Ybar - tau grad H(Ybar); Ybar+ = S+ + beta (S+ - S), fused and in place. (D W_high)^T g2
  * is gathered from prox_cols: one lane per neighbour. */
-__kernel void apg_step_cols(int n, int q, __global const REAL *cb, __global const REAL *St,
-                            __global const REAL *y1, __global const int *offsets,
+__kernel void apg_step_cols(int n, int q, __global const REAL *cb, __global const REAL *y1, __global const int *offsets,
                             __global const int *nbrs, __global const int *rcode,
                             __global const REAL *params, __global const REAL *momentum, int it,
                             __global REAL *X, __global REAL *Yb) {
@@ -364,9 +376,8 @@ __kernel void apg_step_cols(int n, int q, __global const REAL *cb, __global cons
         size_t i = LANE(v, b);
         real3 wt = gather_columns(cb, q, offsets, nbrs, rcode, v, b);
         real3 yb = LOAD(Yb, i);
-        real3 st = LOAD(St, i);
-        real3 g1 = w1 * lane_clamp(sigma * (st - yb) + LOAD(y1, i), (REAL)1);
-        real3 xn = yb - tau * (lam * (yb - st) - g1 - wt);
+        real3 g1 = w1 * lane_clamp(LOAD(y1, i) - sigma * yb, (REAL)1);
+        real3 xn = yb - tau * (lam * yb - g1 - wt);
         STORE(xn + beta * (xn - LOAD(X, i)), Yb, i);
         STORE(xn, X, i);
     }
@@ -374,7 +385,7 @@ __kernel void apg_step_cols(int n, int q, __global const REAL *cb, __global cons
 
 /* y <- P_beta(sigma (C - A S) + y); per vertex sum (dy/sigma)^2 and the energy at v; cb receives
  * the per-vertex columns of (D W_high)^T y2 for the new y2, which pd_gap gathers. */
-__kernel void dual_step(int n, int q, __global const REAL *X, __global const REAL *St,
+__kernel void dual_step(int n, int q, __global const REAL *Ht, __global const REAL *X,
                         __global REAL *y1, __global REAL *y2, __global const int *offsets,
                         __global const int *nbrs, __global const int *regular,
                         __global const REAL *params, int group, __global ACC *res_v,
@@ -386,7 +397,7 @@ __kernel void dual_step(int n, int q, __global const REAL *X, __global const REA
     ACC reg = 0, hsq = 0, esq = 0;
     for (int b = 0; b < q; ++b) {
         real3 h[6];
-        weighted_high_coeffs(X, q, offsets, nbrs, regular, wodd, v, b, h);
+        weighted_high_coeffs(Ht, X, q, offsets, nbrs, regular, wodd, v, b, h);
         ACC sb;
         reg += group_norms(group, h, &sb);
         hsq += sb;
@@ -403,7 +414,7 @@ __kernel void dual_step(int n, int q, __global const REAL *X, __global const REA
         real3 o[6];
         for (int r = 0; r < 6; ++r) o[r] = LOAD(y2, i * 6 + r);
         real3 h[6];
-        projected_eta(X, q, y2, offsets, nbrs, regular, sigma, nu, wodd, group, v, b, h);
+        projected_eta(Ht, X, q, y2, offsets, nbrs, regular, sigma, nu, wodd, group, v, b, h);
         if (group == GROUP_VERTEX)
             for (int r = 0; r < 6; ++r) h[r] *= fvert;
         for (int r = 0; r < 6; ++r) {
@@ -411,7 +422,7 @@ __kernel void dual_step(int n, int q, __global const REAL *X, __global const REA
             STORE(h[r], y2, i * 6 + r);
         }
         store_columns(cb, q, v, b, regular[v], offsets[v + 1] - offsets[v], wodd, h); /* scales h's odd rows */
-        real3 dr = LOAD(X, i) - LOAD(St, i);
+        real3 dr = LOAD(X, i);
         fid1 += lane_abs_sum(dr);
         fid2 += dot64(dr);
         real3 oy = LOAD(y1, i);
@@ -426,14 +437,16 @@ __kernel void dual_step(int n, int q, __global const REAL *X, __global const REA
 
 /* ------------------------------------------------------------------ primal-dual kernels */
 /* The accelerated primal-dual iteration (docs/design.md §3b) on min_S G(S) + F(D W_high S), with
- * G(S) = w1|S - St| + lam/2 (S - St)^2 and F = nu sum_g |.|. The dual variable is stored as
- * y2 = -y, so a dual step reads as ALM's: y2 <- P_nu(y2 - sigma D W_high Xbar). steps is (k, 3):
- * sigma_k, tau_k, theta_k per iteration (layout.STEPS), precomputed on the host. */
+ * G(S) = w1|S - St| + lam/2 (S - St)^2 and F = nu sum_g |.|, iterating on the displacement
+ * X = S - St. The dual variable is stored as y2 = -y, so a dual step reads as ALM's:
+ * y2 <- P_nu(y2 - sigma D W_high (St + Xbar)). steps is (k, 3): sigma_k, tau_k, theta_k per
+ * iteration (layout.STEPS), precomputed on the host. */
 
-/* y2 <- P_nu(y2 - sigma_k D W_high Xbar); cb <- the per-vertex columns of (D W_high)^T y2. */
-__kernel void pd_dual(int n, int q, __global const REAL *Xb, __global REAL *y2, __global const int *offsets,
-                      __global const int *nbrs, __global const int *regular, __global const REAL *params,
-                      __global const REAL *steps, int it, int group, __global REAL *cb) {
+/* y2 <- P_nu(y2 - sigma_k D W_high (St + Xbar)); cb <- the per-vertex columns of (D W_high)^T y2. */
+__kernel void pd_dual(int n, int q, __global const REAL *Ht, __global const REAL *Xb, __global REAL *y2,
+                      __global const int *offsets, __global const int *nbrs, __global const int *regular,
+                      __global const REAL *params, __global const REAL *steps, int it, int group,
+                      __global REAL *cb) {
     int v = get_global_id(0);
     if (v >= n) return;
     REAL sigma = steps[it * N_STEPS + S_SIGMA], nu = params[P_NU], wodd = params[P_WODD];
@@ -442,7 +455,7 @@ __kernel void pd_dual(int n, int q, __global const REAL *Xb, __global REAL *y2, 
     ACC total = 0;
     for (int b = 0; b < q; ++b) {
         real3 h[6];
-        total += projected_eta(Xb, q, y2, offsets, nbrs, regular, sigma, nu, wodd, group, v, b, h);
+        total += projected_eta(Ht, Xb, q, y2, offsets, nbrs, regular, sigma, nu, wodd, group, v, b, h);
         for (int r = 0; r < 6; ++r) STORE(h[r], y2, LANE(v, b) * 6 + r);
         store_columns(cb, q, v, b, reg, deg, wodd, h);
     }
@@ -459,9 +472,9 @@ __kernel void pd_dual(int n, int q, __global const REAL *Xb, __global REAL *y2, 
     }
 }
 
-/* X+ = prox_{tau G}(X - tau K^T y) in closed form, Xbar = X+ + theta (X+ - X); K^T y is gathered. */
-__kernel void pd_primal(int n, int q, __global const REAL *cb, __global const REAL *St,
-                        __global const int *offsets, __global const int *nbrs, __global const int *rcode,
+/* X+ = prox_{tau G}(X - tau K^T y) in closed form for the displacement X (G(X) = w1|X| + lam/2 X^2),
+ * Xbar = X+ + theta (X+ - X); K^T y is gathered. */
+__kernel void pd_primal(int n, int q, __global const REAL *cb, __global const int *offsets, __global const int *nbrs, __global const int *rcode,
                         __global const REAL *params, __global const REAL *steps, int it, __global REAL *X,
                         __global REAL *Xb) {
     int v = get_global_id(0);
@@ -472,9 +485,8 @@ __kernel void pd_primal(int n, int q, __global const REAL *cb, __global const RE
     for (int b = 0; b < q; ++b) {
         size_t i = LANE(v, b);
         real3 wt = gather_columns(cb, q, offsets, nbrs, rcode, v, b);
-        real3 st = LOAD(St, i);
         real3 x = LOAD(X, i);
-        real3 xn = st + lane_soft(shrink * (x + tau * wt - st), tau * w1 * shrink);
+        real3 xn = lane_soft(shrink * (x + tau * wt), tau * w1 * shrink);
         STORE(xn + theta * (xn - x), Xb, i);
         STORE(xn, X, i);
     }
@@ -482,7 +494,7 @@ __kernel void pd_primal(int n, int q, __global const REAL *cb, __global const RE
 
 /* Per vertex, the duality gap of (X, y) as two Fenchel-Young sums of non-negative terms, and
  * E(X) at v (see warp_kernels.pd_gap). Needs lam > 0 and cb holding y2's columns. */
-__kernel void pd_gap(int n, int q, __global const REAL *X, __global const REAL *St, __global const REAL *cb,
+__kernel void pd_gap(int n, int q, __global const REAL *Ht, __global const REAL *X, __global const REAL *cb,
                      __global const REAL *y2, __global const int *offsets, __global const int *nbrs,
                      __global const int *regular, __global const int *rcode, __global const REAL *params,
                      int group, __global ACC *gap_v, __global ACC *energy_v) {
@@ -493,13 +505,13 @@ __kernel void pd_gap(int n, int q, __global const REAL *X, __global const REAL *
     ACC fid = 0, conj = 0, cross = 0, reg = 0, hsq = 0;
     for (int b = 0; b < q; ++b) {
         size_t i = LANE(v, b);
-        real3 z = LOAD(X, i) - LOAD(St, i);
+        real3 z = LOAD(X, i);
         real3 w = gather_columns(cb, q, offsets, nbrs, rcode, v, b);
         real3 over = fmax(fabs(w) - w1, (real3)(0));
         fid += (ACC)w1 * lane_abs_sum(z) + (ACC)0.5 * lam * dot64(z);
         conj += dot64(over) / ((ACC)2 * lam);
         real3 h[6];
-        weighted_high_coeffs(X, q, offsets, nbrs, regular, wodd, v, b, h);
+        weighted_high_coeffs(Ht, X, q, offsets, nbrs, regular, wodd, v, b, h);
         ACC sb;
         reg += group_norms(group, h, &sb);
         hsq += sb;

@@ -203,16 +203,27 @@ def high_coeffs(S: wp.array2d(dtype=Any), offsets: IntArray, nbrs: IntArray, reg
 
 
 @wp.func
-def weighted_high_coeffs(S: wp.array2d(dtype=Any), offsets: IntArray, nbrs: IntArray, regular: IntArray,
-                         wodd: Any, v: int, b: int):
-    """Rows 1-6 of (D W_high S) at vertex v, lane b: the odd rows 4-6 weighted by wodd."""
-    h1, h2, h3, h4, h5, h6 = high_coeffs(S, offsets, nbrs, regular, v, b)
+def offset_high_coeffs(Ht: wp.array3d(dtype=Any), Z: wp.array2d(dtype=Any), offsets: IntArray, nbrs: IntArray,
+                       regular: IntArray, v: int, b: int):
+    """High-pass rows 1-6 of W (S̃ + Z) at vertex v, lane b, as Ht + W_high Z: the solver's
+    iterate is the displacement Z, and Ht holds W_high S̃ (docs/design.md §6)."""
+    h1, h2, h3, h4, h5, h6 = high_coeffs(Z, offsets, nbrs, regular, v, b)
+    return (Ht[v, b, 0] + h1, Ht[v, b, 1] + h2, Ht[v, b, 2] + h3, Ht[v, b, 3] + h4, Ht[v, b, 4] + h5,
+            Ht[v, b, 5] + h6)
+
+
+@wp.func
+def weighted_high_coeffs(Ht: wp.array3d(dtype=Any), Z: wp.array2d(dtype=Any), offsets: IntArray, nbrs: IntArray,
+                         regular: IntArray, wodd: Any, v: int, b: int):
+    """Rows 1-6 of D W_high (S̃ + Z) at vertex v, lane b: the odd rows 4-6 weighted by wodd."""
+    h1, h2, h3, h4, h5, h6 = offset_high_coeffs(Ht, Z, offsets, nbrs, regular, v, b)
     return h1, h2, h3, wodd * h4, wodd * h5, wodd * h6
 
 
 @wp.func
 def projected_eta(
-    S: wp.array2d(dtype=Any),
+    Ht: wp.array3d(dtype=Any),
+    Z: wp.array2d(dtype=Any),
     y2: wp.array3d(dtype=Any),
     offsets: IntArray,
     nbrs: IntArray,
@@ -224,10 +235,11 @@ def projected_eta(
     v: int,
     b: int,
 ):
-    """η = y2 − σ D W_high S at vertex v, lane b, projected for the "none" and "coordinate"
-    groups, and (for the "vertex" group only, else 0) Σ‖η‖² in float64, which that group needs
-    to scale all lanes afterwards. D = diag(1, 1, 1, wodd, wodd, wodd) weights the odd rows."""
-    h1, h2, h3, h4, h5, h6 = high_coeffs(S, offsets, nbrs, regular, v, b)
+    """η = y2 − σ D W_high (S̃ + Z) at vertex v, lane b, projected for the "none" and
+    "coordinate" groups, and (for the "vertex" group only, else 0) Σ‖η‖² in float64, which that
+    group needs to scale all lanes afterwards. D = diag(1, 1, 1, wodd, wodd, wodd) weights the
+    odd rows."""
+    h1, h2, h3, h4, h5, h6 = offset_high_coeffs(Ht, Z, offsets, nbrs, regular, v, b)
     so = sigma * wodd
     e1 = y2[v, b, 0] - sigma * h1
     e2 = y2[v, b, 1] - sigma * h2
@@ -442,12 +454,16 @@ def high_pass_adjoint(
 # ----------------------------------------------------------------------------- solver kernels
 # params: see layout.PARAMS. The regulariser's operator is D W_high with
 # D = diag(1, 1, 1, wodd, wodd, wodd): wodd weights the odd (antisymmetric) rows 4-6.
+# Every iterate (X, Yb, Xb) is the displacement from S̃, and Ht = W_high S̃ (rows 1-6): the
+# fidelity is then evaluated on small numbers, so float32 keeps its relative precision on
+# meshes whose noise is tiny against their coordinates (docs/design.md §6).
 
 
 @wp.kernel
 def prox_cols(
     n: int,
     q: int,
+    Ht: wp.array3d(dtype=Any),
     Yb: wp.array2d(dtype=Any),
     y2: wp.array3d(dtype=Any),
     offsets: IntArray,
@@ -457,7 +473,8 @@ def prox_cols(
     group: int,
     cb: wp.array3d(dtype=Any),
 ):
-    """cb = per-vertex columns of (D W_high)ᵀ applied to g2 = P_ν(y2 − σ D W Ȳ), ready to gather.
+    """cb = per-vertex columns of (D W_high)ᵀ applied to g2 = P_ν(y2 − σ D W (S̃ + Ȳ)), ready to
+    gather (Ȳ, like every iterate on the device, is a displacement from S̃).
 
     Slot 0 is v's own column. For a regular v, slots 1-6 are the columns of its ring P1..P6,
     so a neighbour m at slot t reads slot t + 1. For a non-regular v, slot 1 holds the ring
@@ -475,7 +492,7 @@ def prox_cols(
     reg = regular[v]
     total = wp.float64(0.0)
     for b in range(q):
-        e1, e2, e3, e4, e5, e6, sq = projected_eta(Yb, y2, offsets, nbrs, regular, sigma, nu, wodd, group, v, b)
+        e1, e2, e3, e4, e5, e6, sq = projected_eta(Ht, Yb, y2, offsets, nbrs, regular, sigma, nu, wodd, group, v, b)
         total += sq
         store_columns(cb, v, b, reg, deg, wodd, e1, e2, e3, e4, e5, e6)
     if group == GROUP_VERTEX:
@@ -489,7 +506,6 @@ def apg_step_cols(
     n: int,
     q: int,
     cb: wp.array3d(dtype=Any),
-    St: wp.array2d(dtype=Any),
     y1: wp.array2d(dtype=Any),
     offsets: IntArray,
     nbrs: IntArray,
@@ -516,9 +532,8 @@ def apg_step_cols(
     for b in range(q):
         wt = gather_columns(cb, offsets, nbrs, rcode, v, b)
         yb = Yb[v, b]
-        st = St[v, b]
-        g1 = w1 * lane_clamp(sigma * (st - yb) + y1[v, b], one)
-        xn = yb - tau * (lam * (yb - st) - g1 - wt)
+        g1 = w1 * lane_clamp(y1[v, b] - sigma * yb, one)
+        xn = yb - tau * (lam * yb - g1 - wt)
         Yb[v, b] = xn + beta * (xn - X[v, b])
         X[v, b] = xn
 
@@ -527,8 +542,8 @@ def apg_step_cols(
 def dual_step(
     n: int,
     q: int,
+    Ht: wp.array3d(dtype=Any),
     X: wp.array2d(dtype=Any),
-    St: wp.array2d(dtype=Any),
     y1: wp.array2d(dtype=Any),
     y2: wp.array3d(dtype=Any),
     offsets: IntArray,
@@ -556,7 +571,7 @@ def dual_step(
     esq = wp.float64(0.0)
     # first pass: the regulariser's value and, for the vertex group, the norm of η
     for b in range(q):
-        h1, h2, h3, h4, h5, h6 = weighted_high_coeffs(X, offsets, nbrs, regular, wodd, v, b)
+        h1, h2, h3, h4, h5, h6 = weighted_high_coeffs(Ht, X, offsets, nbrs, regular, wodd, v, b)
         rb, sb = group_norms(group, h1, h2, h3, h4, h5, h6)
         reg += rb
         if group == GROUP_VERTEX:
@@ -578,7 +593,7 @@ def dual_step(
         o4 = y2[v, b, 3]
         o5 = y2[v, b, 4]
         o6 = y2[v, b, 5]
-        e1, e2, e3, e4, e5, e6, sq = projected_eta(X, y2, offsets, nbrs, regular, sigma, nu, wodd, group, v, b)
+        e1, e2, e3, e4, e5, e6, sq = projected_eta(Ht, X, y2, offsets, nbrs, regular, sigma, nu, wodd, group, v, b)
         if group == GROUP_VERTEX:
             e1 = fvert * e1
             e2 = fvert * e2
@@ -594,7 +609,7 @@ def dual_step(
         y2[v, b, 4] = e5
         y2[v, b, 5] = e6
         store_columns(cb, v, b, regular[v], offsets[v + 1] - offsets[v], wodd, e1, e2, e3, e4, e5, e6)
-        dr = X[v, b] - St[v, b]
+        dr = X[v, b]
         fid1 += lane_abs_sum(dr)
         fid2 += dot64(dr)
         ny = w1 * lane_clamp(y1[v, b] - sigma * dr, one)
@@ -607,8 +622,9 @@ def dual_step(
 
 # ----------------------------------------------------------------------------- primal-dual kernels
 # The accelerated primal-dual iteration (docs/design.md §3b) on min_S G(S) + F(D W_high S), with
-# G(S) = w1|S − S̃| + λ/2 (S − S̃)² and F = ν Σ_g ‖·‖. The dual variable is stored as y2 = −y
-# (the sign ALM's y2 has), so one dual step reads as ALM's: y2 ← P_ν(y2 − σ D W_high X̄).
+# G(S) = w1|S − S̃| + λ/2 (S − S̃)² and F = ν Σ_g ‖·‖, iterating on the displacement X = S − S̃.
+# The dual variable is stored as y2 = −y (the sign ALM's y2 has), so one dual step reads as
+# ALM's: y2 ← P_ν(y2 − σ D W_high (S̃ + X̄)).
 # steps is (k, 3): σ_k, τ_k, θ_k per iteration (layout.STEPS), precomputed on the host.
 
 
@@ -616,6 +632,7 @@ def dual_step(
 def pd_dual(
     n: int,
     q: int,
+    Ht: wp.array3d(dtype=Any),
     Xb: wp.array2d(dtype=Any),
     y2: wp.array3d(dtype=Any),
     offsets: IntArray,
@@ -627,7 +644,7 @@ def pd_dual(
     group: int,
     cb: wp.array3d(dtype=Any),
 ):
-    """y2 ← P_ν(y2 − σ_k D W_high X̄), and cb ← the per-vertex columns of (D W_high)ᵀ y2 (as in
+    """y2 ← P_ν(y2 − σ_k D W_high (S̃ + X̄)), and cb ← the per-vertex columns of (D W_high)ᵀ y2 (as in
     prox_cols)."""
     v = wp.tid()
     if v >= n:
@@ -640,7 +657,7 @@ def pd_dual(
     reg = regular[v]
     total = wp.float64(0.0)
     for b in range(q):
-        e1, e2, e3, e4, e5, e6, sq = projected_eta(Xb, y2, offsets, nbrs, regular, sigma, nu, wodd, group, v, b)
+        e1, e2, e3, e4, e5, e6, sq = projected_eta(Ht, Xb, y2, offsets, nbrs, regular, sigma, nu, wodd, group, v, b)
         total += sq
         y2[v, b, 0] = e1
         y2[v, b, 1] = e2
@@ -663,7 +680,6 @@ def pd_primal(
     n: int,
     q: int,
     cb: wp.array3d(dtype=Any),
-    St: wp.array2d(dtype=Any),
     offsets: IntArray,
     nbrs: IntArray,
     rcode: IntArray,
@@ -673,8 +689,8 @@ def pd_primal(
     X: wp.array2d(dtype=Any),
     Xb: wp.array2d(dtype=Any),
 ):
-    """X⁺ = prox_{τG}(X − τ Kᵀy) in closed form, X̄ = X⁺ + θ(X⁺ − X); Kᵀy = −(D W_high)ᵀ y2 is
-    gathered from the columns of pd_dual."""
+    """X⁺ = prox_{τG}(X − τ Kᵀy) in closed form, X̄ = X⁺ + θ(X⁺ − X), for the displacement X
+    (G(X) = w1|X| + λ/2 X²); Kᵀy = −(D W_high)ᵀ y2 is gathered from the columns of pd_dual."""
     v = wp.tid()
     if v >= n:
         return
@@ -686,9 +702,8 @@ def pd_primal(
     shrink = one / (one + tau * lam)
     for b in range(q):
         wt = gather_columns(cb, offsets, nbrs, rcode, v, b)
-        st = St[v, b]
         x = X[v, b]
-        xn = st + lane_soft(shrink * (x + tau * wt - st), tau * w1 * shrink)
+        xn = lane_soft(shrink * (x + tau * wt), tau * w1 * shrink)
         Xb[v, b] = xn + theta * (xn - x)
         X[v, b] = xn
 
@@ -697,8 +712,8 @@ def pd_primal(
 def pd_gap(
     n: int,
     q: int,
+    Ht: wp.array3d(dtype=Any),
     X: wp.array2d(dtype=Any),
-    St: wp.array2d(dtype=Any),
     cb: wp.array3d(dtype=Any),
     y2: wp.array3d(dtype=Any),
     offsets: IntArray,
@@ -711,8 +726,9 @@ def pd_gap(
     energy_v: wp.array(dtype=wp.float64),
 ):
     """Per vertex, the duality gap of (X, y) as two Fenchel–Young sums, each term ≥ 0:
-    g(z) + g*(w) − w·z with z = X − S̃, w = (D W_high)ᵀ y2, g*(w) = max(|w| − w1, 0)²/(2λ); and
-    ν‖a‖ + ⟨y2, a⟩ with a = D W_high X. Also E(X) at v. Needs λ > 0 and cb holding y2's columns."""
+    g(z) + g*(w) − w·z with z = X (the displacement), w = (D W_high)ᵀ y2,
+    g*(w) = max(|w| − w1, 0)²/(2λ); and ν‖a‖ + ⟨y2, a⟩ with a = D W_high (S̃ + X). Also E at v.
+    Needs λ > 0 and cb holding y2's columns."""
     v = wp.tid()
     if v >= n:
         return
@@ -726,14 +742,14 @@ def pd_gap(
     reg = wp.float64(0.0)
     hsq = wp.float64(0.0)
     for b in range(q):
-        z = X[v, b] - St[v, b]
+        z = X[v, b]
         w = gather_columns(cb, offsets, nbrs, rcode, v, b)
         over = wp.vec3d(wp.float64(wp.max(wp.abs(w[0]) - w1, type(w1)(0.0))),
                         wp.float64(wp.max(wp.abs(w[1]) - w1, type(w1)(0.0))),
                         wp.float64(wp.max(wp.abs(w[2]) - w1, type(w1)(0.0))))
         fid += wp.float64(w1) * lane_abs_sum(z) + wp.float64(0.5) * lam * dot64(z)
         conj += wp.dot(over, over) / (wp.float64(2.0) * lam)
-        h1, h2, h3, h4, h5, h6 = weighted_high_coeffs(X, offsets, nbrs, regular, wodd, v, b)
+        h1, h2, h3, h4, h5, h6 = weighted_high_coeffs(Ht, X, offsets, nbrs, regular, wodd, v, b)
         rb, sb = group_norms(group, h1, h2, h3, h4, h5, h6)
         reg += rb
         hsq += sb
@@ -795,12 +811,12 @@ def _declare_overloads():
         wp.overload(adjoint, {"alpha": v3, "MT": t2, "out": v2})
         wp.overload(high_pass, {"S": v2, "out": v3})
         wp.overload(high_pass_adjoint, {"alpha": v3, "MT": t2, "out": v2})
-        wp.overload(dual_step, {"X": v2, "St": v2, "y1": v2, "y2": v3, "params": a1, "cb": v3})
-        wp.overload(prox_cols, {"Yb": v2, "y2": v3, "params": a1, "cb": v3})
-        wp.overload(apg_step_cols, {"cb": v3, "St": v2, "y1": v2, "params": a1, "momentum": a1, "X": v2, "Yb": v2})
-        wp.overload(pd_dual, {"Xb": v2, "y2": v3, "params": a1, "steps": a1, "cb": v3})
-        wp.overload(pd_primal, {"cb": v3, "St": v2, "params": a1, "steps": a1, "X": v2, "Xb": v2})
-        wp.overload(pd_gap, {"X": v2, "St": v2, "cb": v3, "y2": v3, "params": a1})
+        wp.overload(dual_step, {"Ht": v3, "X": v2, "y1": v2, "y2": v3, "params": a1, "cb": v3})
+        wp.overload(prox_cols, {"Ht": v3, "Yb": v2, "y2": v3, "params": a1, "cb": v3})
+        wp.overload(apg_step_cols, {"cb": v3, "y1": v2, "params": a1, "momentum": a1, "X": v2, "Yb": v2})
+        wp.overload(pd_dual, {"Ht": v3, "Xb": v2, "y2": v3, "params": a1, "steps": a1, "cb": v3})
+        wp.overload(pd_primal, {"cb": v3, "params": a1, "steps": a1, "X": v2, "Xb": v2})
+        wp.overload(pd_gap, {"Ht": v3, "X": v2, "cb": v3, "y2": v3, "params": a1})
         wp.overload(sumsq_rows, {"x": v2})
         wp.overload(scale_rows, {"x": v2, "f": T})
 

@@ -287,11 +287,14 @@ class Reduction:
 
 
 class DeviceSolver:
-    """ALM-APG state of one solve on a :class:`DeviceMesh` (docs/design.md §3, §6).
+    """The solver state of one solve on a :class:`DeviceMesh` (docs/design.md §3, §3b, §6).
 
-    Device arrays are allocated once; the inner loop launches two fused kernels per APG
-    iteration and never synchronises with the host (on CUDA it is captured once as a graph and
-    replayed). The host reads two small partial-sum arrays once per outer iteration.
+    The device iterates on the displacement ``X = S − S̃``, starting at 0, and holds
+    ``Ht = W_high S̃`` in place of S̃: the fidelity terms then work on small numbers, so float32
+    does not lose the noise against the coordinates; :meth:`result` adds S̃ back in float64.
+    Device arrays are allocated once; the inner loop launches two fused kernels per iteration
+    and never synchronises with the host (on CUDA it is captured once as a graph and replayed).
+    The host reads two small partial-sum arrays once per outer iteration.
     """
 
     def __init__(self, mesh: DeviceMesh, S_noisy: np.ndarray, *, lam, nu, w1, group, odd_weight):
@@ -300,8 +303,11 @@ class DeviceSolver:
         n, d = S_noisy.shape
         check_index_range(mesh.topo, d)
         self.n, self.d, self.q = n, d, lanes(d)
-        self.St = mesh.upload(S_noisy)
-        self.X = mesh.upload(S_noisy)
+        self.S_noisy = np.asarray(S_noisy, dtype=np.float64)
+        self.Ht = dev.zeros((n, self.q, N_HIGH), dev.real, lanes=True)
+        dev.bind("high_pass", n, [n, self.q, mesh.upload(self.S_noisy), mesh.offsets, mesh.nbrs, mesh.regular,
+                                  self.Ht]).run()
+        self.X = dev.zeros((n, self.q), dev.real, lanes=True)
         self.Yb = dev.zeros((n, self.q), dev.real, lanes=True)
         self.y1 = dev.zeros((n, self.q), dev.real, lanes=True)
         self.y2 = dev.zeros((n, self.q, N_HIGH), dev.real, lanes=True)
@@ -323,13 +329,13 @@ class DeviceSolver:
 
     def _bind_launches(self) -> None:
         m, n, q, dev = self.mesh, self.n, self.q, self.dev
-        self.prox_cols = dev.bind("prox_cols", n, [n, q, self.Yb, self.y2, m.offsets, m.nbrs, m.regular, self.params,
+        self.prox_cols = dev.bind("prox_cols", n, [n, q, self.Ht, self.Yb, self.y2, m.offsets, m.nbrs, m.regular, self.params,
                                                    self.group, self.cb])
-        self.dual_step = dev.bind("dual_step", n, [n, q, self.X, self.St, self.y1, self.y2, m.offsets, m.nbrs,
+        self.dual_step = dev.bind("dual_step", n, [n, q, self.Ht, self.X, self.y1, self.y2, m.offsets, m.nbrs,
                                                    m.regular, self.params, self.group, self.res_v, self.energy_v,
                                                    self.cb])
         self.apg_step = None  # bound once the momentum table exists (apg)
-        self.gap_step = dev.bind("pd_gap", n, [n, q, self.X, self.St, self.cb, self.y2, m.offsets, m.nbrs, m.regular,
+        self.gap_step = dev.bind("pd_gap", n, [n, q, self.Ht, self.X, self.cb, self.y2, m.offsets, m.nbrs, m.regular,
                                                m.rcode, self.params, self.group, self.res_v, self.energy_v])
 
     def _set_params(self, sigma: float, tau: float | None = None) -> None:
@@ -347,7 +353,7 @@ class DeviceSolver:
             m, n, q = self.mesh, self.n, self.q
             self.momentum = self.dev.array(momentum_coefficients(iters).astype(self.dev.real))
             self._momentum_len = iters
-            self.apg_step = self.dev.bind("apg_step_cols", n, [n, q, self.cb, self.St, self.y1, m.offsets, m.nbrs,
+            self.apg_step = self.dev.bind("apg_step_cols", n, [n, q, self.cb, self.y1, m.offsets, m.nbrs,
                                                               m.rcode, self.params, self.momentum, 0, self.X, self.Yb])
         self._set_params(sigma, tau)
         self.dev.copy(self.Yb, self.X)
@@ -355,7 +361,7 @@ class DeviceSolver:
         self.dev.captured(self._graphs, ("apg", iters, self._momentum_len), lambda: self._inner_launches(iters))
 
     def _inner_launches(self, iters: int) -> None:
-        it_arg = 10  # position of `it` in apg_step_cols's parameter list
+        it_arg = 9  # position of `it` in apg_step_cols's parameter list
         for it in range(iters):
             self.prox_cols.run()
             self.apg_step.set(it_arg, it)
@@ -375,9 +381,9 @@ class DeviceSolver:
         m, n, q, dev = self.mesh, self.n, self.q, self.dev
         self._steps = dev.array(np.zeros(k * len(STEPS), dtype=dev.real))
         self._steps_len = k
-        self.pd_dual = dev.bind("pd_dual", n, [n, q, self.Yb, self.y2, m.offsets, m.nbrs, m.regular, self.params,
+        self.pd_dual = dev.bind("pd_dual", n, [n, q, self.Ht, self.Yb, self.y2, m.offsets, m.nbrs, m.regular, self.params,
                                                self._steps, 0, self.group, self.cb])
-        self.pd_primal = dev.bind("pd_primal", n, [n, q, self.cb, self.St, m.offsets, m.nbrs, m.rcode, self.params,
+        self.pd_primal = dev.bind("pd_primal", n, [n, q, self.cb, m.offsets, m.nbrs, m.rcode, self.params,
                                                    self._steps, 0, self.X, self.Yb])
 
     def pd_iterations(self, steps: np.ndarray) -> None:
@@ -393,11 +399,12 @@ class DeviceSolver:
         self._columns_of_y2 = True
 
     def _pd_launches(self, k: int) -> None:
-        it_arg = 9  # position of `it` in the parameter lists of pd_dual and pd_primal
+        # positions of `it` in the parameter lists of pd_dual and pd_primal
+        dual_it, primal_it = 10, 8
         for it in range(k):
-            self.pd_dual.set(it_arg, it)
+            self.pd_dual.set(dual_it, it)
             self.pd_dual.run()
-            self.pd_primal.set(it_arg, it)
+            self.pd_primal.set(primal_it, it)
             self.pd_primal.run()
 
     def gap(self) -> tuple[float, float]:
@@ -416,7 +423,8 @@ class DeviceSolver:
         return self.reduce(self.energy_v)
 
     def result(self) -> np.ndarray:
-        return self.mesh.download(self.X, self.d)
+        """S̃ + X in float64 and the caller's order."""
+        return self.S_noisy + self.mesh.download(self.X, self.d)
 
     def dual(self) -> tuple[np.ndarray, np.ndarray]:
         return self.mesh.download(self.y1, self.d), self.mesh.download(self.y2, self.d)
@@ -444,7 +452,7 @@ class DeviceSolver:
         self.dev.synchronize()
 
     def device_bytes(self) -> int:
-        arrays = [self.St, self.X, self.Yb, self.y1, self.y2, self.cb, self.res_v, self.energy_v, self.reduce.partial]
+        arrays = [self.Ht, self.X, self.Yb, self.y1, self.y2, self.cb, self.res_v, self.energy_v, self.reduce.partial]
         return self.mesh.nbytes() + sum(self.dev.nbytes(a) for a in arrays)
 
 
