@@ -24,11 +24,18 @@ def chambolle_pock(topo, S_noisy, *, lam, nu, fidelity, group, odd_weight=1.0, i
     """min_S h(S) + w1‖S − S̃‖₁ + ν Σ_g ‖(D W S)_g‖, returning S (n, d); D weights the odd
     rows 4-6 (entries 3, 4, 5 of each vertex's six high-pass coefficients) by ``odd_weight``."""
     w1, lam_eff = fidelity_weights(fidelity, lam)
+    # Solve for S/a, with a the extent of S̃: the balanced steps below suit data of unit size.
+    # min h(S) + ... over S = a S' is a times min w1|S' − S̃'| + (λa)/2 |S' − S̃'|² + ν Σ‖(D W S')_g‖.
+    a = float(np.linalg.norm(np.ptp(S_noisy, axis=0))) or 1.0
+    if w1 > 0:
+        lam_eff = lam_eff * a
+    else:  # the ℓ2 model ½‖S − S̃‖² (w1 = 0) is a² times ½‖S' − S̃'‖² + (ν/a) Σ‖…‖
+        nu = nu / a
     Wm = high_pass_matrix(topo)
     row_w = np.where(np.arange(Wm.shape[0]) % 6 < 3, 1.0, odd_weight)
     Wm = (sp.diags(row_w) @ Wm).tocsr()
     n, d = S_noisy.shape
-    St = S_noisy.astype(np.float64)
+    St = S_noisy.astype(np.float64) / a
     L2 = sp.linalg.svds(Wm, k=1, return_singular_vectors=False)[0] ** 2 + w1
     tau = sigma = 0.99 / np.sqrt(L2)
     x = St.copy()
@@ -50,4 +57,4 @@ def chambolle_pock(topo, S_noisy, *, lam, nu, fidelity, group, odd_weight=1.0, i
         else:
             theta = 1.0
         xbar = x + theta * (x - x_old)
-    return x
+    return a * x

@@ -8,8 +8,6 @@ from hypothesis import strategies as st
 
 import warpframe as wf
 from warpframe.meshes import icosphere, tri_grid
-from warpframe.model import bbox_normalization, energy_terms, normalize
-from warpframe.topology import build_topology
 
 from backends import fast_backends
 
@@ -62,10 +60,8 @@ def test_generated_meshes(mesh):
     noisy = V + 0.02 * rng.standard_normal(V.shape)
     res = wf.denoise(noisy, F, lam=100.0, nu=2.0, odd_weight=1.0, displacement="free", polish=0, unfold=False, backend="auto", dtype=np.float64)
     assert np.all(np.isfinite(res.vertices))
-    c, s = bbox_normalization(noisy)
-    topo = build_topology(F, n)
-    e_out = energy_terms(normalize(res.vertices, c, s), normalize(noisy, c, s), topo, lam=100.0, nu=2.0, odd_weight=1.0)["total"]
-    e_in = energy_terms(normalize(noisy, c, s), normalize(noisy, c, s), topo, lam=100.0, nu=2.0, odd_weight=1.0)["total"]
+    e_out = wf.energy(res.vertices, noisy, F, **res.model)
+    e_in = wf.energy(noisy, noisy, F, **res.model)
     # ALM is not monotone: an iterate stopped at the default tolerance may sit a hair above the
     # minimum, which can equal E(S̃) when nothing moves. 1e-5 is well inside the 1e-4 energy gap
     # that the solver is held to elsewhere.

@@ -7,10 +7,16 @@ import warpframe as wf
 from warpframe.options import SCHEDULES, Schedule
 from warpframe.meshes import icosphere, omega1, tri_grid
 from warpframe.metrics import mean_edge_length, surface_changes
-from warpframe.model import bbox_normalization, energy_terms, normalize
+from warpframe.model import component_normalization, energy_terms, normalize
 from warpframe.topology import REGULAR, build_topology
 
 from reference_solvers import chambolle_pock
+
+
+def surface_frame(noisy, F):
+    """The (centre, unit) of a one-component surface's normalised frame, as the solver uses it."""
+    c, s = component_normalization(noisy, build_topology(F, len(noisy)))
+    return c[0], float(s[0, 0])
 
 
 @pytest.fixture(scope="module")
@@ -48,7 +54,7 @@ SOLVES = [(*c, ACCURATE) for c in CASES] + [(*c, "primal-dual") for c in CASES i
                          ids=[f"{f}-{g}-{'alm' if s is ACCURATE else s}" for f, g, _, s in SOLVES])
 def test_reaches_the_minimum(small_noisy, fidelity, group, nu, schedule):
     V, F, noisy = small_noisy
-    c, s = bbox_normalization(noisy)
+    c, s = surface_frame(noisy, F)
     Sn = normalize(noisy, c, s)
     topo = build_topology(F, len(V))
     x = chambolle_pock(topo, Sn, lam=11.0, nu=nu, fidelity=fidelity, group=group, iters=20000)
@@ -74,7 +80,7 @@ def test_reaches_the_minimum_with_weighted_odd_rows(small_noisy, odd_weight, gro
     # The reference weights the rows of its explicit W_high itself, so a kernel that forgot the
     # weight in the prox, the adjoint or the energy would miss this minimum.
     V, F, noisy = small_noisy
-    c, s = bbox_normalization(noisy)
+    c, s = surface_frame(noisy, F)
     Sn = normalize(noisy, c, s)
     topo = build_topology(F, len(V))
     kw = dict(lam=11.0, nu=nu, fidelity="l1+l2", group=group)
@@ -92,7 +98,7 @@ def test_reaches_the_minimum_with_weighted_odd_rows(small_noisy, odd_weight, gro
 
 def test_default_tolerance_is_within_gap(small_noisy):
     V, F, noisy = small_noisy
-    c, s = bbox_normalization(noisy)
+    c, s = surface_frame(noisy, F)
     Sn = normalize(noisy, c, s)
     topo = build_topology(F, len(V))
     x = chambolle_pock(topo, Sn, lam=11.0, nu=2.0, fidelity="l1+l2", group="coordinate", iters=20000)

@@ -227,29 +227,57 @@ def component_labels(topo: Topology) -> tuple[int, np.ndarray]:
     return connected_components(adj, directed=False)
 
 
-def component_normalization(vertices, topo: Topology) -> tuple[np.ndarray, np.ndarray]:
-    """(centres (n, 3), scales (n, 1)): each vertex gets the bounding-box centre and diagonal of
-    its own connected component (docs/design.md §2).
+#: The surface frame's unit, in mean edge lengths of the input (docs/design.md §2): the geometric
+#: mean of diagonal / mean edge length over the six models the defaults were fitted on
+#: (bench/results/defaults.md; 54-135, mean 78), so that they see nearly the frame they were
+#: fitted in.
+FRAME_EDGES = 80.0
 
-    The energy separates over components, so solving every component in its own frame gives
-    each exactly the result it would get alone: a stray far-away part, or points that no face
-    references, do not change the result on the rest, and a small part is not treated as
-    noise of a large one. An isolated vertex is its own frame (centre itself, scale 1); it does
-    not move. For one component this is :func:`bbox_normalization`.
+
+def component_normalization(vertices, topo: Topology) -> tuple[np.ndarray, np.ndarray]:
+    """(centres (n, 3), scales (n, 1)): each vertex gets the bounding-box centre of its own
+    connected component, and as unit ``FRAME_EDGES`` mean edge lengths of that component
+    (docs/design.md §2).
+
+    λ weighs a squared displacement against the ℓ1 terms, so the unit fixes the balance
+    between them; measured in edge lengths, it is the same on a coarse and a fine sampling of
+    one surface with the same noise (in edge lengths), and so is the solver's work. The energy
+    separates over components, so solving every component in its own frame gives each exactly
+    the result it would get alone: a stray far-away part, or points that no face references, do
+    not change the result on the rest, and a small part is not treated as noise of a large one.
+    An isolated vertex is its own frame (centre itself, scale 1); it does not move. A component
+    whose edges all have length 0 takes its bounding-box diagonal (or 1) as unit.
     """
     V = np.asarray(validate_vertices(vertices), dtype=np.float64)
     ncomp, label = component_labels(topo)
     if ncomp == 1:
-        centre, diag = bbox_normalization(V)
-        return np.broadcast_to(centre, V.shape), np.full((V.shape[0], 1), diag)
-    order = np.argsort(label, kind="stable")
-    starts = np.flatnonzero(np.r_[True, np.diff(label[order]) != 0])
-    lo = np.minimum.reduceat(V[order], starts, axis=0)
-    hi = np.maximum.reduceat(V[order], starts, axis=0)
+        lo, hi = V.min(axis=0)[None], V.max(axis=0)[None]
+    else:
+        order = np.argsort(label, kind="stable")
+        starts = np.flatnonzero(np.r_[True, np.diff(label[order]) != 0])
+        lo = np.minimum.reduceat(V[order], starts, axis=0)
+        hi = np.maximum.reduceat(V[order], starts, axis=0)
     diag = _diagonal(lo, hi)
     diag[~(diag > 0)] = 1.0
+    unit = diag * FRAME_EDGES * _mean_edge_over_diagonal(V, topo, label, diag)
+    unit = np.where(unit > 0, unit, diag)
     centre = 0.5 * lo + 0.5 * hi
-    return centre[label], diag[label][:, None]
+    return centre[label], unit[label][:, None]
+
+
+def _mean_edge_over_diagonal(V: np.ndarray, topo: Topology, label: np.ndarray, diag: np.ndarray) -> np.ndarray:
+    """Per component, its mean edge length over its diagonal (0 without edges); the edges are
+    measured in units of the diagonal, which keeps them finite near the float64 limits."""
+    rows, nbrs = topo.row_of_entries(), topo.neighbors.astype(np.int64)
+    once = rows < nbrs
+    a, b = rows[once], nbrs[once]
+    comp = label[a]
+    inv = 1.0 / diag[comp, None]
+    length = np.linalg.norm(V[a] * inv - V[b] * inv, axis=1)
+    total = np.bincount(comp, weights=length, minlength=len(diag))
+    count = np.bincount(comp, minlength=len(diag))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, total / np.maximum(count, 1), 0.0)
 
 
 def field_normalization(values, topo: Topology | None = None) -> tuple[np.ndarray, float]:

@@ -81,7 +81,8 @@ class Schedule:
         return min(sigma * self.growth + self.step, self.sigma_max)
 
 
-#: ALM's stopping rule for the "l1" fidelity: the RMS constraint residual in the normalised frame.
+#: ALM's stopping rule for the "l1" fidelity: the RMS constraint residual in the normalised frame,
+#: whose unit for surfaces is 80 mean edge lengths (model.FRAME_EDGES): 2.4e-5 edge lengths.
 RESIDUAL_TOL = 3e-7
 
 SCHEDULES = {
