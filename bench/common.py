@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
+import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +36,30 @@ def torus_of_size(n: int):
 
     a = int(round(np.sqrt(n * 1.6)))
     return torus(a, max(3, int(round(n / a))))
+
+
+def mesh_of_size(n: int):
+    """An icosphere when ``n`` is one (10·4^k + 2), else a torus lattice of about ``n`` vertices."""
+    from warpframe.meshes import icosphere
+
+    for k in range(12):
+        if 10 * 4**k + 2 == n:
+            return icosphere(k)
+    return torus_of_size(n)
+
+
+def run_in_package(script: str, pkgdir: str, arrays: dict, args: list[str]) -> list[dict]:
+    """Run ``script --child --mesh-dir DIR *args`` in a fresh interpreter that imports the
+    warpframe installed in ``pkgdir`` (an earlier commit: ``pip install --no-deps --target
+    PKGDIR <checkout>``), with ``arrays`` ({name: {key: array}}) saved as DIR/<name>.npz, so that
+    both packages work on the very same inputs; returns the JSON lines it prints."""
+    env = dict(os.environ, PYTHONPATH=pkgdir)
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, arrs in arrays.items():
+            np.savez(Path(tmp) / f"{name}.npz", **arrs)
+        p = subprocess.run([sys.executable, script, "--child", "--mesh-dir", tmp, *args], env=env, cwd="/",
+                           capture_output=True, text=True, check=True)
+    return [json.loads(line) for line in p.stdout.splitlines() if line.startswith("{")]
 
 
 def mixed_noise(V, F, impulse_ratio, *, sigma=0.2, amplitude=1.0, seed=0):

@@ -24,10 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -46,17 +43,6 @@ WRAPPED = (
     ("solve", "warpframe.solver", "iterate"),
     ("refine", "warpframe.solver", "refine"),
 )
-
-
-def mesh_of_size(n: int):
-    """An icosphere when ``n`` is one (10·4^k + 2), else a torus lattice of about ``n`` vertices."""
-    from common import torus_of_size
-    from warpframe.meshes import icosphere
-
-    for k in range(12):
-        if 10 * 4**k + 2 == n:
-            return icosphere(k)
-    return torus_of_size(n)
 
 
 def install_timers(clock: dict):
@@ -96,6 +82,8 @@ def measure(sizes: list[int], mesh_dir: str | None = None) -> list[dict]:
             with np.load(Path(mesh_dir) / f"{n}.npz") as z:
                 V, F = z["V"], z["F"]
         else:
+            from common import mesh_of_size
+
             V, F = mesh_of_size(n)
         noisy, _ = wf.add_mixed_noise(V, F, impulse_ratio=0.2, sigma=0.2, amplitude=1.0, seed=0)
         clock.clear()
@@ -113,16 +101,14 @@ def measure(sizes: list[int], mesh_dir: str | None = None) -> list[dict]:
 
 
 def run_elsewhere(pkgdir: str, sizes: list[int]) -> list[dict]:
-    """The same measurement in a fresh interpreter that imports the package in ``pkgdir``, on
-    the meshes that this tree builds."""
-    env = dict(os.environ, PYTHONPATH=pkgdir)
-    with tempfile.TemporaryDirectory() as tmp:
-        for n in sizes:
-            V, F = mesh_of_size(n)
-            np.savez(Path(tmp) / f"{n}.npz", V=V, F=F)
-        p = subprocess.run([sys.executable, __file__, "--child", "--sizes", ",".join(map(str, sizes)),
-                            "--mesh-dir", tmp], env=env, cwd="/", capture_output=True, text=True, check=True)
-    return [json.loads(line) for line in p.stdout.splitlines() if line.startswith("{")]
+    """The same measurement with the package in ``pkgdir``, on the meshes that this tree builds."""
+    from common import mesh_of_size, run_in_package
+
+    arrays = {}
+    for n in sizes:
+        V, F = mesh_of_size(n)
+        arrays[str(n)] = {"V": V, "F": F}
+    return run_in_package(__file__, pkgdir, arrays, ["--sizes", ",".join(map(str, sizes))])
 
 
 def report(new: list[dict], base: list[dict] | None, base_label: str = "baseline") -> None:
