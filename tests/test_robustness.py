@@ -226,3 +226,26 @@ def test_each_component_is_denoised_in_its_own_frame():
     np.testing.assert_allclose(got, alone.vertices, atol=1e-6 * np.ptp(small_V))
     assert wf.snr(got, small_V) > wf.snr(small_noisy, small_V) + 3
     assert wf.normal_error(got, F, small_V) < wf.normal_error(small_noisy, F, small_V)
+
+
+def test_frame_unit_is_80_mean_edges_of_each_component():
+    # a coarse and a fine sphere side by side: each gets its own bounding-box centre and
+    # 80 of its own mean edge lengths as unit; a component of coincident points takes unit 1
+    from warpframe.metrics import mean_edge_length
+    from warpframe.model import FRAME_EDGES, component_normalization
+
+    (Va, Fa), (Vb, Fb) = icosphere(2), icosphere(4)
+    Vb = 3.0 * Vb + 10.0
+    pinched = np.zeros((3, 3))
+    V = np.vstack([Va, Vb, pinched])
+    F = np.vstack([Fa, Fb + len(Va), np.array([[0, 1, 2]]) + len(Va) + len(Vb)])
+    centre, unit = component_normalization(V, build_topology(F, len(V)))
+    a, b = slice(0, len(Va)), slice(len(Va), len(Va) + len(Vb))
+    assert unit.shape == (len(V), 1)
+    np.testing.assert_allclose(unit[a], FRAME_EDGES * mean_edge_length(Va, Fa), rtol=1e-12)
+    np.testing.assert_allclose(unit[b], FRAME_EDGES * mean_edge_length(Vb, Fb), rtol=1e-12)
+    np.testing.assert_allclose(centre[b], 10.0, atol=1e-12)
+    np.testing.assert_array_equal(unit[-3:], 1.0)
+    # two subdivisions quarter the edges and the fine sphere is 3 times larger: its unit is about
+    # 3/4 of the coarse one's, where the diagonals' ratio is 3; the unit follows the sampling
+    assert 0.6 < unit[b][0, 0] / unit[a][0, 0] < 0.9
