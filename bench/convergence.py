@@ -28,7 +28,8 @@ SOLVERS = {"primal-dual": dict(schedule="primal-dual"), "fast": dict(schedule="f
 #: (name, loader, noise family); families as in the quality benchmark
 SHARED = [("fandisk 7k", "clean/fandisk_7k.ply"), ("armadillo 43k", "clean/armadillo_43k.ply"),
           ("bunny 35k (literature pair)", "pairs/bunny/noisy_gauss0.2.ply"),
-          ("rabbit scan", "real/rabbit_scan.ply"), ("angel scan", "real/angel_scan.ply")]
+          ("rabbit scan", "real/rabbit_scan.ply"), ("angel scan", "real/angel_scan.ply"),
+          ("iron scan", "real/iron_scan.ply")]
 
 
 def noisy_input(V, F, family, seed=0):
@@ -159,7 +160,7 @@ def main():
         "certified 1e-7 included. Defaults (surface model, OpenCL, float32), solved without the refine stages. "
         "Last column: where the default stopping rule (duality gap ≤ 1e-4) stopped the primal-dual run. "
         "\"not reached\": not within the run's budget (primal-dual 100 outer iterations = 1,100 pairs, 80 at 655k; "
-        "fast 400 = 2,400, 300 = 1,800 at 655k; paper 200 = 5,200, skipped at 655k).", "",
+        "fast 400 = 2,400, 300 = 1,800 at 655k; paper 200 = 5,200, skipped at 655k; at 2.6M primal-dual 60 = 660 and fast 200 = 1,200).", "",
         md_table(heads, rows), "", "![convergence](convergence.png)"])
 
 
