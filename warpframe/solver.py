@@ -159,8 +159,9 @@ def first_step(opts: Options, lipschitz_w: float, mean_group_norm: float) -> flo
     τ₀/σ₀ = τ₀²L weighs the primal against the dual step, and should be the squared ratio of
     their distances to the solution: the displacement, of the order of the input's mean
     high-pass group norm ḡ = E(S̃)/(ν · groups), against the dual ball's radius ν. tau_scale is
-    fitted on procedural meshes under four noise families (bench/results/first_step.md); an input
-    with ḡ = 0 (already a minimiser) takes the balanced step."""
+    fitted on a training split of procedural and shared meshes under four noise families
+    (bench/results/first_step.md); an input with ḡ = 0 (already a minimiser) takes the balanced
+    step."""
     balanced = 1.0 / math.sqrt(lipschitz_w)
     if not mean_group_norm > 0:
         return balanced
