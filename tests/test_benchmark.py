@@ -24,7 +24,7 @@ def test_measure_backend_records_a_consistent_throughput(small, backend, device)
     for key in ("apg_iter_ms", "analysis_ms", "adjoint_ms", "denoise_fixed_s"):
         assert np.isfinite(rec[key]) and rec[key] > 0, key
     itemsize = 8 if backend == "numpy" else 4
-    assert rec["bytes_per_vertex_iter"] == bm.bytes_per_vertex_iteration(itemsize) == 81 * itemsize + 84
+    assert rec["bytes_per_vertex_iter"] == bm.bytes_per_vertex_iteration(itemsize) == 96 * itemsize + 84
     # GB/s and vertex-iterations per second are the same measurement in two units
     assert rec["apg_gbps"] == pytest.approx(rec["bytes_per_vertex_iter"] * rec["vertex_iters_per_s"] / 1e9)
     assert rec["n"] == len(V) and rec["denoise_fixed_iters"] == 20

@@ -9,11 +9,12 @@ records memory, kernel compile/load times, random against locality-ordered numbe
 number of APG iterations each σ schedule needs to reach an energy gap of 1e-3.
 
 Bytes-moved model per vertex and APG iteration (one lane of 3 values, element size s):
-prox reads Ȳ (3s), y2 (18s), writes the 7 adjoint columns (21s) and reads offsets, 6
-neighbour indices and the regular flag (32 B); the fused step reads its share of the columns
-(21s), S̃, y1, Ȳ, X (12s), writes Ȳ, X (6s) and reads offsets, neighbours and reverse codes
+prox reads Ȳ (3s), Ht = W_high S̃ (18s), y2 (18s), writes the 7 adjoint columns (21s) and reads
+offsets, 6 neighbour indices and the regular flag (32 B); the fused step reads its share of the
+columns (21s), y1, Ȳ, X (9s), writes Ȳ, X (6s) and reads offsets, neighbours and reverse codes
 (52 B). Neighbour values are assumed to come from cache (vertices are locality-ordered), so
-this is the compulsory traffic: 81·s + 84 bytes.
+this is the compulsory traffic: 96·s + 84 bytes. (Before the device iterated on the displacement
+from S̃, docs/design.md §6, prox read no Ht and the step read S̃: 81·s + 84.)
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ from .topology import build_topology
 
 
 def bytes_per_vertex_iteration(itemsize: int) -> int:
-    return 81 * itemsize + 84
+    return 96 * itemsize + 84
 
 
 def _median_time(fn, repeats: int) -> float:
@@ -445,7 +446,7 @@ def write_reports(result: dict, out_dir: Path) -> None:
              + (f", OpenCL triad (all threads) {tri['opencl_all_threads']:.2f} GB/s" if tri.get("opencl_all_threads") else "")
              + "".join(f", {k} {v:.1f} GB/s" for k, v in tri.items() if k.startswith("copy_")) + ".",
              "", "Times are medians; float32 for the fast backends, float64 for NumPy. GB/s uses the bytes-moved model in "
-             "`warpframe/benchmark.py` (compulsory traffic, 408 B per vertex and APG iteration in float32).", ""]
+             "`warpframe/benchmark.py` (compulsory traffic, 468 B per vertex and APG iteration in float32).", ""]
     ref = {}
     for r in result["records"]:
         if r["backend"] == "numpy":
