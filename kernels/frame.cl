@@ -474,9 +474,9 @@ __kernel void pd_dual(int n, int q, __global const REAL *Ht, __global const REAL
 
 /* X+ = prox_{tau G}(X - tau K^T y) in closed form for the displacement X (G(X) = w1|X| + lam/2 X^2),
  * Xbar = X+ + theta (X+ - X); K^T y is gathered. */
-__kernel void pd_primal(int n, int q, __global const REAL *cb, __global const int *offsets, __global const int *nbrs, __global const int *rcode,
-                        __global const REAL *params, __global const REAL *steps, int it, __global REAL *X,
-                        __global REAL *Xb) {
+__kernel void pd_primal(int n, int q, __global const REAL *cb, __global const int *offsets,
+                        __global const int *nbrs, __global const int *rcode, __global const REAL *params,
+                        __global const REAL *steps, int it, __global REAL *X, __global REAL *Xb) {
     int v = get_global_id(0);
     if (v >= n) return;
     REAL tau = steps[it * N_STEPS + S_TAU], theta = steps[it * N_STEPS + S_THETA];

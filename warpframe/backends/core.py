@@ -329,8 +329,8 @@ class DeviceSolver:
 
     def _bind_launches(self) -> None:
         m, n, q, dev = self.mesh, self.n, self.q, self.dev
-        self.prox_cols = dev.bind("prox_cols", n, [n, q, self.Ht, self.Yb, self.y2, m.offsets, m.nbrs, m.regular, self.params,
-                                                   self.group, self.cb])
+        self.prox_cols = dev.bind("prox_cols", n, [n, q, self.Ht, self.Yb, self.y2, m.offsets, m.nbrs, m.regular,
+                                                   self.params, self.group, self.cb])
         self.dual_step = dev.bind("dual_step", n, [n, q, self.Ht, self.X, self.y1, self.y2, m.offsets, m.nbrs,
                                                    m.regular, self.params, self.group, self.res_v, self.energy_v,
                                                    self.cb])
@@ -381,8 +381,8 @@ class DeviceSolver:
         m, n, q, dev = self.mesh, self.n, self.q, self.dev
         self._steps = dev.array(np.zeros(k * len(STEPS), dtype=dev.real))
         self._steps_len = k
-        self.pd_dual = dev.bind("pd_dual", n, [n, q, self.Ht, self.Yb, self.y2, m.offsets, m.nbrs, m.regular, self.params,
-                                               self._steps, 0, self.group, self.cb])
+        self.pd_dual = dev.bind("pd_dual", n, [n, q, self.Ht, self.Yb, self.y2, m.offsets, m.nbrs, m.regular,
+                                               self.params, self._steps, 0, self.group, self.cb])
         self.pd_primal = dev.bind("pd_primal", n, [n, q, self.cb, m.offsets, m.nbrs, m.rcode, self.params,
                                                    self._steps, 0, self.X, self.Yb])
 
