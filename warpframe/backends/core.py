@@ -24,6 +24,7 @@ import numpy as np
 
 from ..kernels.filterbank import N_HIGH, N_ROWS, transposed_table
 from ..kernels.layout import GROUP_CODES, PARAM_INDEX, PARAMS, STEPS
+from ..model import FrameOps
 from ..topology import REGULAR, Topology, locality_permutation
 
 #: Entries per block of the fixed-order partial sums.
@@ -304,9 +305,7 @@ class DeviceSolver:
         check_index_range(mesh.topo, d)
         self.n, self.d, self.q = n, d, lanes(d)
         self.S_noisy = np.asarray(S_noisy, dtype=np.float64)
-        self.Ht = dev.zeros((n, self.q, N_HIGH), dev.real, lanes=True)
-        dev.bind("high_pass", n, [n, self.q, mesh.upload(self.S_noisy), mesh.offsets, mesh.nbrs, mesh.regular,
-                                  self.Ht]).run()
+        self.Ht = self._noisy_high_pass(mesh, self.S_noisy)
         self.X = dev.zeros((n, self.q), dev.real, lanes=True)
         self.Yb = dev.zeros((n, self.q), dev.real, lanes=True)
         self.y1 = dev.zeros((n, self.q), dev.real, lanes=True)
@@ -326,6 +325,21 @@ class DeviceSolver:
         self._steps = None  # device copy of the current block of primal-dual step rows
         self._columns_of_y2 = False  # whether cb holds the columns of y2 itself (after pd_dual, dual_step)
         self._bind_launches()
+
+    @staticmethod
+    def _noisy_high_pass(mesh: DeviceMesh, S_noisy: np.ndarray):
+        """Ht = W_high S̃ on the device. Below float64 it is computed on the host in float64 and
+        rounded once: from float32 coordinates its error would be 6e-8 of them, which on a fine
+        mesh is a growing part of the noise, and the certificate would be that of another problem
+        (docs/design.md §6)."""
+        dev = mesh.dev
+        n, d = S_noisy.shape
+        if np.dtype(dev.real).itemsize >= 8:
+            Ht = dev.zeros((n, lanes(d), N_HIGH), dev.real, lanes=True)
+            dev.bind("high_pass", n, [n, lanes(d), mesh.upload(S_noisy), mesh.offsets, mesh.nbrs, mesh.regular,
+                                      Ht]).run()
+            return Ht
+        return mesh.upload(FrameOps(mesh.topo).high(S_noisy))
 
     def _bind_launches(self) -> None:
         m, n, q, dev = self.mesh, self.n, self.q, self.dev
