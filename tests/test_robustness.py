@@ -128,7 +128,7 @@ def test_huge_valence_fan():
         finite_result(V, F, backend=backend)
 
 
-@pytest.mark.parametrize("scale", [1e30, 1e-30, 1e300, 1e-300])
+@pytest.mark.parametrize("scale", [1e30, 1e-30, 1e300, 1e-300, 1e306, 1e-306])
 def test_extreme_coordinate_scales(scale):
     V, F = noisy_grid()
     base = wf.denoise(V, F).vertices

@@ -229,8 +229,8 @@ def component_labels(topo: Topology) -> tuple[int, np.ndarray]:
 
 #: The surface frame's unit, in mean edge lengths of the input (docs/design.md §2): the geometric
 #: mean of diagonal / mean edge length over the six models the defaults were fitted on
-#: (bench/results/defaults.md; 54-135, mean 78), so that they see nearly the frame they were
-#: fitted in.
+#: (bench/results/defaults.md; 54-135, geometric mean 77.5), so that they see nearly the frame
+#: they were fitted in.
 FRAME_EDGES = 80.0
 
 
@@ -259,21 +259,20 @@ def component_normalization(vertices, topo: Topology) -> tuple[np.ndarray, np.nd
         hi = np.maximum.reduceat(V[order], starts, axis=0)
     diag = _diagonal(lo, hi)
     diag[~(diag > 0)] = 1.0
-    unit = diag * FRAME_EDGES * _mean_edge_over_diagonal(V, topo, label, diag)
+    unit = diag * (FRAME_EDGES * _mean_edge_over_diagonal(V, topo, label, diag))  # no overflow near 1e308
     unit = np.where(unit > 0, unit, diag)
     centre = 0.5 * lo + 0.5 * hi
     return centre[label], unit[label][:, None]
 
 
 def _mean_edge_over_diagonal(V: np.ndarray, topo: Topology, label: np.ndarray, diag: np.ndarray) -> np.ndarray:
-    """Per component, its mean edge length over its diagonal (0 without edges); the edges are
-    measured in units of the diagonal, which keeps them finite near the float64 limits."""
+    """Per component, its mean edge length over its diagonal (0 without edges); each edge vector
+    is divided by the diagonal, which keeps the lengths finite near the float64 limits."""
     rows, nbrs = topo.row_of_entries(), topo.neighbors.astype(np.int64)
     once = rows < nbrs
     a, b = rows[once], nbrs[once]
     comp = label[a]
-    inv = 1.0 / diag[comp, None]
-    length = np.linalg.norm(V[a] * inv - V[b] * inv, axis=1)
+    length = np.linalg.norm((V[a] - V[b]) / diag[comp, None], axis=1)
     total = np.bincount(comp, weights=length, minlength=len(diag))
     count = np.bincount(comp, minlength=len(diag))
     with np.errstate(invalid="ignore", divide="ignore"):
