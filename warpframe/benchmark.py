@@ -277,7 +277,7 @@ def schedule_efficiency(meshes_dir: Path | None, quick: bool, schedules=None) ->
     import trimesh
 
     from . import add_mixed_noise
-    from .model import bbox_normalization, normalize
+    from .model import component_normalization, normalize
 
     schedules = schedules or {"fast": SCHEDULES["fast"], "paper": SCHEDULES["paper"]}
     cases = []
@@ -293,10 +293,10 @@ def schedule_efficiency(meshes_dir: Path | None, quick: bool, schedules=None) ->
     common = {"fidelity": "l1+l2", "group": "coordinate", "backend": "warp", "device": "cpu", "dtype": np.float64}
     for name, V, F in cases:
         noisy, _ = add_mixed_noise(V, F, impulse_ratio=0.2, sigma=0.2, amplitude=1.0, seed=0)
-        c, s = bbox_normalization(noisy)
-        Sn = normalize(noisy, c, s)
-        # the normalised coordinates, solved as they are: a field with no normalisation of its own
-        dn = Denoiser(build_topology(F, len(V)), **common, normalize=False)
+        topo = build_topology(F, len(V))
+        Sn = normalize(noisy, *component_normalization(noisy, topo))
+        # the surface frame's coordinates, solved as they are: a field with no normalisation of its own
+        dn = Denoiser(topo, **common, normalize=False)
         for model, mkw in SCHEDULE_MODELS.items():
             # a long, tight reference run: 20 APG steps per outer iteration, σ up to 1e4
             ref = dn.denoise_field(Sn, **mkw, tol=1e-9, max_outer=2000,
