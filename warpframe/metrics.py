@@ -45,9 +45,7 @@ def mean_edge_length(vertices, faces) -> float:
     tables list each edge twice, so that no sort is needed."""
     V = np.asarray(vertices, dtype=np.float64)
     if isinstance(faces, Topology):
-        rows, nbrs = faces.row_of_entries(), faces.neighbors.astype(np.int64)
-        once = rows < nbrs
-        a, b = rows[once], nbrs[once]
+        a, b = faces.edges()
     else:
         F = np.asarray(faces, dtype=np.int64)
         e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])

@@ -241,7 +241,7 @@ def component_normalization(vertices, topo: Topology) -> tuple[np.ndarray, np.nd
 
     λ weighs a squared displacement against the ℓ1 terms, so the unit fixes the balance
     between them; measured in edge lengths, it is the same on a coarse and a fine sampling of
-    one surface with the same noise (in edge lengths), and so is the solver's work. The energy
+    one surface with the same noise (in edge lengths). The energy
     separates over components, so solving every component in its own frame gives each exactly
     the result it would get alone: a stray far-away part, or points that no face references, do
     not change the result on the rest, and a small part is not treated as noise of a large one.
@@ -268,9 +268,7 @@ def component_normalization(vertices, topo: Topology) -> tuple[np.ndarray, np.nd
 def _mean_edge_over_diagonal(V: np.ndarray, topo: Topology, label: np.ndarray, diag: np.ndarray) -> np.ndarray:
     """Per component, its mean edge length over its diagonal (0 without edges); each edge vector
     is divided by the diagonal, which keeps the lengths finite near the float64 limits."""
-    rows, nbrs = topo.row_of_entries(), topo.neighbors.astype(np.int64)
-    once = rows < nbrs
-    a, b = rows[once], nbrs[once]
+    a, b = topo.edges()
     comp = label[a]
     length = np.linalg.norm((V[a] - V[b]) / diag[comp, None], axis=1)
     total = np.bincount(comp, weights=length, minlength=len(diag))

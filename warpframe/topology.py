@@ -161,6 +161,13 @@ class Topology:
         """(2E,) int64: the row vertex of each CSR entry."""
         return np.repeat(np.arange(self.n_vertices, dtype=np.int64), self.valence)
 
+    def edges(self) -> tuple[np.ndarray, np.ndarray]:
+        """(a, b), int64 arrays of the E undirected edges with ``a < b``: the CSR tables list each
+        edge twice, so no sort is needed."""
+        rows, nbrs = self.row_of_entries(), self.neighbors.astype(np.int64)
+        once = rows < nbrs
+        return rows[once], nbrs[once]
+
     def ring(self, v: int) -> np.ndarray:
         """The neighbours of vertex ``v`` (ordered for regular/manifold vertices)."""
         return self.neighbors[self.offsets[v] : self.offsets[v + 1]]
