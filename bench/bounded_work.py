@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import MESHES, load_mesh, md_table, mesh_of_size, run_in_package, write_json, write_report
+from common import MESHES, load_mesh, md_table, mesh_of_size, model_name, run_in_package, write_json, write_report
 from first_step import FAMILIES, noisy
 
 SIZES = (10242, 40962, 163842, 655362, 2621442, 4000000)
@@ -45,13 +45,12 @@ def cases(sizes, quick: bool):
         if (MESHES / rel).exists():
             V, F = load_mesh(rel)
             for fam in FAMILIES if not quick else FAMILIES[:1]:
-                yield rel.split("/")[-1].split(".")[0] if "real/" in rel or "clean/" in rel else rel.split("/")[1], \
-                    len(V), fam, noisy(V, F, fam, SEED), F
+                yield model_name(rel), len(V), fam, noisy(V, F, fam, SEED), F
     for rel in AS_IS:
         if (MESHES / rel).exists():
             V, F = load_mesh(rel)
-            yield rel.split("/")[-1].split(".")[0] if "real/" in rel else rel.split("/")[1] + " (literature noisy)", \
-                len(V), "as it is", V, F
+            name = model_name(rel) + (" (literature noisy)" if rel.startswith("pairs/") else "")
+            yield name, len(V), "as it is", V, F
 
 
 def measure(items) -> list[dict]:

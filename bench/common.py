@@ -29,6 +29,12 @@ def load_mesh(rel: str):
     return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
 
 
+def model_name(rel: str) -> str:
+    """The short name of a shared mesh: a literature pair's folder, else the file's stem."""
+    parts = rel.split("/")
+    return parts[1] if parts[0] == "pairs" else Path(rel).stem
+
+
 def torus_of_size(n: int):
     """A torus lattice (``warpframe.meshes.torus``) of about ``n`` vertices, its tube sampled
     1.6 times less densely than its ring."""

@@ -25,7 +25,7 @@ import math
 import numpy as np
 
 import warpframe as wf
-from common import MESHES, load_mesh, md_table, torus_of_size, write_json, write_report
+from common import MESHES, load_mesh, md_table, model_name, torus_of_size, write_json, write_report
 from warpframe.meshes import icosphere
 from warpframe.metrics import mean_edge_length, vertex_normals
 from warpframe.options import SCHEDULES
@@ -38,8 +38,7 @@ MAX_OUTER = 300
 
 
 def shared(rels: list[str]) -> list:
-    return [(rel.split("/")[-2] if rel.startswith("pairs/") else rel.split("/")[-1].split(".")[0], *load_mesh(rel))
-            for rel in rels if (MESHES / rel).exists()]
+    return [(model_name(rel), *load_mesh(rel)) for rel in rels if (MESHES / rel).exists()]
 
 
 def training_meshes(quick: bool) -> list:

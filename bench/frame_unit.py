@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 import warpframe as wf
-from common import MESHES, load_mesh, md_table, write_json, write_report
+from common import MESHES, load_mesh, md_table, model_name, write_json, write_report
 from first_step import FAMILIES, noisy
 from warpframe.model import bbox_normalization, component_normalization
 from warpframe.options import SURFACE
@@ -38,7 +38,7 @@ def main():
         if not (MESHES / rel).exists():
             continue
         V, F = load_mesh(rel)
-        name = rel.split("/")[-2] if rel.startswith("pairs/") else rel.split("/")[-1].split(".")[0]
+        name = model_name(rel)
         for fam in FAMILIES:
             Vn = noisy(V, F, fam, 1)
             lam_d = diagonal_lam(Vn, F)

@@ -19,7 +19,7 @@ import time
 import numpy as np
 
 import warpframe as wf
-from common import RESULTS, load_mesh, md_table, mixed_noise, write_json, write_report
+from common import RESULTS, load_mesh, md_table, mixed_noise, model_name, write_json, write_report
 from peers import PEERS, available
 
 MODELS = ["pairs/fandisk/original.ply", "pairs/twelve/original.ply", "pairs/sharp_sphere/original.ply",
@@ -113,10 +113,6 @@ def _cell(rows, model, r, method, setting):
     return None
 
 
-def _short(model: str) -> str:
-    return model.split("/")[-2] if model.startswith("pairs") else model.split("/")[-1][:-4]
-
-
 def report(rows, models, ratios, peers, missing):
     lines = ["Noise: impulse ratio r, impulses uniform in ±1 mean edge length along the normal, Gaussian σ = 0.2 mean edge "
              "lengths, seed 0. SNR in dB (higher is better), θ in degrees (lower is better). Tuned = best SNR on the grid in "
@@ -140,9 +136,9 @@ def report(rows, models, ratios, peers, missing):
                           and not (w["snr"] > x["snr"] and w["theta"] < x["theta"])]
                 beats[m, st] += not losers
                 if m == "warpframe" and losers:
-                    lost.append(f"{_short(model)} {int(r * 100)} % ({st}): not ahead of {', '.join(losers)}")
+                    lost.append(f"{model_name(model)} {int(r * 100)} % ({st}): not ahead of {', '.join(losers)}")
             noisy = _cell(rows, model, r, "noisy", "-")
-            row = [_short(model), f"{int(r * 100)} %",
+            row = [model_name(model), f"{int(r * 100)} %",
                    f"{noisy['snr']:.1f} / {noisy['theta']:.1f}"]
             for m in ours + peers:
                 d, t = _cell(rows, model, r, m, "default"), _cell(rows, model, r, m, "tuned")
