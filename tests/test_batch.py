@@ -211,7 +211,7 @@ def test_rerun_with_other_parameters_is_recomputed(tiny, tmp_path, client):
     # λ, ν, polish and displacement come from each mesh's noise estimate: recorded as "auto"
     assert first[0]["params"]["solver"]["lam"] == "auto" and first[0]["params"]["noise"] is None
     # the default spelled out resolves to the same parameters: up to date
-    assert all(r["skipped"] for r in denoise_many(paths, out, client, input_root=tiny, auto=True, strength=1.0))
+    assert all(r["skipped"] for r in denoise_many(paths, out, client, input_root=tiny, auto=True, strength=None))
     # (a scheduler's address works as the client too: connected to, then closed)
     other = denoise_many(paths, out, client.scheduler.address, input_root=tiny, lam=50.0)
     assert not any(r["skipped"] for r in other) and all(r["status"] == "ok" for r in other)

@@ -550,3 +550,19 @@ def test_estimate_reports_the_noise_and_denoise_json_carries_it(work, tmp_path):
     assert fixed["noise_estimate"] is None and fixed["auto"] is False and (fixed["lam"], fixed["nu"]) == (100.0, 6.0)
     assert_one_line_error(run("denoise", noisy, "-o", tmp_path / "c.ply", "--strength", 0), match="strength")
     assert_one_line_error(run("estimate", tmp_path / "missing.ply"), match="missing.ply")
+
+
+def test_denoise_says_when_the_whiteness_guard_weakened_it(tmp_path):
+    # an icosphere with bumps a few edges wide: detail that the estimate takes for noise
+    V, F = icosphere(4)
+    bumps = np.prod(np.sin(19.0 * V), axis=1)
+    V = V * (1.0 + 0.025 * bumps)[:, None]
+    noisy = tmp_path / "bumpy.ply"
+    trimesh.Trimesh(wf.add_mixed_noise(V, F, impulse_ratio=0, sigma=0.05, amplitude=0, seed=3)[0], F,
+                    process=False).export(noisy)
+    p = run("denoise", noisy, "-o", tmp_path / "a.ply", "--json")
+    stats = json.loads(p.stdout)
+    assert p.returncode == 0 and stats["solves"] > 1 and stats["strength"] < 1 and stats["strength_guarded"]
+    assert "was not white noise but structure" in p.stderr and f"strength {stats['strength']:g}" in p.stderr
+    p = run("denoise", noisy, "-o", tmp_path / "b.ply", "--json", "--strength", 1)
+    assert p.returncode == 0 and json.loads(p.stdout)["solves"] == 1 and p.stderr == ""

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import warpframe as wf
-from warpframe.estimate import AUTO_RULE, NoiseEstimate
+from warpframe.estimate import AUTO_RULE, NoiseEstimate, residual_correlation
 from warpframe.meshes import cad_part, icosphere, torus
 from warpframe.options import SURFACE
 from warpframe.topology import build_topology
@@ -43,6 +43,18 @@ def test_outliers_are_counted_and_do_not_inflate_the_gaussian_level(sphere):
     assert e.outlier_ratio == pytest.approx(0.27, abs=0.04)
     assert e.outlier_amplitude == pytest.approx(3.0, rel=0.1)
     assert e.sigma == pytest.approx(0.1, rel=0.35)
+
+
+@pytest.mark.parametrize("direction, free", [("normal", False), ("isotropic", True)])
+def test_the_direction_of_impulses_is_read_from_the_isolated_ones(sphere, direction, free):
+    V, F = sphere
+    e = wf.estimate_noise(noisy(V, F, 0.1, ratio=0.1, amplitude=2.0, direction=direction), F)
+    # 10 % impulses: about 0.9⁶ of them have no impulse among their six neighbours
+    assert 0.02 < e.isolated_outliers < 0.06
+    # along the normals the offset across is the Gaussian part's; in every direction the median
+    # impulse is as far across the normal as along it, less the ones the height test misses
+    assert (e.outlier_tangent > 0.6) if free else (e.outlier_tangent < 0.3)
+    assert (AUTO_RULE.parameters(e)["displacement"] == "free") is free
 
 
 def test_clean_smooth_mesh_reads_as_nearly_noise_free(sphere):
@@ -102,11 +114,12 @@ def test_denoise_chooses_from_the_estimate_and_explicit_values_win():
     auto = wf.denoise(X, F)
     est = wf.estimate_noise(X, F)
     assert auto.noise == est.as_dict() and auto.stats()["noise_estimate"] == est.as_dict()
-    chosen = AUTO_RULE.parameters(est)
-    assert {k: auto.params[k] for k in chosen} == chosen
+    chosen = AUTO_RULE.parameters(est, auto.params["strength"])
+    assert {k: auto.params[k] for k in chosen} == chosen and auto.params["strength_guarded"]
     mixed = wf.denoise(X, F, lam=5.0, displacement="free")
     assert (mixed.params["lam"], mixed.params["displacement"]) == (5.0, "free")
-    assert (mixed.params["nu"], mixed.params["polish"]) == (chosen["nu"], chosen["polish"])
+    left = AUTO_RULE.parameters(est, mixed.params["strength"])  # the guard may weaken what is left to it
+    assert (mixed.params["nu"], mixed.params["polish"]) == (left["nu"], left["polish"])
     assert auto.params["auto"] == ["displacement", "lam", "nu", "polish"]
     assert mixed.params["auto"] == ["nu", "polish"]
     fixed = wf.denoise(X, F, auto=False)
@@ -124,6 +137,45 @@ def test_weak_noise_comes_back_no_worse_than_the_input(sphere):
     X = noisy(V, F, 0.05)
     out = wf.denoise(X, F).vertices
     assert wf.snr(out, V) > wf.snr(X, V) and wf.normal_error(out, F, V) < wf.normal_error(X, F, V)
+
+
+def test_residual_correlation_tells_white_noise_from_structure(sphere):
+    from warpframe.refine import taubin, umbrella
+
+    V, F = sphere
+    topo = build_topology(F, len(V))
+    white = np.random.default_rng(0).standard_normal(V.shape)
+    assert abs(residual_correlation(V + white, V, topo)) < 0.03
+    # its roughest part alone: neighbours of a high-passed white field disagree (about −0.24)
+    rough = white - umbrella(topo) @ white
+    assert -0.3 < residual_correlation(V + rough, V, topo) < -0.18
+    # structure that spans several rings: neighbours agree
+    assert residual_correlation(V + taubin(white, topo, 10, mu=0.0), V, topo) > 0.6
+    assert residual_correlation(V, V, topo) == 0.0
+
+
+def detailed_sphere():
+    """An icosphere with bumps a few edges wide, high against the edge length: detail that the
+    estimate reads as noise."""
+    V, F = icosphere(4)
+    x, y, z = V.T
+    bumps = np.sin(19.0 * x) * np.sin(19.0 * y) * np.sin(19.0 * z)
+    return V * (1.0 + 0.025 * bumps)[:, None], F
+
+
+def test_whiteness_guard_keeps_detail_that_reads_as_noise():
+    V, F = detailed_sphere()
+    X = noisy(V, F, 0.05)
+    unguarded = wf.denoise(X, F, strength=1.0)
+    assert unguarded.solves == 1 and not unguarded.params["strength_guarded"]
+    assert unguarded.residual_correlation > AUTO_RULE.max_residual_correlation  # the detail went with the noise
+    guarded = wf.denoise(X, F)
+    assert guarded.solves > 1 and guarded.params["strength"] < 1.0 and guarded.params["strength_guarded"]
+    assert guarded.stats()["solves"] == guarded.solves
+    assert guarded.residual_correlation <= AUTO_RULE.max_residual_correlation or guarded.params["strength"] == (
+        AUTO_RULE.guard_strengths()[-1])
+    assert wf.snr(guarded.vertices, V) > wf.snr(unguarded.vertices, V) + 1.0
+    assert wf.normal_error(guarded.vertices, F, V) < wf.normal_error(unguarded.vertices, F, V)
 
 
 def test_pinned_boundary_keeps_the_rim_and_statistics_report_it():

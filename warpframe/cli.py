@@ -108,7 +108,7 @@ def _add_solver_options(p):
                         "estimate ('warpframe estimate'); --no-auto takes the fixed defaults (default on)")
     g.add_argument("--strength", type=_number, default=None,
                    help="with --auto: treat the noise as this many times its estimate; above 1 smooths more, "
-                        "below 1 keeps more detail (default 1)")
+                        "below 1 keeps more detail (default: 1, halved while what is removed is not white noise)")
     g.add_argument("--schedule", default=None, choices=tuple(SCHEDULES),
                    help="solver: 'primal-dual' (default; 'fast' for --fidelity l1), or ALM-APG with the "
                         "'fast' or the paper's penalty schedule")
@@ -165,6 +165,9 @@ def cmd_denoise(args) -> int:
     if args.strength is not None and not res.params["auto"]:
         _notice("--strength has no effect: the parameters it scales were given, --no-auto was set, the fidelity "
                 "is not l1+l2, or the mesh is too small to estimate its noise", args)
+    if res.solves > 1:
+        _notice(f"what strength 1 removed was not white noise but structure: denoised again at strength "
+                f"{res.params['strength']:g} to keep it ({res.solves} solves); --strength sets it", args)
     if not res.converged and not args.quiet:
         print(_unconverged_line(res), file=sys.stderr)
     if stats.get("new_folds") and not args.quiet:
@@ -219,7 +222,9 @@ def cmd_estimate(args) -> int:
     else:
         print(f"{args.input}: Gaussian σ {est['sigma']:.3f} along the normals, {est['tangential']:.3f} per tangent "
               f"direction (tangential share {est['tangential_share']:.2f}); outliers "
-              f"{100 * est['outlier_ratio']:.1f} % of ±{est['outlier_amplitude']:.2f}; in mean edge lengths "
+              f"{100 * est['outlier_ratio']:.1f} % of ±{est['outlier_amplitude']:.2f} "
+              f"({100 * est['isolated_outliers']:.1f} % isolated, offset across/along the normal "
+              f"{est['outlier_tangent']:.2f}); in mean edge lengths "
               f"({est['edge_length']:.4g})")
     return EXIT_OK
 

@@ -69,6 +69,13 @@ class NoiseEstimate:
         The clean surface's mean edge length, in model units (the noisy mean edge length with
         the noise's share taken out; of the component of the median vertex, when there are
         several: each component is measured in its own edge lengths).
+    isolated_outliers : float
+        Fraction of the vertices that are outliers with no outlier among their neighbours:
+        impulses, not the lines of vertices that stand out along a sharp crease.
+    outlier_tangent : float
+        Median over those isolated outliers of the ratio of their offset across the normal to
+        their height along it (0 when there are none): about 0.1–0.3 for outliers along the
+        normals, 0.6–1 for outliers in every direction (``bench/results/estimate.md``).
     """
 
     sigma: float
@@ -76,6 +83,8 @@ class NoiseEstimate:
     outlier_ratio: float
     outlier_amplitude: float
     edge_length: float
+    isolated_outliers: float = 0.0
+    outlier_tangent: float = 0.0
 
     @property
     def tangential_share(self) -> float:
@@ -130,9 +139,11 @@ def estimate_noise(vertices, faces=None, *, topology: Topology | None = None) ->
     sigma, tangential = _gaussian_levels(inliers, N, L2, gain, active, h_inliers)
     h = _clean_edge_length(inliers, topo, sigma, tangential)
     scale = h_inliers / h  # the levels above are in noisy mean edge lengths
+    isolated, tangent = _isolated_outliers(V, N, P, topo, heights, outlier, h_noisy)
     return NoiseEstimate(sigma=float(sigma * scale), tangential=float(tangential * scale),
                          outlier_ratio=float(ratio), outlier_amplitude=float(amplitude * h_noisy / h),
-                         edge_length=float(h * np.quantile(unit[active], 0.5, method="lower")))
+                         edge_length=float(h * np.quantile(unit[active], 0.5, method="lower")),
+                         isolated_outliers=isolated, outlier_tangent=tangent)
 
 
 def _topology(V: np.ndarray, faces, topology: Topology | None) -> Topology:
@@ -224,6 +235,23 @@ def _outlier_mixture(heights: np.ndarray, active: np.ndarray, sigma0: float) -> 
     return p, a, mask
 
 
+def _isolated_outliers(V, N, P: sp.csr_matrix, topo: Topology, heights: np.ndarray, outlier: np.ndarray,
+                       unit: float) -> tuple[float, float]:
+    """(fraction of the vertices, median tangent-to-normal offset ratio) of the outliers that
+    have no outlier among their neighbours. The offset is the vertex's from its neighbours'
+    mean, split by the smoothed normal; the height is its ring-median height."""
+    flagged_nbrs = np.bincount(topo.row_of_entries(), weights=outlier[topo.neighbors.astype(np.int64)],
+                               minlength=topo.n_vertices)
+    isolated = outlier & (flagged_nbrs == 0)
+    if not np.any(isolated):
+        return 0.0, 0.0
+    D = (V[isolated] - P[isolated] @ V) / unit
+    n = N[isolated]
+    across = np.linalg.norm(D - np.einsum("ij,ij->i", D, n)[:, None] * n, axis=1)
+    ratio = across / np.maximum(np.abs(heights[isolated]), TINY_LEVEL)
+    return float(np.count_nonzero(isolated) / topo.n_vertices), float(np.median(ratio))
+
+
 def _clean_edge_length(V, topo: Topology, sigma: float, tangential: float) -> float:
     """The mean edge length without the noise: noise of deviations (σ, t, t) per vertex adds
     ``2(σ² + 2t²)`` noisy-edge-lengths² to each squared edge length on average."""
@@ -252,10 +280,20 @@ class AutoRule:
     - 8 polish steps from ``s ≥ full_polish_sigma``, 2 from ``s ≥ light_polish_sigma``, else none;
     - ``displacement = "free"`` when the tangential share reaches ``free_share`` and the
       tangential level ``free_tangential`` (noise in every direction, stronger than the
-      irregularity of a clean mesh's sampling, which reads up to 0.17), else ``"normal"``.
+      irregularity of a clean mesh's sampling, which reads up to 0.17), or when at least a
+      fraction ``free_isolated`` of the vertices are isolated outliers whose offsets across the
+      normal reach ``free_outlier_tangent`` times their heights (impulses in every direction,
+      which leave a tangential error that moving along the normals cannot undo); else ``"normal"``.
+
+    The **whiteness guard** (:meth:`guard_strengths`, applied by the Denoiser when the user
+    leaves ``strength`` unset): what a denoiser removes from white noise is white, so a removed
+    part whose neighbours agree with it (:func:`residual_correlation` above
+    ``max_residual_correlation``) is the surface's own detail taken for noise; the solve is then
+    repeated at half the strength, at most ``guard_halvings`` times.
 
     The constants are fitted by ``bench/auto_params.py`` on a training split of models, seeds
-    and noise families, and reported on the rest (``bench/results/auto_params.md``).
+    and noise families, and reported on the rest (``bench/results/auto_params.md``); the guard's
+    threshold by ``bench/whiteness.py`` (``bench/results/whiteness.md``).
     """
 
     lam_log10_at_unit: float
@@ -268,42 +306,69 @@ class AutoRule:
     full_polish_sigma: float
     free_share: float
     free_tangential: float
+    free_isolated: float = 1.0
+    free_outlier_tangent: float = np.inf
+    max_residual_correlation: float = np.inf
+    guard_halvings: int = 3
     sigma_floor: float = 0.02
     lam_range: tuple = (10.0, 1e5)
 
     def parameters(self, estimate: NoiseEstimate, strength: float = 1.0) -> dict:
         """The keywords ``lam``, ``nu``, ``polish`` and ``displacement`` for ``estimate``;
         ``strength`` > 1 treats the noise as that much stronger (smoother results), < 1 weaker."""
-        s = max(estimate.sigma * strength, self.sigma_floor)
-        lo, hi = self.lam_range
-        if estimate.outlier_ratio > self.outlier_ratio:
-            lam, nu = self.lam_outliers / strength, self.nu_outliers
-        else:
-            lam, nu = 10.0 ** (self.lam_log10_at_unit + self.lam_slope * np.log10(s)), self.nu_inliers
-        lam = float(np.clip(lam, lo, hi))
-        polish = 8 if s >= self.full_polish_sigma else 2 if s >= self.light_polish_sigma else 0
-        free = estimate.tangential_share >= self.free_share and estimate.tangential >= self.free_tangential
-        displacement = "free" if free else "normal"
-        return {"lam": lam, "nu": float(nu), "polish": polish, "displacement": displacement}
+        lam, nu, polish, free = self.choices({k: np.asarray(v) for k, v in estimate.as_dict().items()}, strength)
+        return {"lam": float(lam), "nu": float(nu), "polish": int(polish), "displacement": "free" if free else "normal"}
+
+    def choices(self, e: dict, strength: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(λ, ν, polish, free displacement?) for the arrays of estimates ``e`` (the keys of
+        :meth:`NoiseEstimate.as_dict`), element by element: the rule, written once for one
+        estimate and for the fit's many (``bench/auto_params.py``)."""
+        s = np.maximum(e["sigma"] * strength, self.sigma_floor)
+        outliers = e["outlier_ratio"] > self.outlier_ratio
+        lam = np.where(outliers, self.lam_outliers / strength,
+                       10.0 ** (self.lam_log10_at_unit + self.lam_slope * np.log10(s)))
+        nu = np.where(outliers, self.nu_outliers, self.nu_inliers)
+        polish = np.where(s >= self.full_polish_sigma, 8, np.where(s >= self.light_polish_sigma, 2, 0))
+        gaussian = (e["tangential_share"] >= self.free_share) & (e["tangential"] >= self.free_tangential)
+        impulses = (e["isolated_outliers"] >= self.free_isolated) & (e["outlier_tangent"] >= self.free_outlier_tangent)
+        free = gaussian | impulses
+        return np.clip(lam, *self.lam_range), nu, polish, free
 
 
-def automatic_parameters(vertices, topology: Topology, strength: float = 1.0) -> tuple[dict, NoiseEstimate | None]:
-    """(keywords, estimate) of :data:`AUTO_RULE` for a surface, or ``({}, None)`` where no
-    estimate can be made: fewer than ``AUTO_MIN_INTERIOR`` vertices off the open boundaries,
-    or no edge of non-zero length. Then the fixed defaults apply."""
+    def guard_strengths(self, strength: float = 1.0) -> list[float]:
+        """The strengths the whiteness guard tries, in order, starting from ``strength``."""
+        return [strength / 2.0**k for k in range(self.guard_halvings + 1)]
+
+
+def residual_correlation(noisy, denoised, topology: Topology) -> float:
+    """How much the part a denoiser removed, ``r = noisy − denoised``, agrees with itself across
+    edges: ``Σ rᵢ·(P r)ᵢ / Σ |rᵢ|²`` with P the mean over each vertex's neighbours. About 0 for
+    white noise removed, negative when only its roughest part was removed, positive when
+    structure that spans several vertices went with it (0 for r = 0)."""
+    r = np.asarray(noisy, dtype=np.float64) - np.asarray(denoised, dtype=np.float64)
+    peak = float(np.max(np.abs(r))) if r.size else 0.0
+    if not peak > 0.0:
+        return 0.0
+    r = r / peak  # any coordinate scale, with no overflow in the squares
+    return float(np.sum(r * (umbrella(topology) @ r)) / np.sum(r * r))
+
+
+def automatic_estimate(vertices, topology: Topology) -> NoiseEstimate | None:
+    """The noise estimate that :data:`AUTO_RULE` reads, or None where none can be made: fewer
+    than ``AUTO_MIN_INTERIOR`` vertices off the open boundaries, or no edge of non-zero length.
+    Then the fixed defaults apply."""
     from .topology import BOUNDARY, ISOLATED
 
     interior = np.count_nonzero((topology.kind != BOUNDARY) & (topology.kind != ISOLATED))
     if interior < AUTO_MIN_INTERIOR:
-        return {}, None
+        return None
     try:
-        estimate = estimate_noise(vertices, topology=topology)
+        return estimate_noise(vertices, topology=topology)
     except ValueError:  # every edge of length 0
-        return {}, None
-    return AUTO_RULE.parameters(estimate, strength), estimate
+        return None
 
 
 #: The fitted rule (bench/results/auto_params.md).
-AUTO_RULE = AutoRule(lam_log10_at_unit=1.5, lam_slope=-1.5, outlier_ratio=0.06, lam_outliers=30.0, nu_inliers=6.0,
-                     nu_outliers=4.0, light_polish_sigma=0.0, full_polish_sigma=0.1, free_share=0.45,
-                     free_tangential=0.2)
+AUTO_RULE = AutoRule(lam_log10_at_unit=1.75, lam_slope=-1.0, outlier_ratio=0.06, lam_outliers=30.0, nu_inliers=6.0,
+                     nu_outliers=4.0, light_polish_sigma=0.05, full_polish_sigma=0.15, free_share=0.45,
+                     free_tangential=0.2, free_isolated=0.01, free_outlier_tangent=0.45, max_residual_correlation=0.0)

@@ -234,9 +234,11 @@ class Options:
         Surfaces with the ``"l1+l2"`` fidelity: derive λ, ν, the polish and the displacement
         that are left ``None`` from the input's noise estimate (default on). ``False`` gives the
         fixed defaults of the module docstring.
-    strength : float > 0
+    strength : float > 0, optional
         For ``auto``: treat the noise as this many times its estimate; above 1 smooths more,
-        below 1 keeps more of the input (default 1).
+        below 1 keeps more of the input. Left ``None`` (the default), it is 1 under the
+        whiteness guard, which halves it while the removed part is not white
+        (:class:`warpframe.estimate.AutoRule`); a given strength is used as it is.
     """
 
     lam: float | None = None
@@ -258,7 +260,7 @@ class Options:
     schedule: object = None
     normalize: bool = True
     auto: bool = True
-    strength: float = 1.0
+    strength: float | None = None
 
     def replace(self, **changes) -> "Options":
         """A copy with ``changes``; an unknown name is a TypeError that names it."""
@@ -297,7 +299,7 @@ class Options:
             schedule=check_schedule(self.schedule, self.inner_iters, fidelity),
             normalize=bool(self.normalize),
             auto=check_flag(self.auto, "auto"),
-            strength=check_positive(self.strength, "strength"),
+            strength=None if self.strength is None else check_positive(self.strength, "strength"),
         )
 
     def filled(self, values: dict) -> "Options":

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import backends
-from .estimate import automatic_parameters
+from .estimate import AUTO_RULE, automatic_estimate, residual_correlation
 from .metrics import surface_changes
 from .model import component_normalization, denormalize, field_normalization, normalize
 from .options import RESIDUAL_TOL, SCHEDULES, Options, Schedule, check_positive, fidelity_weights
@@ -76,6 +76,11 @@ class DenoiseResult:
         when ``auto`` did; None otherwise. ``params["auto"]`` lists the fields it chose (False
         when it chose none: ``auto=False``, every one of them given, another fidelity, or a
         mesh too small to estimate).
+    residual_correlation : float or None
+        Surfaces: :func:`warpframe.estimate.residual_correlation` of what the denoise removed.
+    solves : int
+        Surfaces: the solves run, the whiteness guard's repeats included (``params["strength"]``
+        is that of the last, the one returned); the other statistics are those of the last.
 
     For vertex positions, :meth:`surface` (also in :meth:`stats`) says how the surface changed.
     """
@@ -96,6 +101,8 @@ class DenoiseResult:
     model: dict = field(default_factory=dict)
     params: dict = field(default_factory=dict)
     noise: dict | None = None
+    residual_correlation: float | None = None
+    solves: int = 1
     #: (input, output, topology) of a surface denoise, for :meth:`surface`
     #: (the output as the Denoiser returned it: a caller may map ``vertices`` onward)
     _surface_inputs: tuple | None = field(default=None, repr=False, compare=False)
@@ -125,6 +132,8 @@ class DenoiseResult:
             "final_energy": self.energy[-1] if self.energy else None,
             "final_residual": self.residual[-1] if self.residual else None,
             "lipschitz_w": self.lipschitz_w,
+            "residual_correlation": self.residual_correlation,
+            "solves": self.solves,
             **self.params,
             "noise_estimate": self.noise,
         }
@@ -358,18 +367,35 @@ class Denoiser:
         t0 = time.perf_counter()
         V = self._check_rows(validate_vertices(vertices), "vertices")
         given = _merge(options or self.options, overrides)
-        chosen, noise = {}, None
-        if given.automatic("surface"):
-            chosen, noise = automatic_parameters(V, self.topology, check_positive(given.strength, "strength"))
-        opts = given.filled(chosen).resolve("surface")
-        res = self._solve(V, opts, component_normalization, "surface", progress, callback)
+        noise = automatic_estimate(V, self.topology) if given.automatic("surface") else None
+        strengths = [None]
+        if noise is not None:
+            strengths = (AUTO_RULE.guard_strengths() if given.strength is None
+                         else [check_positive(given.strength, "strength")])
+        # the whiteness guard: weaker while the removed part is not white
+        for solves, strength in enumerate(strengths, 1):
+            chosen = {} if strength is None else AUTO_RULE.parameters(noise, strength)
+            res = self._surface_once(V, given.filled(chosen), progress, callback)
+            res.residual_correlation = residual_correlation(V, res.vertices, self.topology)
+            if res.residual_correlation <= AUTO_RULE.max_residual_correlation:
+                break
+        res.solves = solves
         res.noise = None if noise is None else noise.as_dict()
         res.params["auto"] = sorted(k for k in chosen if getattr(given, k) is None) or False
-        out = refine(V, res.vertices, self.topology, polish=opts.polish, sharpness=opts.sharpness,
-                     displacement=opts.displacement, unfold_folds=opts.unfold, pin_boundary=opts.pin_boundary)
-        res.vertices = out.astype(_output_dtype(vertices), copy=False)
+        res.params["strength"] = strength
+        res.params["strength_guarded"] = noise is not None and given.strength is None
+        res.vertices = res.vertices.astype(_output_dtype(vertices), copy=False)
         res.seconds = time.perf_counter() - t0
         res._surface_inputs = (V, res.vertices, self.topology)
+        return res
+
+    def _surface_once(self, V: np.ndarray, given: Options, progress, callback) -> DenoiseResult:
+        """The surface model's solve and the refine stages, for options with every automatic
+        choice filled in."""
+        opts = given.resolve("surface")
+        res = self._solve(V, opts, component_normalization, "surface", progress, callback)
+        res.vertices = refine(V, res.vertices, self.topology, polish=opts.polish, sharpness=opts.sharpness,
+                              displacement=opts.displacement, unfold_folds=opts.unfold, pin_boundary=opts.pin_boundary)
         return res
 
     def denoise_field(self, values, options: Options | None = None, *, progress: bool = False, callback=None,
