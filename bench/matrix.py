@@ -3,6 +3,7 @@
     python bench/matrix.py            # resumes: cells already in matrix*.jsonl are kept
     python bench/matrix.py --group "literature pairs" --out matrix_pairs.jsonl   # one group, beside
     python bench/matrix.py --report   # the tables from matrix*.jsonl only
+    python bench/matrix.py --refresh warpframe   # re-run one method on every stored cell (the others kept)
 
 Cells, three groups:
 
@@ -131,6 +132,27 @@ def collect(group=None, out=OUT, models=None):
         print(f"{key}: {time.time() - t0:.0f} s", flush=True)
 
 
+def refresh(name: str) -> None:
+    """Re-run method ``name`` (defaults, and tuned where the cell is) on every cell already stored,
+    keeping every other method's results; each matrix*.jsonl is rewritten in place, atomically."""
+    fn, defaults, grid = ({n: (warpframe_fn, kw, g) for n, (kw, g) in METHODS.items()} | PEERS)[name]
+    files = {p: [json.loads(line) for line in p.read_text().splitlines() if line.strip()]
+             for p in sorted(RESULTS.glob("matrix*.jsonl"))}
+    where = {rec["key"]: (p, rec) for p, recs in files.items() for rec in recs}
+    t0 = time.time()
+    for key, _, _, _, V, F, noisy, tuned in cells():
+        if key not in where:
+            continue
+        p, rec = where[key]
+        rec["default"][name] = evaluate(fn, V, F, noisy, defaults)
+        if tuned and grid:
+            rec["tuned"][name] = best_of(fn, V, F, noisy, [{**defaults, **g} for g in grid])
+        tmp = p.with_suffix(".tmp")  # after every cell: an interrupted refresh keeps what it did
+        tmp.write_text("".join(json.dumps(r, default=float) + "\n" for r in files[p]))
+        tmp.replace(p)
+        print(f"{key}: {time.time() - t0:.0f} s", flush=True)
+
+
 def wins(a, b):
     return "snr" in a and "snr" in b and a["snr"] > b["snr"] and a["theta"] < b["theta"]
 
@@ -229,8 +251,12 @@ def main():
                     help="collect only this group of cells (or 'held out': every group of the held-out split)")
     ap.add_argument("--out", default=OUT.name, help="the file (in bench/results) that this run appends to")
     ap.add_argument("--models", default="", help="comma-separated model names: collect only their cells")
+    ap.add_argument("--refresh", default=None, metavar="METHOD",
+                    help="re-run this method on every stored cell, keeping the others' results")
     args = ap.parse_args()
-    if not args.report:
+    if args.refresh:
+        refresh(args.refresh)
+    elif not args.report:
         collect(args.group, RESULTS / args.out, [m for m in args.models.split(",") if m])
     report()
 
