@@ -11,15 +11,18 @@ bench/results/estimate.{md,json}.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
 
 import warpframe as wf
+from warpframe.estimate import AUTO_RULE, NoiseEstimate
 from auto_params import FAMILIES, noisy_input
 from common import MESHES, load_mesh, md_table, model_name, write_json, write_report
 
 SEED = 21
+ESTIMATE_FIELDS = [f.name for f in dataclasses.fields(NoiseEstimate)]
 AMPLITUDES = (1.0, 3.0)
 
 
@@ -49,10 +52,15 @@ def family_table(rows):
         target = np.array([p * max(0.0, 1.0 - 3.0 * s / r["amplitude"]) if p else 0.0 for r in sel])
         ratio = np.array([r["outlier_ratio"] for r in sel])
         share = np.array([r["tangential_share"] for r in sel])
+        iso = np.array([r["isolated_outliers"] for r in sel])
+        across = np.array([r["outlier_tangent"] for r in sel])
+        free = sum(AUTO_RULE.parameters(NoiseEstimate(**{k: r[k] for k in ESTIMATE_FIELDS}))["displacement"] == "free"
+                   for r in sel)
         out.append((f"{d} σ={s:g} r={p:g}", len(sel), f"{np.median(sig):.3f} [{sig.min():.3f}, {sig.max():.3f}]",
                     f"{s if d == 'isotropic' else 0:g}", f"{np.median(tan):.3f} [{tan.min():.3f}, {tan.max():.3f}]",
                     f"{np.median(share):.2f}", f"{np.mean(target):.3f}",
-                    f"{np.median(ratio):.3f} [{ratio.min():.3f}, {ratio.max():.3f}]"))
+                    f"{np.median(ratio):.3f} [{ratio.min():.3f}, {ratio.max():.3f}]", f"{np.median(iso):.3f}",
+                    f"{np.median(across):.2f} [{across.min():.2f}, {across.max():.2f}]", free))
     return out
 
 
@@ -80,7 +88,8 @@ def main():
           "the clean model. Each cell: the median over the 12 shared clean models, [min, max]. Outlier target: "
           "ratio · (1 − 3σ/amplitude), the impulses larger than 3σ.", "",
           md_table(["family", "models", "σ̂ along the normal", "true tangential σ", "tangential σ̂", "tangential share",
-                    "outlier target", "outlier ratio estimate"], family_table(rows)), "",
+                    "outlier target", "outlier ratio estimate", "isolated outliers", "their offset across / along",
+                    "free displacement chosen"], family_table(rows)), "",
           "## The clean models (the estimate's floor)", "",
           md_table(["model", "n", "σ̂", "tangential σ̂", "outlier ratio"], clean), "",
           "## Inputs of unknown noise: the literature's pairs and the real scans", "",
