@@ -63,7 +63,8 @@ def measure(items) -> list[dict]:
         t = time.perf_counter()
         r = wf.denoise(Vn, F)
         rec = {"key": key, "seconds": time.perf_counter() - t, "pairs": r.operator_applications,
-               "converged": bool(r.converged), "gap": r.gap[-1] if r.gap else None, "backend": r.backend}
+               "converged": bool(r.converged), "gap": r.gap[-1] if r.gap else None, "backend": r.backend,
+               "solves": getattr(r, "solves", 1)}
         print(json.dumps(rec), flush=True)
         out.append(rec)
     return out
@@ -72,7 +73,8 @@ def measure(items) -> list[dict]:
 def fmt(r) -> str:
     if r is None:
         return "—"
-    return f"{r['pairs']}{'' if r['converged'] else ' (not converged)'} / {r['seconds']:.2f} s"
+    solves = f" in {r['solves']} solves" if r.get("solves", 1) > 1 else ""
+    return f"{r['pairs']}{solves}{'' if r['converged'] else ' (not converged)'} / {r['seconds']:.2f} s"
 
 
 def main():

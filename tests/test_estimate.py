@@ -172,6 +172,10 @@ def test_whiteness_guard_keeps_detail_that_reads_as_noise():
     guarded = wf.denoise(X, F)
     assert guarded.solves > 1 and guarded.params["strength"] < 1.0 and guarded.params["strength_guarded"]
     assert guarded.stats()["solves"] == guarded.solves
+    # the result of the last strength tried, and the work of every solve
+    last = wf.denoise(X, F, strength=guarded.params["strength"])
+    np.testing.assert_allclose(guarded.vertices, last.vertices, rtol=0, atol=1e-6 * np.ptp(V))
+    assert guarded.operator_applications > last.operator_applications
     assert guarded.residual_correlation <= AUTO_RULE.max_residual_correlation or guarded.params["strength"] == (
         AUTO_RULE.guard_strengths()[-1])
     assert wf.snr(guarded.vertices, V) > wf.snr(unguarded.vertices, V) + 1.0

@@ -60,7 +60,8 @@ class DenoiseResult:
         ALM only: the RMS constraint residual after each outer iteration (normalised frame).
     outer_iterations, inner_iterations : int
     operator_applications : int
-        W/Wᵀ pairs applied: one per iteration, plus those of the convergence checks.
+        W/Wᵀ pairs applied: one per iteration, plus those of the convergence checks; for a
+        surface, summed over the whiteness guard's solves (``solves``).
     converged : bool
         Whether the stopping rule (``tol`` on the gap; ``RESIDUAL_TOL`` for ``"l1"``) was met
         within ``max_outer``.
@@ -80,7 +81,8 @@ class DenoiseResult:
         Surfaces: :func:`warpframe.estimate.residual_correlation` of what the denoise removed.
     solves : int
         Surfaces: the solves run, the whiteness guard's repeats included (``params["strength"]``
-        is that of the last, the one returned); the other statistics are those of the last.
+        is that of the last, the one returned); the statistics other than ``operator_applications``
+        and ``seconds`` are those of the last.
 
     For vertex positions, :meth:`surface` (also in :meth:`stats`) says how the surface changed.
     """
@@ -373,13 +375,15 @@ class Denoiser:
             strengths = (AUTO_RULE.guard_strengths() if given.strength is None
                          else [check_positive(given.strength, "strength")])
         # the whiteness guard: weaker while the removed part is not white
+        pairs = 0
         for solves, strength in enumerate(strengths, 1):
             chosen = {} if strength is None else AUTO_RULE.parameters(noise, strength)
             res = self._surface_once(V, given.filled(chosen), progress, callback)
+            pairs += res.operator_applications
             res.residual_correlation = residual_correlation(V, res.vertices, self.topology)
             if res.residual_correlation <= AUTO_RULE.max_residual_correlation:
                 break
-        res.solves = solves
+        res.solves, res.operator_applications = solves, pairs
         res.noise = None if noise is None else noise.as_dict()
         res.params["auto"] = sorted(k for k in chosen if getattr(given, k) is None) or False
         res.params["strength"] = strength
