@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import MESHES, load_mesh, md_table, mesh_of_size, model_name, run_in_package, write_json, write_report
+from common import MESHES, RESULTS, load_mesh, md_table, mesh_of_size, model_name, run_in_package, write_json, write_report
 from first_step import FAMILIES, noisy
 
 SIZES = (10242, 40962, 163842, 655362, 2621442, 4000000)
@@ -84,6 +84,8 @@ def main():
     ap.add_argument("--baseline", help="a directory holding an installed earlier warpframe")
     ap.add_argument("--baseline-label", default="baseline")
     ap.add_argument("--baseline-max-n", type=int, default=700_000)
+    ap.add_argument("--reuse-baseline", action="store_true",
+                    help="take the baseline column from the bounded_work.json of an earlier run of the same cases")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--mesh-dir", help=argparse.SUPPRESS)
     a = ap.parse_args()
@@ -100,7 +102,12 @@ def main():
         meta.append({"key": f"{i:03d}", "case": name, "n": n, "family": fam})
         items.append((f"{i:03d}", Vn, F))
     base = {}
-    if a.baseline:
+    if a.reuse_baseline:
+        old = json.loads((RESULTS / "bounded_work.json").read_text())
+        if [(r["case"], r["n"], r["family"]) for r in old] != [(m["case"], m["n"], m["family"]) for m in meta]:
+            raise SystemExit("--reuse-baseline: bounded_work.json holds other cases; run --baseline instead")
+        base = {m["key"]: r["baseline"] for m, r in zip(meta, old) if r["baseline"]}
+    elif a.baseline:
         arrays = {k: {"V": Vn, "F": F} for (k, Vn, F), m in zip(items, meta) if m["n"] <= a.baseline_max_n}
         base = {r["key"]: r for r in run_in_package(__file__, a.baseline, arrays, [])}
     new = {r["key"]: r for r in measure(items)}
@@ -114,13 +121,15 @@ def main():
     over = [f"{r['case']} ({r['family']}): {r['this_tree']['pairs']}" for r in recs if r["this_tree"]["pairs"] > BOUND]
     write_report("bounded_work.md", "The default solver's work at every size", [
         f"Command: `python bench/bounded_work.py{' --quick' if a.quick else ''}"
-        f"{' --baseline PKGDIR' if a.baseline else ''}`. One default `wf.denoise` per case (backend "
+        f"{' --baseline PKGDIR' if a.baseline else ''}{' --reuse-baseline' if a.reuse_baseline else ''}`. "
+        "One default `wf.denoise` per case (backend "
         f"{next(iter(new.values()))['backend']}, float32, refine stages included, kernels warm); noise seed {SEED}. "
         "Each cell: W/Wᵀ pairs (iterations and certificate checks) to the default stopping rule, the certified "
         "relative gap 1e-4, and the wall time of the whole denoise." + (
-            f" Baseline: {a.baseline_label}, on the same inputs, cases up to {a.baseline_max_n:,} vertices."
-            if a.baseline else ""), "",
-        md_table(["case", "n", "noise", a.baseline_label if a.baseline else "baseline", "this tree",
+            f" Baseline: {a.baseline_label}, on the same inputs, cases up to {a.baseline_max_n:,} vertices"
+            + (" (measured in an earlier run of this script, on this machine)." if a.reuse_baseline else ".")
+            if base else ""), "",
+        md_table(["case", "n", "noise", a.baseline_label if base else "baseline", "this tree",
                   "certified gap at stop"], rows), "",
         f"This tree: at most **{worst}** pairs over {len(recs)} cases (bound {BOUND}); "
         + (f"over the bound: {'; '.join(over)}. " if over else "every case within the bound. ")
