@@ -23,7 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from common import MESHES, RESULTS, load_mesh, md_table, mesh_of_size, model_name, run_in_package, write_json, write_report
+from common import (MESHES, RESULTS, load_mesh, md_table, mesh_of_size, model_name, run_in_package, write_json,
+                    write_report)
 from first_step import FAMILIES, noisy
 
 SIZES = (10242, 40962, 163842, 655362, 2621442, 4000000)
