@@ -126,6 +126,8 @@ class ScoreTable:
             for lam, nu, p, disp, snr, theta in c["grid"]:
                 self.scores[i, LAMS.index(lam), NUS.index(nu), POLISHES.index(p), DISPLACEMENTS.index(disp)] = (
                     cell_score(c, snr, theta))
+        if np.isnan(self.scores).any():
+            raise ValueError("a stored cell lacks grid points: collect it again")
 
     def subset(self, mask: np.ndarray) -> "ScoreTable":
         out = object.__new__(ScoreTable)
@@ -135,6 +137,8 @@ class ScoreTable:
 
     def rule_scores(self, rule: AutoRule) -> np.ndarray:
         lam, nu, polish, free = rule.choices(self.estimates)
+        if not (np.isin(nu, NUS).all() and np.isin(polish, POLISHES).all()):
+            raise ValueError(f"{rule} chooses a ν or a polish off the grid {NUS} × {POLISHES}")
         li = np.argmin(np.abs(np.log(np.asarray(LAMS))[None, :] - np.log(lam)[:, None]), axis=1)
         ni = np.searchsorted(NUS, nu)
         pi = np.searchsorted(POLISHES, polish)
@@ -149,6 +153,8 @@ def rule_scores(cells, rule: AutoRule) -> np.ndarray:
 #: the fitting procedure that leave-one-model-out cross-validation prefers (``cross_validate``):
 #: True: the coordinate search to convergence; False: one pass
 FIT_REFITS = True
+#: rounds of the coordinate search at most (it settles in two on the training split)
+FIT_ROUNDS = 10
 #: the outlier-direction constants searched (free_isolated, free_outlier_tangent); (1, ∞) is off
 OUTLIER_DIRECTION = [(1.0, np.inf)] + list(itertools.product((0.01, 0.015, 0.02, 0.03), (0.35, 0.45, 0.55, 0.7)))
 
@@ -175,7 +181,7 @@ def fit_rule(table: ScoreTable, refit: bool = True, log=print) -> tuple[AutoRule
     again until neither changes (a coordinate search)."""
     rule, score = best_rule(table, candidate_rules(*OUTLIER_DIRECTION[0]))
     pair = OUTLIER_DIRECTION[0]
-    while True:
+    for _ in range(FIT_ROUNDS):
         rule, score = best_rule(table, [dataclasses.replace(rule, free_isolated=a, free_outlier_tangent=b)
                                         for a, b in OUTLIER_DIRECTION])
         new_pair = (rule.free_isolated, rule.free_outlier_tangent)
@@ -188,6 +194,7 @@ def fit_rule(table: ScoreTable, refit: bool = True, log=print) -> tuple[AutoRule
         if again == rule:
             return rule, score
         rule = again
+    raise RuntimeError(f"the coordinate search did not settle in {FIT_ROUNDS} rounds")
 
 
 def fit() -> AutoRule:

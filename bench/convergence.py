@@ -49,7 +49,8 @@ def trace(V, F, schedule, max_outer, **kw):
     def cb(info):
         rows.append((info["operator_applications"], time.perf_counter() - t0[0], info["energy"], info["gap"]))
 
-    dn = wf.Denoiser(F, len(V), backend="opencl", displacement="free", polish=0, unfold=False)
+    # strength given: one solve (the whiteness guard would repeat it at another λ)
+    dn = wf.Denoiser(F, len(V), backend="opencl", displacement="free", polish=0, unfold=False, strength=1.0)
     dn.denoise(V, max_outer=1, schedule=schedule, **kw)  # tables, operator norm, kernels: not timed
     t0[0] = time.perf_counter()
     res = dn.denoise(V, schedule=schedule, tol=1e-12, max_outer=max_outer, callback=cb, **kw)

@@ -65,7 +65,7 @@ def noisy(V, F, family: str, seed: int) -> np.ndarray:
 
 def pairs(V_noisy, F, tau_scale: float) -> tuple[int, bool]:
     sched = dataclasses.replace(SCHEDULES["primal-dual"], tau_scale=tau_scale)
-    r = wf.denoise(V_noisy, F, schedule=sched, max_outer=MAX_OUTER)
+    r = wf.denoise(V_noisy, F, schedule=sched, max_outer=MAX_OUTER, strength=1.0)  # one solve: no guard
     return r.operator_applications, bool(r.converged)
 
 

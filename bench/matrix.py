@@ -37,8 +37,8 @@ from common import MESHES, RESULTS, load_mesh, md_table, mixed_noise, model_name
 from peers import PEERS, available
 from quality import MODELS as MIXED_MODELS, RATIOS as MIXED_RATIOS
 
-#: warpframe's tuning grid: the one intuitive knob, and the displacement mode
-WF_GRID = ([{"strength": s} for s in (0.5, 0.7, 1.4, 2.0)]
+#: warpframe's tuning grid: its defaults (whiteness guard on), the one intuitive knob, and the displacement mode
+WF_GRID = ([{}] + [{"strength": s} for s in (0.5, 0.7, 1.4, 2.0)]
            + [{"strength": s, "displacement": d} for s in (0.7, 1.0, 1.4) for d in ("normal", "free")])
 METHODS = {"warpframe": ({}, WF_GRID), "warpframe fixed": ({"auto": False}, [])}
 #: held-out models that are also run tuned
@@ -241,7 +241,28 @@ def report():
     md += [md_table(["group", "noisy"] + names, rows), "",
            "## Cells not won against every peer, or worse than the input (warpframe, defaults)", ""]
     md += cell_lines(recs, "warpframe", peers)
+    md += ["", "## Against the published outputs of GCN-Denoiser (Shen et al. 2022), on its own inputs", "",
+           "`reference_gcn_denoiser.ply` beside the noisy input in ../shared/meshes/pairs, scored here as every "
+           "other result (SNR dB / θ°); warpframe's defaults from the literature-pairs cells above.", "",
+           md_table(["input", "noisy", "GCN-Denoiser (published)", "warpframe", "GNF"], gcn_rows(recs))]
     write_report("matrix.md", "Quality matrix: automatic parameters against every peer", md)
+
+
+def gcn_rows(recs):
+    """(input, noisy, GCN-Denoiser, warpframe, GNF) of every pair with a published GCN-Denoiser output."""
+    by_key = {r["key"]: r for r in recs}
+    rows = []
+    for ref in sorted((MESHES / "pairs").glob("*/reference_gcn_denoiser.ply")):
+        V, F = load_mesh(str(ref.parent.relative_to(MESHES) / "original.ply"))
+        out = load_mesh(str(ref.relative_to(MESHES)))[0]
+        for noisy in sorted(ref.parent.glob("noisy_*.ply")):
+            rec = by_key.get(str(noisy.relative_to(MESHES)))
+            if rec is not None:
+                pair = lambda r: f"{r['snr']:.2f} / {r['theta']:.2f}"  # noqa: E731
+                rows.append([f"{ref.parent.name}/{noisy.name}", pair(rec["noisy"]),
+                             pair({"snr": wf.snr(out, V), "theta": wf.normal_error(out, F, V)}),
+                             pair(rec["default"]["warpframe"]), pair(rec["default"]["GNF"])])
+    return rows
 
 
 def main():

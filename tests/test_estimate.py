@@ -176,10 +176,44 @@ def test_whiteness_guard_keeps_detail_that_reads_as_noise():
     last = wf.denoise(X, F, strength=guarded.params["strength"])
     np.testing.assert_allclose(guarded.vertices, last.vertices, rtol=0, atol=1e-6 * np.ptp(V))
     assert guarded.operator_applications > last.operator_applications
-    assert guarded.residual_correlation <= AUTO_RULE.max_residual_correlation or guarded.params["strength"] == (
-        AUTO_RULE.guard_strengths()[-1])
+    assert guarded.params["strength"] in AUTO_RULE.guard_strengths()[1:]
     assert wf.snr(guarded.vertices, V) > wf.snr(unguarded.vertices, V) + 1.0
     assert wf.normal_error(guarded.vertices, F, V) < wf.normal_error(unguarded.vertices, F, V)
+
+
+def test_whiteness_guard_repeats_only_what_would_change_and_obeys_a_stop():
+    V, F = detailed_sphere()
+    X = noisy(V, F, 0.05)
+    # λ and the polish given: a weaker strength would change neither ν nor the displacement
+    fixed = wf.denoise(X, F, lam=1000.0, polish=2)
+    assert fixed.solves == 1 and fixed.params["strength"] == 1.0
+    assert fixed.residual_correlation > AUTO_RULE.max_residual_correlation
+    calls = []
+    stopped = wf.denoise(X, F, callback=lambda info: calls.append(info) or True)
+    assert stopped.stopped and stopped.solves == 1 and len(calls) == 1 and not stopped.converged
+
+
+def test_unreferenced_vertices_do_not_dilute_the_impulse_direction(sphere):
+    V, F = sphere
+    X = noisy(V, F, 0.1, ratio=0.1, amplitude=2.0, direction="isotropic")
+    alone = wf.estimate_noise(X, F)
+    far = np.random.default_rng(1).standard_normal((3 * len(V), 3)) + 10.0
+    padded = wf.estimate_noise(np.concatenate([X, far]), F)
+    assert padded.isolated_outliers == pytest.approx(alone.isolated_outliers, rel=1e-9)
+    assert AUTO_RULE.parameters(padded)["displacement"] == "free"
+
+
+def test_residual_correlation_weighs_every_component_in_its_own_edge_lengths():
+    V, F = detailed_sphere()
+    X = noisy(V, F, 0.05)
+    out = wf.denoise(X, F, strength=1.0).vertices
+    topo = build_topology(F, len(V))
+    one = residual_correlation(X, out, topo)
+    # the same component twice, once at a thousandth of the size: the same correlation
+    F2 = np.concatenate([F, F + len(V)])
+    two = residual_correlation(np.concatenate([X, 1e-3 * X]), np.concatenate([out, 1e-3 * out]),
+                               build_topology(F2, 2 * len(V)))
+    assert two == pytest.approx(one, rel=1e-9)
 
 
 def test_pinned_boundary_keeps_the_rim_and_statistics_report_it():

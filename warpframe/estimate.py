@@ -70,12 +70,15 @@ class NoiseEstimate:
         the noise's share taken out; of the component of the median vertex, when there are
         several: each component is measured in its own edge lengths).
     isolated_outliers : float
-        Fraction of the vertices that are outliers with no outlier among their neighbours:
-        impulses, not the lines of vertices that stand out along a sharp crease.
+        Fraction of the vertices (those some face references) that are outliers with no outlier
+        among their neighbours: impulses, not the lines of vertices that stand out along a sharp
+        crease.
     outlier_tangent : float
         Median over those isolated outliers of the ratio of their offset across the normal to
-        their height along it (0 when there are none): about 0.1–0.3 for outliers along the
-        normals, 0.6–1 for outliers in every direction (``bench/results/estimate.md``).
+        their height along it (0 when there are none): 0.11–0.31 for outliers along the normals
+        and 0.57–1.01 for outliers in every direction on the training split of
+        ``bench/auto_params.py``; 0.09–0.39 and 0.53–1.20 over the 12 shared clean models
+        (``bench/results/estimate.md``).
     """
 
     sigma: float
@@ -237,7 +240,7 @@ def _outlier_mixture(heights: np.ndarray, active: np.ndarray, sigma0: float) -> 
 
 def _isolated_outliers(V, N, P: sp.csr_matrix, topo: Topology, heights: np.ndarray, outlier: np.ndarray,
                        unit: float) -> tuple[float, float]:
-    """(fraction of the vertices, median tangent-to-normal offset ratio) of the outliers that
+    """(fraction of the active vertices, median tangent-to-normal offset ratio) of the outliers that
     have no outlier among their neighbours. The offset is the vertex's from its neighbours'
     mean, split by the smoothed normal; the height is its ring-median height."""
     flagged_nbrs = np.bincount(topo.row_of_entries(), weights=outlier[topo.neighbors.astype(np.int64)],
@@ -249,7 +252,7 @@ def _isolated_outliers(V, N, P: sp.csr_matrix, topo: Topology, heights: np.ndarr
     n = N[isolated]
     across = np.linalg.norm(D - np.einsum("ij,ij->i", D, n)[:, None] * n, axis=1)
     ratio = across / np.maximum(np.abs(heights[isolated]), TINY_LEVEL)
-    return float(np.count_nonzero(isolated) / topo.n_vertices), float(np.median(ratio))
+    return float(np.count_nonzero(isolated) / np.count_nonzero(topo.valence > 0)), float(np.median(ratio))
 
 
 def _clean_edge_length(V, topo: Topology, sigma: float, tangential: float) -> float:
@@ -342,10 +345,12 @@ class AutoRule:
 
 def residual_correlation(noisy, denoised, topology: Topology) -> float:
     """How much the part a denoiser removed, ``r = noisy − denoised``, agrees with itself across
-    edges: ``Σ rᵢ·(P r)ᵢ / Σ |rᵢ|²`` with P the mean over each vertex's neighbours. About 0 for
-    white noise removed, negative when only its roughest part was removed, positive when
-    structure that spans several vertices went with it (0 for r = 0)."""
+    edges: ``Σ rᵢ·(P r)ᵢ / Σ |rᵢ|²`` with P the mean over each vertex's neighbours and r in
+    each component's own edge lengths (so that no component outweighs another by its size).
+    About 0 for white noise removed, negative when only its roughest part was removed,
+    positive when structure that spans several vertices went with it (0 for r = 0)."""
     r = np.asarray(noisy, dtype=np.float64) - np.asarray(denoised, dtype=np.float64)
+    r = r / component_normalization(noisy, topology)[1]
     peak = float(np.max(np.abs(r))) if r.size else 0.0
     if not peak > 0.0:
         return 0.0

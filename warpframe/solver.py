@@ -83,6 +83,8 @@ class DenoiseResult:
         Surfaces: the solves run, the whiteness guard's repeats included (``params["strength"]``
         is that of the last, the one returned); the statistics other than ``operator_applications``
         and ``seconds`` are those of the last.
+    stopped : bool
+        The callback asked to stop (then the whiteness guard does not repeat the solve).
 
     For vertex positions, :meth:`surface` (also in :meth:`stats`) says how the surface changed.
     """
@@ -105,6 +107,7 @@ class DenoiseResult:
     noise: dict | None = None
     residual_correlation: float | None = None
     solves: int = 1
+    stopped: bool = False
     #: (input, output, topology) of a surface denoise, for :meth:`surface`
     #: (the output as the Denoiser returned it: a caller may map ``vertices`` onward)
     _surface_inputs: tuple | None = field(default=None, repr=False, compare=False)
@@ -136,6 +139,7 @@ class DenoiseResult:
             "lipschitz_w": self.lipschitz_w,
             "residual_correlation": self.residual_correlation,
             "solves": self.solves,
+            "stopped": self.stopped,
             **self.params,
             "noise_estimate": self.noise,
         }
@@ -273,6 +277,7 @@ def iterate(state, Sn: np.ndarray, opts: Options, result: DenoiseResult, *, n_ac
                 bar.update(1)
             if callback is not None and callback({"outer": k + 1, "energy": E, "gap": rel, "residual": rms,
                                                 "operator_applications": result.operator_applications}):
+                result.stopped = True
                 break
             if (rel <= opts.tol) if rel is not None else (rms < RESIDUAL_TOL):
                 result.converged = True
@@ -374,19 +379,25 @@ class Denoiser:
         if noise is not None:
             strengths = (AUTO_RULE.guard_strengths() if given.strength is None
                          else [check_positive(given.strength, "strength")])
-        # the whiteness guard: weaker while the removed part is not white
-        pairs = 0
-        for solves, strength in enumerate(strengths, 1):
+        # the whiteness guard: weaker while the removed part is not white, and while weaker
+        # changes what the estimate chooses (not at the floor of σ̂·strength, a clipped λ, or
+        # with those parameters given); a callback's stop ends it
+        pairs, solves, used, last = 0, 0, None, None
+        for strength in strengths:
             chosen = {} if strength is None else AUTO_RULE.parameters(noise, strength)
+            left = {k: v for k, v in chosen.items() if getattr(given, k) is None}
+            if solves and left == last:
+                break
             res = self._surface_once(V, given.filled(chosen), progress, callback)
+            solves, used, last = solves + 1, strength, left
             pairs += res.operator_applications
             res.residual_correlation = residual_correlation(V, res.vertices, self.topology)
-            if res.residual_correlation <= AUTO_RULE.max_residual_correlation:
+            if res.stopped or res.residual_correlation <= AUTO_RULE.max_residual_correlation:
                 break
         res.solves, res.operator_applications = solves, pairs
         res.noise = None if noise is None else noise.as_dict()
-        res.params["auto"] = sorted(k for k in chosen if getattr(given, k) is None) or False
-        res.params["strength"] = strength
+        res.params["auto"] = sorted(last) if last else False
+        res.params["strength"] = given.strength if noise is None else used
         res.params["strength_guarded"] = noise is not None and given.strength is None
         res.vertices = res.vertices.astype(_output_dtype(vertices), copy=False)
         res.seconds = time.perf_counter() - t0
@@ -490,12 +501,15 @@ def denoise(vertices, faces, options: Options | None = None, *, progress: bool =
     progress : bool
         Show a tqdm bar over outer iterations.
     callback : callable, optional
-        Called with a dict after each outer iteration; returning True stops.
+        Called with a dict after each outer iteration; returning True stops. Its
+        ``operator_applications`` counts the current solve's (the whiteness guard may run several).
     **overrides
         Any field of :class:`~warpframe.Options`: ``lam``, ``nu``, ``polish`` and
         ``displacement`` (default: from the noise estimate; with ``auto=False`` 100, 6, 8 and
         ``"normal"`` for ``"l1+l2"``; ν = 2 for ``"l1"``, 0.005 for ``"l2"``), ``auto``
-        (default True), ``strength`` (default 1: the noise taken as its estimate),
+        (default True), ``strength`` (default None: 1, the noise taken as its estimate, under
+        the whiteness guard, which halves it while the removed part is not white; a given
+        strength is used as it is),
         ``fidelity``, ``group``, ``odd_weight`` (default 0), ``sharpness`` (8), ``unfold``,
         ``pin_boundary``, ``backend``, ``device``, ``dtype`` (working precision of the fast
         backends, default float32; NumPy is float64), ``tol``, ``max_outer``,
