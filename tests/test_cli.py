@@ -251,9 +251,11 @@ def test_noise_refuses_levels_that_give_no_finite_mesh(work, tmp_path, args, mat
 def test_ctrl_c_at_any_moment_exits_130_with_one_line(tmp_path, delay):
     """Early interrupts land in imports (trimesh swallows a KeyboardInterrupt raised inside its
     optional imports: the run went on and wrote its output) or in set-up (Warp, OpenCL); each one
-    must exit 130 with one line and no output. The solve is long enough to be running at 2 s; the
-    delays past 1 s find the same windows on a loaded machine, where start-up takes longer."""
+    must exit 130 with one line and no output. The solve is long enough to be running at 2 s (a
+    noisy mesh: a clean one reaches even a 1e-12 gap within a second); the delays past 1 s find
+    the same windows on a loaded machine, where start-up takes longer."""
     V, F = icosphere(5)
+    V = wf.add_mixed_noise(V, F, impulse_ratio=0.1, sigma=0.2, amplitude=1.0, seed=0)[0]
     src = tmp_path / "m.ply"
     trimesh.Trimesh(V, F, process=False).export(src)
     out = tmp_path / "out.ply"
