@@ -105,11 +105,16 @@ def cell_score(cell, snr, theta):
     return float(np.sum(np.where(g < 0, LOSS_WEIGHT * g, g)))
 
 
+def lam_index(lam) -> np.ndarray:
+    """The index in ``LAMS`` of the grid λ nearest to each of ``lam`` (on a log scale)."""
+    return np.argmin(np.abs(np.log(np.asarray(LAMS))[None, :] - np.log(np.atleast_1d(lam))[:, None]), axis=1)
+
+
 def lookup(cell, params):
-    """(SNR, θ) of the grid point nearest to ``params`` (λ on a log scale)."""
+    """(SNR, θ) of the grid point nearest to ``params``."""
     if "index" not in cell:
         cell["index"] = {tuple(g[:4]): (g[4], g[5]) for g in cell["grid"]}
-    lam = min(LAMS, key=lambda v: abs(np.log(v / params["lam"])))
+    lam = LAMS[int(lam_index(params["lam"])[0])]
     return cell["index"][(lam, params["nu"], params["polish"], params["displacement"])]
 
 
@@ -139,15 +144,11 @@ class ScoreTable:
         lam, nu, polish, free = rule.choices(self.estimates)
         if not (np.isin(nu, NUS).all() and np.isin(polish, POLISHES).all()):
             raise ValueError(f"{rule} chooses a ν or a polish off the grid {NUS} × {POLISHES}")
-        li = np.argmin(np.abs(np.log(np.asarray(LAMS))[None, :] - np.log(lam)[:, None]), axis=1)
+        li = lam_index(lam)
         ni = np.searchsorted(NUS, nu)
         pi = np.searchsorted(POLISHES, polish)
         di = np.where(free, DISPLACEMENTS.index("free"), DISPLACEMENTS.index("normal"))
         return self.scores[np.arange(len(li)), li, ni, pi, di]
-
-
-def rule_scores(cells, rule: AutoRule) -> np.ndarray:
-    return ScoreTable(cells).rule_scores(rule)
 
 
 #: the fitting procedure that leave-one-model-out cross-validation prefers (``cross_validate``):
@@ -232,8 +233,7 @@ def summary(cells, rule: AutoRule):
         sel = [c for c in cells if (c["direction"], c["sigma"], c["ratio"]) == fam]
         if not sel:
             continue
-        auto = [lookup(c, rule.parameters(NoiseEstimate(**{k: v for k, v in c["estimate"].items()
-                                                           if k != "tangential_share"}))) for c in sel]
+        auto = [lookup(c, rule.parameters(NoiseEstimate.from_dict(c["estimate"]))) for c in sel]
         worse = sum(a[0] < c["snr0"] or a[1] > c["theta0"] for a, c in zip(auto, sel))
         old = [lookup(c, fixed) for c in sel]
         best = [max(cell_score(c, g[4], g[5]) for g in c["grid"]) for c in sel]

@@ -11,7 +11,6 @@ bench/results/estimate.{md,json}.
 
 from __future__ import annotations
 
-import dataclasses
 import time
 
 import numpy as np
@@ -22,7 +21,6 @@ from auto_params import FAMILIES, noisy_input
 from common import MESHES, load_mesh, md_table, model_name, write_json, write_report
 
 SEED = 21
-ESTIMATE_FIELDS = [f.name for f in dataclasses.fields(NoiseEstimate)]
 AMPLITUDES = (1.0, 3.0)
 
 
@@ -54,8 +52,7 @@ def family_table(rows):
         share = np.array([r["tangential_share"] for r in sel])
         iso = np.array([r["isolated_outliers"] for r in sel])
         across = np.array([r["outlier_tangent"] for r in sel])
-        free = sum(AUTO_RULE.parameters(NoiseEstimate(**{k: r[k] for k in ESTIMATE_FIELDS}))["displacement"] == "free"
-                   for r in sel)
+        free = sum(AUTO_RULE.parameters(NoiseEstimate.from_dict(r))["displacement"] == "free" for r in sel)
         out.append((f"{d} σ={s:g} r={p:g}", len(sel), f"{np.median(sig):.3f} [{sig.min():.3f}, {sig.max():.3f}]",
                     f"{s if d == 'isotropic' else 0:g}", f"{np.median(tan):.3f} [{tan.min():.3f}, {tan.max():.3f}]",
                     f"{np.median(share):.2f}", f"{np.mean(target):.3f}",

@@ -116,9 +116,16 @@ def run_cell(methods, V, F, noisy, tuned):
     return rec
 
 
-def collect(group=None, out=OUT, models=None):
+def all_methods() -> dict:
+    """name -> (function, default keywords, tuning grid) of warpframe's settings and every peer
+    whose library loads here."""
     methods = {name: (warpframe_fn, kw, grid) for name, (kw, grid) in METHODS.items()}
     methods.update({p: PEERS[p] for p in PEERS if available(p)})
+    return methods
+
+
+def collect(group=None, out=OUT, models=None):
+    methods = all_methods()
     done = {r["key"] for r in records()}
     t0 = time.time()
     for key, grp, family, model, V, F, noisy, tuned in cells():
@@ -135,7 +142,7 @@ def collect(group=None, out=OUT, models=None):
 def refresh(name: str) -> None:
     """Re-run method ``name`` (defaults, and tuned where the cell is) on every cell already stored,
     keeping every other method's results; each matrix*.jsonl is rewritten in place, atomically."""
-    fn, defaults, grid = ({n: (warpframe_fn, kw, g) for n, (kw, g) in METHODS.items()} | PEERS)[name]
+    fn, defaults, grid = all_methods()[name]
     files = {p: [json.loads(line) for line in p.read_text().splitlines() if line.strip()]
              for p in sorted(RESULTS.glob("matrix*.jsonl"))}
     where = {rec["key"]: (p, rec) for p, recs in files.items() for rec in recs}

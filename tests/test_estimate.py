@@ -57,6 +57,11 @@ def test_the_direction_of_impulses_is_read_from_the_isolated_ones(sphere, direct
     assert (AUTO_RULE.parameters(e)["displacement"] == "free") is free
 
 
+def test_estimate_round_trips_through_its_record(sphere):
+    e = wf.estimate_noise(noisy(*sphere, 0.1, ratio=0.1, amplitude=2.0), sphere[1])
+    assert NoiseEstimate.from_dict({**e.as_dict(), "unknown": 1}) == e
+
+
 def test_clean_smooth_mesh_reads_as_nearly_noise_free(sphere):
     e = wf.estimate_noise(*sphere)
     assert e.sigma < 0.01 and e.outlier_ratio == 0.0

@@ -28,7 +28,7 @@ measured floor and the accuracy on synthetic noise are in ``bench/results/estima
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 import scipy.sparse as sp
@@ -98,6 +98,11 @@ class NoiseEstimate:
 
     def as_dict(self) -> dict:
         return {**asdict(self), "tangential_share": self.tangential_share}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "NoiseEstimate":
+        """The estimate of an :meth:`as_dict` record (derived and unknown keys ignored)."""
+        return cls(**{f.name: d[f.name] for f in fields(cls) if f.name in d})
 
 
 def estimate_noise(vertices, faces=None, *, topology: Topology | None = None) -> NoiseEstimate:
@@ -336,7 +341,6 @@ class AutoRule:
         impulses = (e["isolated_outliers"] >= self.free_isolated) & (e["outlier_tangent"] >= self.free_outlier_tangent)
         free = gaussian | impulses
         return np.clip(lam, *self.lam_range), nu, polish, free
-
 
     def guard_strengths(self, strength: float = 1.0) -> list[float]:
         """The strengths the whiteness guard tries, in order, starting from ``strength``."""
