@@ -80,19 +80,20 @@ def machine_line() -> str:
     return f"{m.get('cpu', '?')}, {m['cores']} cores, GPU: {m['gpu']}, Python {m['python']}"
 
 
-def write_report(name: str, title: str, lines) -> Path:
-    """bench/results/<name>: a "# title" heading, the machine line, then ``lines``; also printed."""
+def write_report(name: str, title: str, lines, folder: Path = RESULTS) -> Path:
+    """<folder>/<name> (bench/results by default): a "# title" heading, the machine line, then
+    ``lines``; also printed."""
     md = "\n".join([f"# {title}", "", f"Machine: {machine_line()}", "", *lines])
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    p = RESULTS / name
+    folder.mkdir(parents=True, exist_ok=True)
+    p = folder / name
     p.write_text(md + "\n")
     print(md)
     return p
 
 
-def write_json(name: str, data) -> Path:
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    p = RESULTS / name
+def write_json(name: str, data, folder: Path = RESULTS) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    p = folder / name
     p.write_text(json.dumps(data, indent=2, default=float))
     return p
 

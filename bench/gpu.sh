@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# CUDA checks and the throughput suite on cuda:0, in one command (issue: throughput and scaling).
+# CUDA checks, the throughput suite and the layout comparison on cuda:0, in one command.
 #
 #   bash bench/gpu.sh RESULTS_DIR [WHEELS_DIR]
 #
@@ -30,11 +30,13 @@ wp.init()
 print("CUDA available:", wp.is_cuda_available(), [str(d) for d in wp.get_devices()])
 PY
 # 1. the kernel-level tests, which add cuda:0 to their device list when Warp sees a GPU
-timeout 180 python -m pytest -q -p no:cacheprovider "$here/tests/test_backends.py" "$here/tests/test_frame.py" "$here/tests/test_options.py" -x \
+timeout 150 python -m pytest -q -p no:cacheprovider "$here/tests/test_backends.py" "$here/tests/test_frame.py" "$here/tests/test_options.py" -x \
   | tee "$out/gpu_tests.txt"
 # 2. the throughput suite (it benchmarks warp on cuda:0 next to the CPU backends)
-timeout 240 python "$here/bench/throughput.py" --quick --out "$out"
-# 3. large meshes on the GPU: 10M vertices, to the default tolerance
+timeout 180 python "$here/bench/throughput.py" --quick --out "$out"
+# 3. the neighbour-table layouts on cuda:0 (CSR against the padded "hyb" table), 100k to 1M vertices
+timeout 90 python "$here/bench/layout.py" --only cuda --out "$out"
+# 4. large meshes on the GPU: 10M vertices, to the default tolerance
 timeout 120 python - "$out" <<'PY'
 import json, sys, time
 import numpy as np

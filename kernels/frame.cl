@@ -111,21 +111,51 @@ static inline ACC group_norms(int group, const real3 *h, ACC *sq) {
 
 /* ------------------------------------------------------------------ the frame */
 
+/* ------------------------------------------------------------------ the neighbour table */
+/* Entry j (0 <= j < deg) of vertex v sits at position entry_at(v, j, row) of nbrs and rcode, with
+ * row = row_of(offsets, nbrs, v) read once per vertex; deg = offsets[v + 1] - offsets[v] in both
+ * layouts (kernels/layout.py, warpframe/backends/core.py):
+ * - CSR (LAYOUT_HYB 0): the entries of v at offsets[v] ..; row = offsets[v], entry = row + j.
+ * - HYB (LAYOUT_HYB 1): a padded table of ELL_K slots per vertex, column-major within slices of
+ *   ELL_SLICE vertices (slot j of v at ((v / ELL_SLICE) * ELL_K + j) * ELL_SLICE + v % ELL_SLICE),
+ *   so that consecutive vertices read consecutive words. A vertex of valence above ELL_K keeps
+ *   ELL_K - 1 entries there, and its last slot holds -(s + 1): its other entries are at s ..,
+ *   in the spill after the table; row = s - (ELL_K - 1) then (0 without a spill). */
+static inline int ell_slot(int v, int j) {
+    return ((v / ELL_SLICE) * ELL_K + j) * ELL_SLICE + v % ELL_SLICE;
+}
+
+static inline int row_of(__global const int *offsets, __global const int *nbrs, int v) {
+#if LAYOUT_HYB
+    return offsets[v + 1] - offsets[v] > ELL_K ? -nbrs[ell_slot(v, ELL_K - 1)] - ELL_K : 0;
+#else
+    return offsets[v];
+#endif
+}
+
+static inline int entry_at(int v, int j, int row) {
+#if LAYOUT_HYB
+    return row == 0 || j < ELL_K - 1 ? ell_slot(v, j) : row + j;
+#else
+    return row + j;
+#endif
+}
+
 /* The data column [S(v), S(P1..P6)] of vertex v, lane b. */
 static inline void ring_column(__global const REAL *S, int q, __global const int *offsets,
                                __global const int *nbrs, __global const int *regular, int v, int b,
                                real3 *col) {
     real3 s0 = LOAD(S, LANE(v, b));
-    int start = offsets[v];
-    int deg = offsets[v + 1] - start;
+    int row = row_of(offsets, nbrs, v);
+    int deg = offsets[v + 1] - offsets[v];
     col[0] = s0;
     if (regular[v]) {
-        for (int j = 0; j < 6; ++j) col[j + 1] = LOAD(S, LANE(nbrs[start + j], b));
+        for (int j = 0; j < 6; ++j) col[j + 1] = LOAD(S, LANE(nbrs[entry_at(v, j, row)], b));
     } else {
         real3 m = s0;
         if (deg > 0) {
             real3 acc = (real3)(0);
-            for (int p = start; p < start + deg; ++p) acc += LOAD(S, LANE(nbrs[p], b));
+            for (int j = 0; j < deg; ++j) acc += LOAD(S, LANE(nbrs[entry_at(v, j, row)], b));
             m = acc / (REAL)deg;
         }
         for (int j = 0; j < 6; ++j) col[j + 1] = m;
@@ -223,14 +253,20 @@ static inline real3 adjoint_at(__global const REAL *alpha, int q, __constant con
     int own = (m * q + b) * R; /* the host guarantees n*q*7 < 2^31 (check_index_range) */
     real3 acc = (real3)(0);
     for (int r = 0; r < R; ++r) acc += MT[r + lo] * LOAD(alpha, own + r);
-    int start = offsets[m];
-    int end = offsets[m + 1];
-    if (end == start)
+    int row = row_of(offsets, nbrs, m);
+    int deg = offsets[m + 1] - offsets[m];
+    if (deg == 0)
         for (int r = 0; r < R; ++r) acc += MT[7 * 7 + r + lo] * LOAD(alpha, own + r);
-    if (end - start == 6) { /* the common case: a fixed trip count keeps work-items in step */
-        for (int p = start; p < start + 6; ++p) acc += neighbour_term(alpha, q, MT, nbrs[p], rcode[p], b, R);
+    if (deg == 6) { /* the common case: a fixed trip count keeps work-items in step */
+        for (int j = 0; j < 6; ++j) {
+            int p = entry_at(m, j, row);
+            acc += neighbour_term(alpha, q, MT, nbrs[p], rcode[p], b, R);
+        }
     } else {
-        for (int p = start; p < end; ++p) acc += neighbour_term(alpha, q, MT, nbrs[p], rcode[p], b, R);
+        for (int j = 0; j < deg; ++j) {
+            int p = entry_at(m, j, row);
+            acc += neighbour_term(alpha, q, MT, nbrs[p], rcode[p], b, R);
+        }
     }
     return acc;
 }
@@ -273,7 +309,10 @@ static inline void scale_columns(__global REAL *cb, int q, int v, REAL f) {
 static inline real3 gather_columns(__global const REAL *cb, int q, __global const int *offsets,
                                    __global const int *nbrs, __global const int *rcode, int v, int b) {
     real3 wt = LOAD(cb, LANE(v, b) * 7);
-    for (int p = offsets[v]; p < offsets[v + 1]; ++p) {
+    int row = row_of(offsets, nbrs, v);
+    int deg = offsets[v + 1] - offsets[v];
+    for (int j = 0; j < deg; ++j) {
+        int p = entry_at(v, j, row);
         int code = rcode[p];
         wt += LOAD(cb, LANE(nbrs[p], b) * 7 + (code >= 0 ? code + 1 : 1));
     }

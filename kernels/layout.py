@@ -25,10 +25,21 @@ STEP_INDEX = {name: i for i, name in enumerate(STEPS)}
 #: coordinate; "vertex": all 6·d coefficients of one vertex.
 GROUP_CODES = {"none": 0, "coordinate": 1, "vertex": 2}
 
+#: The neighbour-table layouts the kernels read (docs/design.md §6): "csr", the rows one after
+#: another behind ``offsets``; "hyb", a padded table of ``ELL_K`` slots per vertex, column-major
+#: within slices of ``ELL_SLICE`` vertices, with a spill for the vertices of higher valence.
+LAYOUTS = ("csr", "hyb")
+ELL_K = 6
+ELL_SLICE = 32
 
-def cl_defines() -> list[str]:
-    """OpenCL build options that define ``P_SIGMA`` ..., ``S_SIGMA`` ... and ``GROUP_NONE`` ... for ``frame.cl``."""
-    opts = [f"-DP_{name.upper()}={i}" for name, i in PARAM_INDEX.items()]
+
+def cl_defines(layout: str = "csr") -> list[str]:
+    """OpenCL build options that define ``P_SIGMA`` ..., ``S_SIGMA`` ..., ``GROUP_NONE`` ... and
+    the neighbour-table layout (``LAYOUT_HYB``, ``ELL_K``, ``ELL_SLICE``) for ``frame.cl``."""
+    if layout not in LAYOUTS:
+        raise ValueError(f"Unknown neighbour-table layout {layout!r}; expected one of {LAYOUTS}.")
+    opts = [f"-DLAYOUT_HYB={int(layout == 'hyb')}", f"-DELL_K={ELL_K}", f"-DELL_SLICE={ELL_SLICE}"]
+    opts += [f"-DP_{name.upper()}={i}" for name, i in PARAM_INDEX.items()]
     opts += [f"-DS_{name.upper()}={i}" for name, i in STEP_INDEX.items()] + [f"-DN_STEPS={len(STEPS)}"]
     opts += [f"-DGROUP_{name.upper()}={code}" for name, code in GROUP_CODES.items()]
     return opts

@@ -1,9 +1,9 @@
 """Warp kernels for the wavelet frame W, its adjoint, and the fused ALM-APG steps.
 
-One thread per vertex throughout. The mesh is given in CSR form (``offsets``, ``nbrs``) with
-``rcode`` the reverse-slot codes (m's slot in each neighbour's ring, see
-``warpframe.backends.core.reverse_codes``), so the adjoint is a gather: no atomics, and results
-are bitwise reproducible.
+One thread per vertex throughout. The mesh is given as a neighbour table (``offsets``, ``nbrs``),
+CSR or "hyb" (see ``LAYOUT`` and ``entry_at``), with ``rcode`` the reverse-slot codes (m's slot
+in each neighbour's ring, see ``warpframe.backends.core.reverse_codes``), so the adjoint is a
+gather: no atomics, and results are bitwise reproducible.
 
 Data layout: a function with d columns is stored as ``q = ceil(d / 3)`` *lanes* of 3-vectors,
 ``S[v, b]`` holding columns ``3b .. 3b + 2`` (unused columns are zero and stay zero). Vertex
@@ -25,9 +25,18 @@ from typing import Any
 import warp as wp
 
 from .filterbank import extended_table
-from .layout import GROUP_CODES, PARAM_INDEX, STEP_INDEX, STEPS
+from .layout import ELL_K as _ELL_K, ELL_SLICE as _ELL_SLICE, GROUP_CODES, LAYOUTS, PARAM_INDEX, STEP_INDEX, STEPS
 
 wp.set_module_options({"enable_backward": False})
+
+#: The neighbour-table layout this module's kernels read (kernels/layout.py): "csr" here, and
+#: "hyb" in the copy that ``warpframe.backends.warp.kernel_module`` loads under another module
+#: name with ``LAYOUT`` preset, so that each layout compiles as a module of its own.
+LAYOUT = globals().get("LAYOUT", "csr")
+assert LAYOUT in LAYOUTS, LAYOUT
+LAYOUT_HYB = wp.constant(int(LAYOUT == "hyb"))
+ELL_K = wp.constant(_ELL_K)
+ELL_SLICE = wp.constant(_ELL_SLICE)
 
 GROUP_NONE = wp.constant(GROUP_CODES["none"])
 GROUP_COORDINATE = wp.constant(GROUP_CODES["coordinate"])
@@ -146,11 +155,38 @@ def group_norms(group: int, h1: Any, h2: Any, h3: Any, h4: Any, h5: Any, h6: Any
 
 
 @wp.func
+def ell_slot(v: int, j: int):
+    """Slot j of vertex v in the "hyb" table: column-major within slices of ELL_SLICE vertices."""
+    return ((v // ELL_SLICE) * ELL_K + j) * ELL_SLICE + v % ELL_SLICE
+
+
+@wp.func
+def row_of(offsets: IntArray, nbrs: IntArray, v: int):
+    """What :func:`entry_at` needs of v's row, read once per vertex. CSR: the row's start. "hyb":
+    0, or for a vertex of valence above ELL_K, whose last slot holds -(s + 1) with s where its
+    other entries start in the spill, s - (ELL_K - 1)."""
+    if LAYOUT_HYB != 0:
+        if offsets[v + 1] - offsets[v] > ELL_K:
+            return -nbrs[ell_slot(v, ELL_K - 1)] - ELL_K
+        return 0
+    return offsets[v]
+
+
+@wp.func
+def entry_at(v: int, j: int, row: int):
+    """Position of v's entry j (0 <= j < valence) in ``nbrs`` and ``rcode``."""
+    if LAYOUT_HYB != 0:
+        if row == 0 or j < ELL_K - 1:
+            return ell_slot(v, j)
+    return row + j
+
+
+@wp.func
 def ring_column(S: wp.array2d(dtype=Any), offsets: IntArray, nbrs: IntArray, regular: IntArray, v: int, b: int):
     """The data column [S(v), S(P1), ..., S(P6)] of vertex v, lane b."""
     s0 = S[v, b]
-    start = offsets[v]
-    deg = offsets[v + 1] - start
+    row = row_of(offsets, nbrs, v)
+    deg = offsets[v + 1] - offsets[v]
     p1 = s0
     p2 = s0
     p3 = s0
@@ -158,16 +194,16 @@ def ring_column(S: wp.array2d(dtype=Any), offsets: IntArray, nbrs: IntArray, reg
     p5 = s0
     p6 = s0
     if regular[v] != 0:
-        p1 = S[nbrs[start], b]
-        p2 = S[nbrs[start + 1], b]
-        p3 = S[nbrs[start + 2], b]
-        p4 = S[nbrs[start + 3], b]
-        p5 = S[nbrs[start + 4], b]
-        p6 = S[nbrs[start + 5], b]
+        p1 = S[nbrs[entry_at(v, 0, row)], b]
+        p2 = S[nbrs[entry_at(v, 1, row)], b]
+        p3 = S[nbrs[entry_at(v, 2, row)], b]
+        p4 = S[nbrs[entry_at(v, 3, row)], b]
+        p5 = S[nbrs[entry_at(v, 4, row)], b]
+        p6 = S[nbrs[entry_at(v, 5, row)], b]
     elif deg > 0:
         acc = S.dtype()
-        for p in range(start, start + deg):
-            acc += S[nbrs[p], b]
+        for j in range(deg):
+            acc += S[nbrs[entry_at(v, j, row)], b]
         mean = acc / type(s0[0])(deg)
         p1 = mean
         p2 = mean
@@ -308,13 +344,14 @@ def adjoint_at(
     for r in range(7):
         if r >= lo:
             acc += type(acc[0])(MF[r, 0]) * alpha[m, b, r - lo]
-    start = offsets[m]
-    end = offsets[m + 1]
-    if end == start:  # isolated: its six slots hold the vertex itself
+    row = row_of(offsets, nbrs, m)
+    deg = offsets[m + 1] - offsets[m]
+    if deg == 0:  # isolated: its six slots hold the vertex itself
         for r in range(7):
             if r >= lo:
                 acc += type(acc[0])(MF[r, 7]) * alpha[m, b, r - lo]
-    for p in range(start, end):
+    for j in range(deg):
+        p = entry_at(m, j, row)
         acc += neighbour_term(alpha, MT, nbrs[p], rcode[p], b, R)
     return acc
 
@@ -355,7 +392,9 @@ def scale_columns(cb: wp.array3d(dtype=Any), q: int, v: int, f: Any):
 def gather_columns(cb: wp.array3d(dtype=Any), offsets: IntArray, nbrs: IntArray, rcode: IntArray, v: int, b: int):
     """(D W_high)ᵀ e at v, lane b, from the per-vertex columns: one lane per neighbour."""
     wt = cb[v, b, 0]
-    for p in range(offsets[v], offsets[v + 1]):
+    row = row_of(offsets, nbrs, v)
+    for j in range(offsets[v + 1] - offsets[v]):
+        p = entry_at(v, j, row)
         code = rcode[p]
         slot = 1
         if code >= 0:

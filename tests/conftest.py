@@ -43,6 +43,24 @@ def mixed():
     return mixed_mesh()
 
 
+def high_valence_mesh():
+    """The mixed mesh with a closed double cone whose two apices have valence 20 and an open fan
+    of valence 9 beside it: rows longer than the padded table's six slots (its spill)."""
+    V, F = mixed_mesh()
+    parts = [(V, F)]
+    for k, closed, shift in ((20, True, (0.0, 20.0, 0.0)), (9, False, (0.0, -20.0, 0.0))):
+        ang = np.linspace(0.0, 2 * np.pi if closed else np.pi, k if closed else k + 1, endpoint=not closed)
+        rim = np.stack([np.cos(ang), np.sin(ang), 0.2 * np.sin(3 * ang)], 1)
+        Vc = np.concatenate([[[0.0, 0.0, 1.0]], rim] + ([[[0.0, 0.0, -1.0]]] if closed else [])) + shift
+        i = np.arange(k)
+        Fc = [np.stack([0 * i, 1 + i, 1 + (i + 1) % len(rim)], 1)]
+        if closed:
+            Fc.append(np.stack([0 * i + len(rim) + 1, 1 + (i + 1) % len(rim), 1 + i], 1))
+        parts.append((Vc, np.concatenate(Fc)))
+    offs = np.cumsum([0] + [len(p[0]) for p in parts])
+    return np.concatenate([p[0] for p in parts]), np.concatenate([f + o for (_, f), o in zip(parts, offs)])
+
+
 @pytest.fixture
 def sphere():
     return icosphere(2)

@@ -7,6 +7,8 @@ import pytest
 import warpframe as wf
 import warpframe.backends
 from warpframe.backends import warp as wb
+from warpframe.backends.core import neighbour_tables, reverse_codes
+from warpframe.kernels.layout import ELL_K, ELL_SLICE, LAYOUTS
 from warpframe.meshes import icosphere
 from warpframe.model import FrameOps, energy_terms, odd_weights, project
 from warpframe.options import fidelity_weights
@@ -14,7 +16,7 @@ from warpframe.solver import pd_steps
 from warpframe.topology import build_topology
 
 from backends import fast_backends
-from conftest import RTOL
+from conftest import RTOL, high_valence_mesh
 
 BACKENDS = fast_backends()
 IDS = [f"{b}-{d}" for b, d in BACKENDS]
@@ -312,3 +314,70 @@ def test_gap_after_alm_steps_matches_oracle(noisy_sphere, backend, device):
             with pytest.raises(RuntimeError, match="columns of the current y2"):
                 st.gap()
     assert out[0] == pytest.approx(out[1], rel=1e-9)
+
+
+# --------------------------------------------------------------------------- neighbour-table layouts
+
+
+def _decode_hybrid(offsets, table):
+    """Each vertex's row read back from a "hyb" table the way frame.cl's row_of/entry_at do."""
+    def slot(v, j):
+        return ((v // ELL_SLICE) * ELL_K + j) * ELL_SLICE + v % ELL_SLICE
+
+    rows = []
+    for v in range(len(offsets) - 1):
+        deg = offsets[v + 1] - offsets[v]
+        row = -table[slot(v, ELL_K - 1)] - ELL_K if deg > ELL_K else 0
+        rows.append([table[slot(v, j) if row == 0 or j < ELL_K - 1 else row + j] for j in range(deg)])
+    return rows
+
+
+def test_hybrid_table_holds_every_csr_row_in_order():
+    V, F = high_valence_mesh()
+    topo = build_topology(F, len(V))
+    offsets, nbrs, rcode = neighbour_tables(topo, "hyb")
+    assert np.array_equal(offsets, topo.offsets)
+    csr_codes = reverse_codes(topo)
+    rows = [list(topo.neighbors[a:b]) for a, b in zip(topo.offsets[:-1], topo.offsets[1:])]
+    assert _decode_hybrid(offsets, nbrs) == rows
+    assert _decode_hybrid(offsets, rcode) == [list(csr_codes[a:b]) for a, b in zip(topo.offsets[:-1], topo.offsets[1:])]
+    heavy = np.count_nonzero(topo.valence > ELL_K)
+    slots = -(-len(V) // ELL_SLICE) * ELL_SLICE * ELL_K
+    # padded to whole slices of ELL_K slots; the spill holds only what the heavy rows do not keep
+    assert heavy == 3 and len(nbrs) == slots + int(np.sum(topo.valence[topo.valence > ELL_K] - (ELL_K - 1)))
+
+
+@parametrize_backends
+def test_layouts_give_the_oracle_and_identical_iterates(backend, device):
+    # both layouts on a mesh with rows longer than the table (the spill): the operators match the
+    # oracle, and the solver's iterates agree bit for bit (the same entries in the same order)
+    _skip_no_fp64(backend, device, np.float64)
+    V, F = high_valence_mesh()
+    topo = build_topology(F, len(V))
+    ops = FrameOps(topo)
+    be = warpframe.backends.get(backend)
+    rng = np.random.default_rng(8)
+    x, a = rng.standard_normal((len(V), 3)), rng.standard_normal((len(V), 7, 3))
+    noisy = V + 0.05 * rng.standard_normal(V.shape)
+    kw = dict(lam=30.0, nu=3.0, w1=1.0, group="coordinate", odd_weight=1.0)
+    out = {}
+    for layout in LAYOUTS:
+        mesh = be.mesh(topo, device=device, dtype=np.float64, layout=layout)
+        assert mesh.dev.layout == layout
+        assert rel(mesh.analysis(x), ops.analysis(x)) < RTOL[np.float64]
+        assert rel(mesh.adjoint(a), ops.adjoint(a)) < RTOL[np.float64]
+        st = be.solver(mesh, noisy, **kw)
+        st.apg(1.0, 0.05, 4)
+        st.dual_update(1.0)
+        st.pd_iterations(pd_steps(0.02, 1.2, 30.0, 3))
+        out[layout] = (st.result(), st.dual()[1], mesh.op_norm_sq(5))
+    assert rel(out["csr"][0], noisy) > 1e-4
+    for got, ref in zip(out["hyb"], out["csr"]):
+        assert np.array_equal(got, ref)
+
+
+@parametrize_backends
+def test_unknown_layout_is_refused(backend, device):
+    V, F = icosphere(1)
+    with pytest.raises(ValueError, match="layout 'ell'"):
+        warpframe.backends.get(backend).mesh(build_topology(F, len(V)), device=device, layout="ell")

@@ -93,4 +93,10 @@ def test_cl_defines_cover_the_layout():
     defines = dict(opt[2:].split("=") for opt in layout.cl_defines())
     assert {f"P_{p.upper()}": str(i) for i, p in enumerate(layout.PARAMS)}.items() <= defines.items()
     assert {f"GROUP_{g.upper()}": str(c) for g, c in layout.GROUP_CODES.items()}.items() <= defines.items()
-    assert not re.search(r"#define\s+(P_|GROUP_)", CL), "frame.cl must not define the layout constants itself"
+    assert not re.search(r"#define\s+(P_|GROUP_|ELL_|LAYOUT_)", CL), "frame.cl must not define the layout constants"
+    for name in layout.LAYOUTS:
+        table = dict(opt[2:].split("=") for opt in layout.cl_defines(name))
+        assert table["LAYOUT_HYB"] == str(int(name == "hyb"))
+        assert (table["ELL_K"], table["ELL_SLICE"]) == (str(layout.ELL_K), str(layout.ELL_SLICE))
+    with pytest.raises(ValueError, match="layout 'ell'"):
+        layout.cl_defines("ell")

@@ -23,7 +23,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from ..kernels.filterbank import N_HIGH, N_ROWS, transposed_table
-from ..kernels.layout import GROUP_CODES, PARAM_INDEX, PARAMS, STEPS
+from ..kernels.layout import ELL_K, ELL_SLICE, GROUP_CODES, PARAM_INDEX, PARAMS, STEPS
 from ..model import FrameOps
 from ..topology import REGULAR, Topology, locality_permutation
 
@@ -55,6 +55,7 @@ class Device(Protocol):
     name: str  #: e.g. "cpu", "cuda:0", "opencl:<device name>"
     real: type  #: working precision, np.float32 or np.float64
     acc: type  #: precision of the reductions' partial sums
+    layout: str  #: the neighbour-table layout its kernels read, "csr" or "hyb" (kernels/layout.py)
 
     def array(self, a: np.ndarray) -> Any: ...  # upload as it is (tables, parameters)
 
@@ -122,7 +123,7 @@ class Backend(Protocol):
 
     def adjoint(self, topo: Topology, alpha: np.ndarray, *, device=None, dtype=None) -> np.ndarray: ...
 
-    def mesh(self, topo: Topology, *, device=None, dtype=None, reorder: bool = True) -> Any: ...
+    def mesh(self, topo: Topology, *, device=None, dtype=None, reorder: bool = True, layout=None) -> Any: ...
 
     def solver(self, mesh, S_noisy: np.ndarray, *, lam, nu, w1, group, odd_weight) -> SolverState: ...
 
@@ -163,6 +164,42 @@ def reverse_codes(topo: Topology) -> np.ndarray:
     return np.where(reg, slot, -topo.valence[nb].astype(np.int64)).astype(np.int32)
 
 
+def hybrid_table(offsets: np.ndarray, entries: np.ndarray, fill: int) -> np.ndarray:
+    """The CSR entries ``entries (2E,)`` rewritten in the "hyb" layout that ``frame.cl``'s
+    ``ell_slot``/``row_of``/``entry_at`` read (kernels/layout.py): ``ELL_K`` slots per vertex,
+    column-major within slices of ``ELL_SLICE`` vertices, unused slots ``fill``; a vertex of
+    valence above ``ELL_K`` keeps ``ELL_K − 1`` entries there and, in its last slot, ``−(s + 1)``
+    where ``s`` is the position of its other entries in the spill after the table."""
+    n = len(offsets) - 1
+    deg = np.diff(offsets).astype(np.int64)
+    spills = deg > ELL_K
+    kept = np.where(spills, ELL_K - 1, deg)
+    slices = -(-n // ELL_SLICE)
+    size = slices * ELL_K * ELL_SLICE
+    spill_start = size + np.concatenate(([0], np.cumsum(deg - kept)[:-1])) if n else np.zeros(0, np.int64)
+    v = np.repeat(np.arange(n, dtype=np.int64), deg)
+    j = np.arange(len(entries), dtype=np.int64) - offsets[v]
+
+    def slot(v, j):
+        return ((v // ELL_SLICE) * ELL_K + j) * ELL_SLICE + v % ELL_SLICE
+
+    pos = np.where(j < kept[v], slot(v, j), spill_start[v] + j - kept[v])
+    out = np.full(size + int(np.sum(deg - kept)), fill, dtype=np.int32)
+    out[pos] = entries
+    heavy = np.flatnonzero(spills)
+    out[slot(heavy, ELL_K - 1)] = -(spill_start[heavy] + 1)
+    return out
+
+
+def neighbour_tables(topo: Topology, layout: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(offsets, nbrs, rcode) int32 of ``topo`` in ``layout`` ("csr" or "hyb", kernels/layout.py):
+    the CSR row pointers give every vertex's valence in both layouts."""
+    offsets, nbrs, rcode = topo.offsets.astype(np.int32), topo.neighbors.astype(np.int32), reverse_codes(topo)
+    if layout == "hyb":
+        nbrs, rcode = hybrid_table(topo.offsets, nbrs, -1), hybrid_table(topo.offsets, rcode, 0)
+    return offsets, nbrs, rcode
+
+
 def momentum_coefficients(iters: int) -> np.ndarray:
     """β_j = (t_{j+1} − 1)/t_{j+2}, the extrapolation weight after APG step j (t_1 = 1)."""
     t = [1.0, 1.0]
@@ -196,9 +233,7 @@ class DeviceMesh:
         self.perm = locality_permutation(topo)[0] if reorder else None
         t = topo if self.perm is None else topo.permuted(self.perm)
         self.n = t.n_vertices
-        self.offsets = dev.array(t.offsets.astype(np.int32))
-        self.nbrs = dev.array(t.neighbors.astype(np.int32))
-        self.rcode = dev.array(reverse_codes(t))
+        self.offsets, self.nbrs, self.rcode = (dev.array(a) for a in neighbour_tables(t, dev.layout))
         self.regular = dev.array((t.kind == REGULAR).astype(np.int32))
         self.MT = dev.array(transposed_table(dev.real))
 
@@ -474,9 +509,9 @@ class DeviceSolver:
 
 
 class DeviceBackend:
-    """The :class:`Backend` interface over a device factory ``open_device(device, dtype)``.
+    """The :class:`Backend` interface over a device factory ``open_device(device, dtype, layout)``.
 
-    ``open_device(device, None)`` opens the most precise type the device has (float64, or
+    ``open_device(device, None, None)`` opens the most precise type the device has (float64, or
     float32 without fp64): the one-shot operators (``Frame``) use that by default, while the
     solver's working precision defaults to float32.
     """
@@ -485,14 +520,16 @@ class DeviceBackend:
         self.name = name
         self.open_device = open_device
 
-    def mesh(self, topo: Topology, *, device=None, dtype=None, reorder: bool = True) -> DeviceMesh:
-        return DeviceMesh(self.open_device(device, np.float32 if dtype is None else dtype), topo, reorder=reorder)
+    def mesh(self, topo: Topology, *, device=None, dtype=None, reorder: bool = True, layout=None) -> DeviceMesh:
+        """The tables of ``topo`` on ``device``; ``layout`` None: the backend's own for the device."""
+        dev = self.open_device(device, np.float32 if dtype is None else dtype, layout)
+        return DeviceMesh(dev, topo, reorder=reorder)
 
     def solver(self, mesh: DeviceMesh, S_noisy: np.ndarray, *, lam, nu, w1, group, odd_weight) -> DeviceSolver:
         return DeviceSolver(mesh, S_noisy, lam=lam, nu=nu, w1=w1, group=group, odd_weight=odd_weight)
 
     def _operator_mesh(self, topo, device, dtype) -> DeviceMesh:
-        return DeviceMesh(self.open_device(device, dtype), topo)
+        return DeviceMesh(self.open_device(device, dtype, None), topo)
 
     def analysis(self, topo: Topology, S: np.ndarray, *, device=None, dtype=None) -> np.ndarray:
         return self._operator_mesh(topo, device, dtype).analysis(S)

@@ -16,11 +16,14 @@ from pathlib import Path
 import numpy as np
 
 from ..kernels.filterbank import FILTERS
-from ..kernels.layout import cl_defines
+from ..kernels.layout import LAYOUTS, cl_defines
+from ..options import check_choice
 from .core import DeviceBackend
 
 name = "opencl"
 LOCAL = 64
+#: The neighbour-table layout of the OpenCL kernels: CSR (see bench/results/layout.md).
+DEFAULT_LAYOUT = "csr"
 _programs: dict = {}
 _contexts: dict = {}
 
@@ -119,20 +122,20 @@ def float_type(dtype, dev) -> type:
     return dt.type
 
 
-def build_options(real, acc) -> list[str]:
+def build_options(real, acc, layout: str = "csr") -> list[str]:
     """The -D options of frame.cl: precisions, the filter bank and the layout constants."""
     opts = [f"-DREAL={'double' if real == np.float64 else 'float'}", f"-DREAL_IS_DOUBLE={int(real == np.float64)}",
             f"-DACC_IS_DOUBLE={int(acc == np.float64)}"]
     opts += [f"-DWF_M_{r}_{j}={float(FILTERS[r, j])!r}" for r in range(7) for j in range(7)]
-    return opts + cl_defines()
+    return opts + cl_defines(layout)
 
 
-def program(ctx, real, acc):
-    """The frame.cl program for one context and precision, built once."""
-    key = (ctx.int_ptr, np.dtype(real).name, np.dtype(acc).name)
+def program(ctx, real, acc, layout: str = "csr"):
+    """The frame.cl program for one context, precision and neighbour-table layout, built once."""
+    key = (ctx.int_ptr, np.dtype(real).name, np.dtype(acc).name, layout)
     if key not in _programs:
         src = resources.files("warpframe.kernels").joinpath("frame.cl").read_text()
-        _programs[key] = _cl().Program(ctx, src).build(options=build_options(real, acc))
+        _programs[key] = _cl().Program(ctx, src).build(options=build_options(real, acc, layout))
     return _programs[key]
 
 
@@ -159,14 +162,15 @@ class _Launch:
 class OpenCLDevice:
     """The :class:`~warpframe.backends.core.Device` primitives on one OpenCL device."""
 
-    def __init__(self, device=None, dtype=None):
+    def __init__(self, device=None, dtype=None, layout=None):
         self.cl = _cl()
         self.ctx, self.queue, self.cl_device = context(device)
         self.name = f"opencl:{self.cl_device.name.strip()}"
         self.real = float_type(dtype, self.cl_device)
         # the one decision both the host and the kernels follow (-DACC_IS_DOUBLE)
         self.acc = np.float64 if supports_fp64(self.cl_device) else np.float32
-        self.program = program(self.ctx, self.real, self.acc)
+        self.layout = DEFAULT_LAYOUT if layout is None else check_choice(layout, LAYOUTS, "layout")
+        self.program = program(self.ctx, self.real, self.acc, self.layout)
 
     def kernel_arg(self, a):
         if isinstance(a, _Buffer):
@@ -216,8 +220,8 @@ class OpenCLDevice:
         return int(h.buf.size)
 
 
-def open_device(device=None, dtype=None) -> OpenCLDevice:
-    return OpenCLDevice(device, dtype)
+def open_device(device=None, dtype=None, layout=None) -> OpenCLDevice:
+    return OpenCLDevice(device, dtype, layout)
 
 
 backend = DeviceBackend(name, open_device)

@@ -9,16 +9,22 @@ configuration alone: its kernel module disables the backward pass for itself onl
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import os
 import sys
 import tempfile
 
 import numpy as np
 
+from ..kernels.layout import LAYOUTS
+from ..options import check_choice
 from .core import DeviceBackend
 
 name = "warp"
 _state = {}
+#: The neighbour-table layout of the Warp kernels: CSR on the CPU (bench/results/layout.md); on
+#: CUDA as well until bench/gpu.sh has compared the two on a device (docs/design.md §6).
+DEFAULT_LAYOUT = "csr"
 
 #: What Warp's native library prints on stderr, from ``wp.init()``, on a machine without the
 #: CUDA driver (warp/native/cuda_util.cpp, ``init_cuda_driver``): no Warp setting turns it off.
@@ -77,6 +83,27 @@ def _warp():
     return _state["wp"], _state["k"]
 
 
+def kernel_module(layout: str):
+    """The Warp kernel module for a neighbour-table layout (kernels/layout.py). "csr" is
+    ``warpframe.kernels.warp_kernels``; another layout is a second copy of the same source, loaded
+    under its own module name with ``LAYOUT`` preset, which Warp compiles and caches separately."""
+    _, k = _warp()
+    if layout == k.LAYOUT:
+        return k
+    name = f"{k.__name__}_{layout}"
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, k.__file__)
+        mod = importlib.util.module_from_spec(spec)
+        mod.LAYOUT = layout
+        sys.modules[name] = mod
+        try:
+            spec.loader.exec_module(mod)
+        except BaseException:
+            del sys.modules[name]
+            raise
+    return sys.modules[name]
+
+
 def cuda_available() -> bool:
     try:
         wp, _ = _warp()
@@ -133,8 +160,10 @@ class WarpDevice:
 
     acc = np.float64
 
-    def __init__(self, device=None, dtype=None):
-        self.wp, self.k = _warp()
+    def __init__(self, device=None, dtype=None, layout=None):
+        self.wp, _ = _warp()
+        self.layout = DEFAULT_LAYOUT if layout is None else check_choice(layout, LAYOUTS, "layout")
+        self.k = kernel_module(self.layout)
         self.name = resolve_device(device)
         self.real = float_type(dtype)
         wp = self.wp
@@ -194,8 +223,8 @@ class WarpDevice:
         return int(h.capacity)
 
 
-def open_device(device=None, dtype=None) -> WarpDevice:
-    return WarpDevice(device, dtype)
+def open_device(device=None, dtype=None, layout=None) -> WarpDevice:
+    return WarpDevice(device, dtype, layout)
 
 
 backend = DeviceBackend(name, open_device)
