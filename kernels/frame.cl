@@ -576,19 +576,3 @@ __kernel void block_sum(int n, int block, __global const ACC *x, __global ACC *o
     for (int i = start; i < end; ++i) s += x[i];
     out[c] = s;
 }
-
-/* out[v] = sum_b |x[v, b]|^2. */
-__kernel void sumsq_rows(int n, int q, __global const REAL *x, __global ACC *out) {
-    int v = get_global_id(0);
-    if (v >= n) return;
-    ACC s = 0;
-    for (int b = 0; b < q; ++b) s += dot64(LOAD(x, LANE(v, b)));
-    out[v] = s;
-}
-
-/* x[v, b] <- f x[v, b]. */
-__kernel void scale_rows(int n, int q, __global REAL *x, REAL f) {
-    int v = get_global_id(0);
-    if (v >= n) return;
-    for (int b = 0; b < q; ++b) STORE(f * LOAD(x, LANE(v, b)), x, LANE(v, b));
-}

@@ -820,28 +820,6 @@ def block_sum(n: int, block: int, x: wp.array(dtype=wp.float64), out: wp.array(d
     out[c] = s
 
 
-@wp.kernel
-def sumsq_rows(n: int, q: int, x: wp.array2d(dtype=Any), out: wp.array(dtype=wp.float64)):
-    """out[v] = Σ_b |x[v, b]|², in float64."""
-    v = wp.tid()
-    if v >= n:
-        return
-    s = wp.float64(0.0)
-    for b in range(q):
-        s += dot64(x[v, b])
-    out[v] = s
-
-
-@wp.kernel
-def scale_rows(n: int, q: int, x: wp.array2d(dtype=Any), f: Any):
-    """x[v, b] ← f x[v, b]."""
-    v = wp.tid()
-    if v >= n:
-        return
-    for b in range(q):
-        x[v, b] = f * x[v, b]
-
-
 def _declare_overloads():
     for T, V in ((wp.float32, wp.vec3f), (wp.float64, wp.vec3d)):
         a1, t2 = wp.array(dtype=T), wp.array2d(dtype=T)
@@ -856,8 +834,6 @@ def _declare_overloads():
         wp.overload(pd_dual, {"Ht": v3, "Xb": v2, "y2": v3, "params": a1, "steps": a1, "cb": v3})
         wp.overload(pd_primal, {"cb": v3, "params": a1, "steps": a1, "X": v2, "Xb": v2})
         wp.overload(pd_gap, {"Ht": v3, "X": v2, "cb": v3, "y2": v3, "params": a1})
-        wp.overload(sumsq_rows, {"x": v2})
-        wp.overload(scale_rows, {"x": v2, "f": T})
 
 
 _declare_overloads()

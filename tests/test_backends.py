@@ -10,9 +10,9 @@ from warpframe.backends import warp as wb
 from warpframe.backends.core import neighbour_tables, reverse_codes
 from warpframe.kernels.layout import ELL_K, ELL_SLICE, LAYOUTS
 from warpframe.meshes import icosphere
-from warpframe.model import FrameOps, energy_terms, odd_weights, project
+from warpframe.model import FrameOps, energy_terms, largest_eigenvalue, odd_weights, project
 from warpframe.options import fidelity_weights
-from warpframe.solver import pd_steps
+from warpframe.solver import LANCZOS_STEPS, pd_steps
 from warpframe.topology import build_topology
 
 from backends import fast_backends
@@ -381,3 +381,33 @@ def test_unknown_layout_is_refused(backend, device):
     V, F = icosphere(1)
     with pytest.raises(ValueError, match="layout 'ell'"):
         warpframe.backends.get(backend).mesh(build_topology(F, len(V)), device=device, layout="ell")
+
+
+# --------------------------------------------------------------------------- the operator norm
+
+
+def test_largest_eigenvalue_is_the_exact_one_after_n_steps_and_a_lower_bound_before():
+    rng = np.random.default_rng(2)
+    Q, _ = np.linalg.qr(rng.standard_normal((12, 12)))
+    A = Q @ np.diag(np.r_[np.linspace(0.0, 1.0, 11), 3.0]) @ Q.T
+    x0 = rng.standard_normal((12, 3))
+    assert largest_eigenvalue(lambda x: A @ x, x0, 12) == pytest.approx(3.0, rel=1e-10)
+    early = [largest_eigenvalue(lambda x: A @ x, x0, k) for k in (1, 2, 4)]
+    assert all(e <= 3.0 + 1e-12 for e in early) and early == sorted(early)
+    assert largest_eigenvalue(lambda x: 0 * x, x0, 5) == 0.0  # a closed Krylov space goes on as 0
+
+
+@pytest.mark.parametrize("backend, device", BACKENDS + [("numpy", None)], ids=IDS + ["numpy"])
+def test_operator_norm_estimate_is_within_one_percent_below_the_dense_norm(backend, device):
+    # the solver's 15 Lanczos steps on a mesh with boundary, fans and irregular vertices, against
+    # the largest eigenvalue of the dense W_highᵀ W_high
+    _skip_no_fp64(backend, device, np.float64)
+    V, F = high_valence_mesh()
+    topo = build_topology(F, len(V))
+    ops = FrameOps(topo)
+    dense = ops.high_adjoint(ops.high(np.eye(len(V))))
+    exact = np.linalg.eigvalsh((dense + dense.T) / 2)[-1]
+    be = warpframe.backends.get(backend)
+    est = be.solver(be.mesh(topo, device=device, dtype=np.float64), V, lam=1.0, nu=1.0, w1=1.0, group="coordinate",
+                    odd_weight=1.0).op_norm_sq(LANCZOS_STEPS, 0)
+    assert exact * 0.99 <= est <= exact * (1 + 1e-9)

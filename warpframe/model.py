@@ -127,6 +127,34 @@ def group_norm_sum(alpha: np.ndarray, group: str) -> float:
     raise ValueError(f"unknown group {group!r}")
 
 
+def largest_eigenvalue(apply, x0: np.ndarray, steps: int) -> float:
+    """The largest Ritz value of ``steps`` Lanczos steps on the symmetric PSD operator ``apply``
+    ((n, c) -> (n, c), column by column), each column of ``x0`` a start of its own; the largest
+    over the columns. A lower bound on the largest eigenvalue that converges much faster than
+    the power iteration with as many products (``bench/results/opnorm.md``: within 0.7 % after
+    15 steps on seven shared meshes, where 30 power steps were up to 13 % short). No
+    reorthogonalisation: lost orthogonality duplicates converged Ritz values but does not lift
+    the largest one above the spectrum; a column whose Krylov space closes (β = 0) goes on as 0."""
+    x = np.asarray(x0, dtype=np.float64)
+    norms = np.linalg.norm(x, axis=0)
+    x = x / np.where(norms > 0, norms, 1.0)
+    prev, beta = np.zeros_like(x), np.zeros(x.shape[1])
+    alphas, betas = [], []
+    for _ in range(steps):
+        w = np.asarray(apply(x), dtype=np.float64)
+        a = np.sum(w * x, axis=0)
+        w -= a * x + beta * prev
+        b = np.linalg.norm(w, axis=0)
+        alphas.append(a)
+        betas.append(b)
+        prev, x, beta = x, w / np.where(b > 0, b, 1.0), b
+    if not alphas:
+        return 0.0
+    A, B = np.array(alphas), np.array(betas)[:-1]
+    return float(max(np.linalg.eigvalsh(np.diag(A[:, c]) + np.diag(B[:, c], 1) + np.diag(B[:, c], -1))[-1]
+                     for c in range(A.shape[1])))
+
+
 def huber_grad(x: np.ndarray, beta: float) -> np.ndarray:
     """Derivative of the Huber function: the clip to [-beta, beta]."""
     return np.clip(x, -beta, beta)

@@ -34,9 +34,10 @@ from .topology import Topology, build_topology, validate_vertices
 
 __all__ = ["DenoiseResult", "Denoiser", "DivergenceError", "SCHEDULES", "Schedule", "denoise", "denoise_field"]
 
-#: Safety factor on the power-iteration estimate of ‖W_high‖², and its iteration count.
+#: Safety factor on the Lanczos estimate of ‖W_high‖² (a lower bound), and its step count
+#: (bench/results/opnorm.md: within 0.7 % of the norm after 15 steps on the shared meshes measured).
 LIPSCHITZ_SAFETY = 1.05
-POWER_ITERS = 30
+LANCZOS_STEPS = 15
 
 
 class DivergenceError(FloatingPointError):
@@ -454,7 +455,7 @@ class Denoiser:
         if tables.lipschitz_w is None:
             # ‖D W_high‖ ≤ ‖W_high‖ for ω ≤ 1, so the full operator's norm is a safe Lipschitz bound
             # (for ω = 0 it is 1-30 % above the exact one on fandisk, rockerarm and twelve).
-            tables.lipschitz_w = state.op_norm_sq(POWER_ITERS, 0) * LIPSCHITZ_SAFETY
+            tables.lipschitz_w = state.op_norm_sq(LANCZOS_STEPS, 0) * LIPSCHITZ_SAFETY
         E0 = state.energy()  # at S̃, by the backend
         res = DenoiseResult(vertices=S, initial_energy=E0, lipschitz_w=tables.lipschitz_w, backend=tables.backend.name,
                             device=state.device_name, params=_params(opts, kind),

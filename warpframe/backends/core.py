@@ -6,7 +6,7 @@ handful of primitives below (upload, download, launch, copy, capture, synchronis
 compiled kernel program. Everything else is here, once:
 
 - :class:`DeviceMesh`: the renumbered CSR tables of one topology on one device;
-- :class:`DeviceSolver`: the solver state (parameter vector, momentum, power iteration, the
+- :class:`DeviceSolver`: the solver state (parameter vector, momentum, operator norm, the
   fused APG launches, the dual step, reductions, inspection in the caller's order);
 - :class:`DeviceBackend`: the :class:`Backend` interface (one-shot operators, meshes, solvers)
   on top of a device factory.
@@ -24,7 +24,7 @@ import numpy as np
 
 from ..kernels.filterbank import N_HIGH, N_ROWS, transposed_table
 from ..kernels.layout import ELL_K, ELL_SLICE, GROUP_CODES, PARAM_INDEX, PARAMS, STEPS
-from ..model import FrameOps
+from ..model import FrameOps, largest_eigenvalue
 from ..topology import REGULAR, Topology, locality_permutation
 
 #: Entries per block of the fixed-order partial sums.
@@ -87,7 +87,7 @@ class SolverState(Protocol):
 
     device_name: str
 
-    def op_norm_sq(self, iters: int = 30, seed: int = 0) -> float: ...
+    def op_norm_sq(self, steps: int = 15, seed: int = 0) -> float: ...  # ‖W_high‖², Lanczos
 
     def apg(self, sigma: float, tau: float, iters: int) -> None: ...
 
@@ -274,30 +274,24 @@ class DeviceMesh:
                                      out]).run()
         return self.download(out, d)
 
-    def op_norm_sq(self, iters: int = 30, seed: int = 0) -> float:
-        """‖W_high‖² by the power iteration on W_highᵀ W_high. Three independent columns share
-        one lane at no extra cost, so the estimate is the largest over the three starts."""
+    def op_norm_sq(self, steps: int = 15, seed: int = 0) -> float:
+        """‖W_high‖² from :func:`~warpframe.model.largest_eigenvalue` on W_highᵀ W_high: the
+        products on the device, three random columns in one lane, the Lanczos recurrence on the
+        host in float64 (in the device's vertex order: the renumbered operator has the same
+        spectrum)."""
         dev, n = self.dev, self.n
-        x0 = np.random.default_rng(seed).standard_normal((n, 1, 3))
-        x = dev.lanes((x0 / np.linalg.norm(x0)).astype(dev.real))
+        x = dev.zeros((n, 1), dev.real, lanes=True)
         a = dev.zeros((n, 1, N_HIGH), dev.real, lanes=True)
-        sq = dev.zeros(n, dev.acc)
-        reduce = Reduction(dev, n)
         W = dev.bind("high_pass", n, [n, 1, x, self.offsets, self.nbrs, self.regular, a])
         Wt = dev.bind("high_pass_adjoint", n, [n, 1, a, self.MT, self.offsets, self.nbrs, self.rcode, x])
-        norm = dev.bind("sumsq_rows", n, [n, 1, x, sq])
-        scale = dev.bind("scale_rows", n, [n, 1, x, 1.0])
-        val = 0.0
-        for _ in range(iters):
+
+        def apply(cols):
+            dev.write(x, to_lanes(cols, dev.real))
             W.run()
             Wt.run()
-            norm.run()
-            val = float(np.sqrt(reduce(sq)))
-            if val == 0.0:
-                return 0.0
-            scale.set(3, 1.0 / val)  # position of `f` in scale_rows's parameter list
-            scale.run()
-        return val
+            return from_lanes(dev.read(x), 3)
+
+        return largest_eigenvalue(apply, np.random.default_rng(seed).standard_normal((n, 3)), steps)
 
 
 class Reduction:
@@ -393,8 +387,8 @@ class DeviceSolver:
             self.params_host[PARAM_INDEX["tau"]] = tau
         self.dev.write(self.params, self.params_host)
 
-    def op_norm_sq(self, iters: int = 30, seed: int = 0) -> float:
-        return self.mesh.op_norm_sq(iters, seed)
+    def op_norm_sq(self, steps: int = 15, seed: int = 0) -> float:
+        return self.mesh.op_norm_sq(steps, seed)
 
     def apg(self, sigma: float, tau: float, iters: int) -> None:
         """``iters`` fused APG iterations on the inner problem at penalty σ and step τ."""

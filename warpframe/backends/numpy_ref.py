@@ -10,24 +10,20 @@ from __future__ import annotations
 import numpy as np
 
 from ..kernels.filterbank import N_HIGH
-from ..model import FrameOps, group_norm_sum, huber_grad, odd_weights, project
+from ..kernels.layout import LAYOUTS
+from ..model import FrameOps, group_norm_sum, huber_grad, largest_eigenvalue, odd_weights, project
+from ..options import check_choice
 from ..topology import Topology
 
 name = "numpy"
 FLOAT = np.float64
 
 
-def _power_iteration(ops: FrameOps, iters: int, seed: int) -> float:
-    x = np.random.default_rng(seed).standard_normal((ops.n, 1))
-    x /= np.linalg.norm(x)
-    val = 0.0
-    for _ in range(iters):
-        x = ops.high_adjoint(ops.high(x))
-        val = float(np.linalg.norm(x))
-        if val == 0.0:
-            return 0.0
-        x /= val
-    return val
+def op_norm_sq(ops: FrameOps, steps: int, seed: int) -> float:
+    """‖W_high‖² from :func:`~warpframe.model.largest_eigenvalue` on W_highᵀ W_high, from three
+    random columns."""
+    x0 = np.random.default_rng(seed).standard_normal((ops.n, 3))
+    return largest_eigenvalue(lambda x: ops.high_adjoint(ops.high(x)), x0, steps)
 
 
 class SolverState:
@@ -48,8 +44,8 @@ class SolverState:
         self._high = None
         self.Xb = None  # the primal-dual extrapolation X̄, from the first pd_iterations
 
-    def op_norm_sq(self, iters: int = 30, seed: int = 0) -> float:
-        return _power_iteration(self.ops, iters, seed)
+    def op_norm_sq(self, steps: int = 15, seed: int = 0) -> float:
+        return op_norm_sq(self.ops, steps, seed)
 
     def grad(self, Yb: np.ndarray, sigma: float) -> np.ndarray:
         """∇H(Yb) = -Aᵀ(η - T_β(η)) + λ(Yb - S̃)."""
@@ -144,7 +140,10 @@ class NumpyBackend:
     def adjoint(self, topo: Topology, alpha: np.ndarray, *, device=None, dtype=None) -> np.ndarray:
         return FrameOps(topo).adjoint(np.asarray(alpha, dtype=FLOAT))
 
-    def mesh(self, topo: Topology, *, device=None, dtype=None, reorder: bool = True) -> FrameOps:
+    def mesh(self, topo: Topology, *, device=None, dtype=None, reorder: bool = True, layout=None) -> FrameOps:
+        """The oracle's operator; it reads the topology itself, so ``layout`` (checked) changes nothing."""
+        if layout is not None:
+            check_choice(layout, LAYOUTS, "layout")
         return FrameOps(topo)
 
     def solver(self, mesh: FrameOps, S_noisy, *, lam, nu, w1, group, odd_weight) -> SolverState:
