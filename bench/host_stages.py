@@ -8,11 +8,16 @@ that run them (whichever of them the package in use has):
 
 - topology: `build_topology`, the neighbour tables from the faces;
 - tables: the backend's `mesh`, the device tables and their upload;
-- power iteration: `op_norm_sq`, ‖W_high‖² for the step sizes;
+- estimate: `automatic_estimate`, the noise estimate that the automatic parameters read;
+- operator norm: `op_norm_sq`, ‖W_high‖² for the step sizes (Lanczos, or before it the
+  power iteration);
+- solver setup: the backend's `solver`, the device state and ``Ht = W_high S̃`` (float64 on
+  the host below float64);
 - initial energy: E(S̃), on the device (`SolverState.energy`) or, before that, on the host
   (`energy_terms` with its `FrameOps`);
 - solve: `iterate`, the primal-dual or ALM loop;
 - refine: `refine`, the normals, polish and displacement stages;
+- whiteness: `residual_correlation`, the whiteness guard's test after each solve;
 - other: the rest of the wall time (normalisation, validation, downloads).
 
 ``--baseline PKGDIR`` runs the same measurement, in the same run and one after the other, on a
@@ -31,17 +36,21 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-STAGES = ("topology", "tables", "power iteration", "initial energy", "solve", "refine")
+STAGES = ("topology", "estimate", "tables", "operator norm", "solver setup", "initial energy", "solve", "refine",
+          "whiteness")
 #: (stage, module, attribute) wrapped when present; nested calls of one stage count once
 WRAPPED = (
     ("topology", "warpframe.solver", "build_topology"),
+    ("estimate", "warpframe.solver", "automatic_estimate"),
     ("tables", "warpframe.backends.core", "DeviceBackend.mesh"),
-    ("power iteration", "warpframe.backends.core", "DeviceMesh.op_norm_sq"),
+    ("operator norm", "warpframe.backends.core", "DeviceMesh.op_norm_sq"),
+    ("solver setup", "warpframe.backends.core", "DeviceBackend.solver"),
     ("initial energy", "warpframe.backends.core", "DeviceSolver.energy"),
     ("initial energy", "warpframe.solver", "energy_terms"),
     ("initial energy", "warpframe.solver", "FrameOps"),
     ("solve", "warpframe.solver", "iterate"),
     ("refine", "warpframe.solver", "refine"),
+    ("whiteness", "warpframe.solver", "residual_correlation"),
 )
 
 

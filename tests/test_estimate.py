@@ -1,6 +1,8 @@
 """The noise estimate against the known noise of synthetic inputs, and the automatic parameters
 it chooses."""
 
+import sys
+
 import numpy as np
 import pytest
 
@@ -43,6 +45,20 @@ def test_outliers_are_counted_and_do_not_inflate_the_gaussian_level(sphere):
     assert e.outlier_ratio == pytest.approx(0.27, abs=0.04)
     assert e.outlier_amplitude == pytest.approx(3.0, rel=0.1)
     assert e.sigma == pytest.approx(0.1, rel=0.35)
+
+
+def test_outlier_mixture_fitted_to_a_sample_of_a_large_mesh_agrees_with_the_full_fit(monkeypatch):
+    # above EM_SAMPLE vertices the EM runs on an evenly strided sample; the mask covers every vertex
+    V, F = icosphere(4)
+    N = noisy(V, F, 0.1, ratio=0.2, amplitude=2.0)
+    full = wf.estimate_noise(N, F)
+    monkeypatch.setattr(sys.modules["warpframe.estimate"], "EM_SAMPLE", 700)  # the module: wf.estimate is a function
+    sampled = wf.estimate_noise(N, F)
+    assert sampled != full  # the sample was used
+    assert sampled.outlier_ratio == pytest.approx(full.outlier_ratio, abs=0.02)
+    assert sampled.outlier_amplitude == pytest.approx(full.outlier_amplitude, rel=0.1)
+    assert sampled.sigma == pytest.approx(full.sigma, rel=0.05)
+    assert sampled.isolated_outliers == pytest.approx(full.isolated_outliers, rel=0.2)
 
 
 @pytest.mark.parametrize("direction, free", [("normal", False), ("isotropic", True)])

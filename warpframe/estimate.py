@@ -44,6 +44,10 @@ MAD_NORMAL = 0.6744897501960817
 NORMAL_SMOOTHING = 3
 #: EM iterations of the outlier mixture.
 EM_ITERS = 100
+#: ... stopped earlier once no parameter of the mixture moves by more than this, relatively
+EM_TOL = 1e-10
+#: ... and fitted to at most this many vertices (an evenly strided sample of a larger mesh)
+EM_SAMPLE = 200_000
 #: Levels below this (edge lengths) are rounding, not noise: no tangential share is read from them.
 TINY_LEVEL = 1e-6
 #: The automatic parameters need this many vertices off the open boundaries; on fewer (a few
@@ -127,8 +131,13 @@ def estimate_noise(vertices, faces=None, *, topology: Topology | None = None) ->
     """
     V0 = validate_vertices(vertices)
     topo = _topology(V0, faces, topology)
+    return _estimate(V0, topo, component_normalization(V0, topo))
+
+
+def _estimate(V0: np.ndarray, topo: Topology, frame: tuple[np.ndarray, np.ndarray]) -> NoiseEstimate:
+    """:func:`estimate_noise` of validated vertices, given their ``component_normalization``."""
     # every level is in edge lengths: each component in the solver's own frame of it (any scale)
-    centre, unit = component_normalization(V0, topo)
+    centre, unit = frame
     V = normalize(V0, centre, unit)
     active = topo.valence > 0
     if not np.any(active):
@@ -205,42 +214,65 @@ def _ring_median_heights(V, N, topo: Topology, unit: float) -> np.ndarray:
     units of ``unit`` (0 for an isolated vertex)."""
     rows = topo.row_of_entries()
     nbrs = topo.neighbors.astype(np.int64)
-    h = np.einsum("ij,ij->i", V[rows] - V[nbrs], N[rows]) / unit
-    order = np.lexsort((h, rows))
-    sorted_h = h[order]
-    off = topo.offsets.astype(np.int64)
+    own = np.einsum("ij,ij->i", V, N)  # v·n_v, so that h_vk = v·n_v − k·n_v without gathering v
+    h = (own[rows] - np.einsum("ij,ij->i", np.take(V, nbrs, axis=0), np.take(N, rows, axis=0))) / unit
+    return _row_medians(h, topo.offsets)
+
+
+def _row_medians(values: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """The median of each CSR row of ``values`` (0 for an empty row), one sort of a
+    (rows, valence) block per distinct valence instead of a sort of all entries."""
+    off = offsets.astype(np.int64)
     k = np.diff(off)
-    out = np.zeros(topo.n_vertices)
-    has = k > 0
-    lo = off[:-1][has] + (k[has] - 1) // 2
-    hi = off[:-1][has] + k[has] // 2
-    out[has] = 0.5 * (sorted_h[lo] + sorted_h[hi])
+    out = np.zeros(len(k))
+    for deg in np.unique(k[k > 0]):
+        v = np.flatnonzero(k == deg)
+        block = np.sort(values[off[v][:, None] + np.arange(deg)], axis=1)
+        out[v] = 0.5 * (block[:, (deg - 1) // 2] + block[:, deg // 2])
     return out
 
 
 def _outlier_mixture(heights: np.ndarray, active: np.ndarray, sigma0: float) -> tuple[float, float, np.ndarray]:
     """(fraction, half-width, mask) of the outliers of a Gaussian + uniform mixture fitted by EM
     to the ``active`` vertices' heights, started from the Gaussian level ``sigma0``; the mask
-    flags the vertices more likely outliers than not."""
+    flags the vertices more likely outliers than not. Above ``EM_SAMPLE`` vertices the mixture
+    is fitted to an evenly strided sample of them (the mask still covers every vertex), so that
+    its cost stops growing with the mesh."""
     z = heights[active]
-    z2 = z * z
+    fit = z[:: -(-z.size // EM_SAMPLE)] if z.size > EM_SAMPLE else z
     s = max(sigma0, _robust_scale(z), 1e-12)
     p = 0.05
     a = max(float(np.quantile(np.abs(z), 0.999)), 4.0 * s)
-    w = np.zeros_like(z)
+    w = np.zeros_like(fit)
+    z2 = fit * fit
+    inside, total, count = np.abs(fit), float(np.sum(z2)), float(fit.size)
+    params = (p, s, a)
     for _ in range(EM_ITERS):
-        core = (1.0 - p) * np.exp(-0.5 * z2 / (s * s)) / (s * np.sqrt(2.0 * np.pi))
-        wide = np.where(np.abs(z) <= a, p / (2.0 * a), 0.0)
-        w = wide / np.maximum(core + wide, 1e-300)
-        p = float(w.mean())
-        s = max(float(np.sqrt(np.sum((1.0 - w) * z2) / max(np.sum(1.0 - w), 1e-12))), 1e-12)
-        if w.sum() >= 1.0:
-            a = max(float(np.sqrt(3.0 * np.sum(w * z2) / w.sum())), 3.0 * s)
+        params = (p, s, a)
+        w = _responsibilities(inside, z2, *params)
+        ws, wz = float(np.sum(w)), float(w @ z2)
+        p = ws / count
+        s = max(float(np.sqrt(max(total - wz, 0.0) / max(count - ws, 1e-12))), 1e-12)
+        if ws >= 1.0:
+            a = max(float(np.sqrt(3.0 * wz / ws)), 3.0 * s)
+        if all(abs(x - y) <= EM_TOL * abs(y) for x, y in zip((p, s, a), params)):
+            break
     mask = np.zeros(len(heights), dtype=bool)
     if p * z.size < 1.0:
         return 0.0, 0.0, mask
+    if fit is not z:  # the last E-step again, over every vertex
+        w = _responsibilities(np.abs(z), z * z, *params)
     mask[np.flatnonzero(active)[w > 0.5]] = True
     return p, a, mask
+
+
+def _responsibilities(inside: np.ndarray, z2: np.ndarray, p: float, s: float, a: float) -> np.ndarray:
+    """The E-step: each height's probability of being an outlier (uniform on ±a, weight p)
+    rather than Gaussian (deviation s)."""
+    core = np.exp(z2 * (-0.5 / (s * s)))
+    core *= (1.0 - p) / (s * np.sqrt(2.0 * np.pi))
+    wide = p / (2.0 * a)
+    return np.where(inside <= a, wide / np.maximum(core + wide, 1e-300), 0.0)
 
 
 def _isolated_outliers(V, N, P: sp.csr_matrix, topo: Topology, heights: np.ndarray, outlier: np.ndarray,
@@ -264,7 +296,7 @@ def _clean_edge_length(V, topo: Topology, sigma: float, tangential: float) -> fl
     """The mean edge length without the noise: noise of deviations (σ, t, t) per vertex adds
     ``2(σ² + 2t²)`` noisy-edge-lengths² to each squared edge length on average."""
     i, j = topo.edges()
-    sq = np.sum((V[i] - V[j]) ** 2, axis=1)
+    sq = np.sum((np.take(V, i, axis=0) - np.take(V, j, axis=0)) ** 2, axis=1)
     h = float(np.mean(np.sqrt(sq)))
     added = 2.0 * (sigma**2 + 2.0 * tangential**2) * h * h
     return h * float(np.sqrt(max(1.0 - added / float(np.mean(sq)), 0.25)))
@@ -347,14 +379,15 @@ class AutoRule:
         return [strength / 2.0**k for k in range(self.guard_halvings + 1)]
 
 
-def residual_correlation(noisy, denoised, topology: Topology) -> float:
+def residual_correlation(noisy, denoised, topology: Topology, *, frame=None) -> float:
     """How much the part a denoiser removed, ``r = noisy − denoised``, agrees with itself across
     edges: ``Σ rᵢ·(P r)ᵢ / Σ |rᵢ|²`` with P the mean over each vertex's neighbours and r in
     each component's own edge lengths (so that no component outweighs another by its size).
     About 0 for white noise removed, negative when only its roughest part was removed,
-    positive when structure that spans several vertices went with it (0 for r = 0)."""
+    positive when structure that spans several vertices went with it (0 for r = 0). ``frame``:
+    ``component_normalization(noisy, topology)``, when the caller has it already."""
     r = np.asarray(noisy, dtype=np.float64) - np.asarray(denoised, dtype=np.float64)
-    r = r / component_normalization(noisy, topology)[1]
+    r = r / (component_normalization(noisy, topology) if frame is None else frame)[1]
     peak = float(np.max(np.abs(r))) if r.size else 0.0
     if not peak > 0.0:
         return 0.0
@@ -362,17 +395,18 @@ def residual_correlation(noisy, denoised, topology: Topology) -> float:
     return float(np.sum(r * (umbrella(topology) @ r)) / np.sum(r * r))
 
 
-def automatic_estimate(vertices, topology: Topology) -> NoiseEstimate | None:
-    """The noise estimate that :data:`AUTO_RULE` reads, or None where none can be made: fewer
-    than ``AUTO_MIN_INTERIOR`` vertices off the open boundaries, or no edge of non-zero length.
-    Then the fixed defaults apply."""
+def automatic_estimate(vertices: np.ndarray, topology: Topology, frame) -> NoiseEstimate | None:
+    """The noise estimate that :data:`AUTO_RULE` reads, of validated ``vertices`` whose
+    ``component_normalization`` is ``frame``, or None where none can be made: fewer than
+    ``AUTO_MIN_INTERIOR`` vertices off the open boundaries, or no edge of non-zero length. Then
+    the fixed defaults apply."""
     from .topology import BOUNDARY, ISOLATED
 
     interior = np.count_nonzero((topology.kind != BOUNDARY) & (topology.kind != ISOLATED))
     if interior < AUTO_MIN_INTERIOR:
         return None
     try:
-        return estimate_noise(vertices, topology=topology)
+        return _estimate(vertices, topology, frame)
     except ValueError:  # every edge of length 0
         return None
 

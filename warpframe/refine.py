@@ -45,10 +45,21 @@ def umbrella(topo: Topology, normals: np.ndarray | None = None, sharpness: float
         w = np.ones(len(nbrs))
     else:
         N = np.asarray(normals, dtype=np.float64)
-        w = np.clip(np.einsum("ij,ij->i", N[rows], N[nbrs]), 0.0, 1.0) ** sharpness + 1e-12
+        w = _power(np.clip(np.einsum("ij,ij->i", np.take(N, rows, axis=0), np.take(N, nbrs, axis=0)), 0.0, 1.0),
+                   sharpness) + 1e-12
     total = np.bincount(rows, weights=w, minlength=n)
     w = w / total[rows]
     return sp.csr_matrix((w, nbrs, topo.offsets.astype(np.int64)), shape=(n, n))
+
+
+def _power(x: np.ndarray, p: float) -> np.ndarray:
+    """``x ** p``, by repeated squaring when ``p`` is a power of two (the default 8: three
+    products instead of a ``pow`` per element)."""
+    if p >= 1 and float(p).is_integer() and int(p) & (int(p) - 1) == 0:
+        for _ in range(int(p).bit_length() - 1):
+            x = x * x
+        return x
+    return x**p
 
 
 def taubin(S: np.ndarray, topo: Topology, iterations: int, *, lam: float = TAUBIN_LAMBDA, mu: float = TAUBIN_MU,

@@ -375,7 +375,8 @@ class Denoiser:
         t0 = time.perf_counter()
         V = self._check_rows(validate_vertices(vertices), "vertices")
         given = _merge(options or self.options, overrides)
-        noise = automatic_estimate(V, self.topology) if given.automatic("surface") else None
+        frame = component_normalization(V, self.topology)  # of the input: the estimate's, each solve's and ρ's
+        noise = automatic_estimate(V, self.topology, frame) if given.automatic("surface") else None
         strengths = [None]
         if noise is not None:
             strengths = (AUTO_RULE.guard_strengths() if given.strength is None
@@ -389,10 +390,10 @@ class Denoiser:
             left = {k: v for k, v in chosen.items() if getattr(given, k) is None}
             if solves and left == last:
                 break
-            res = self._surface_once(V, given.filled(chosen), progress, callback)
+            res = self._surface_once(V, frame, given.filled(chosen), progress, callback)
             solves, used, last = solves + 1, strength, left
             pairs += res.operator_applications
-            res.residual_correlation = residual_correlation(V, res.vertices, self.topology)
+            res.residual_correlation = residual_correlation(V, res.vertices, self.topology, frame=frame)
             if res.stopped or res.residual_correlation <= AUTO_RULE.max_residual_correlation:
                 break
         res.solves, res.operator_applications = solves, pairs
@@ -405,11 +406,11 @@ class Denoiser:
         res._surface_inputs = (V, res.vertices, self.topology)
         return res
 
-    def _surface_once(self, V: np.ndarray, given: Options, progress, callback) -> DenoiseResult:
+    def _surface_once(self, V: np.ndarray, frame, given: Options, progress, callback) -> DenoiseResult:
         """The surface model's solve and the refine stages, for options with every automatic
-        choice filled in."""
+        choice filled in; ``frame`` is ``component_normalization(V, self.topology)``."""
         opts = given.resolve("surface")
-        res = self._solve(V, opts, component_normalization, "surface", progress, callback)
+        res = self._solve(V, opts, lambda S, topo: frame, "surface", progress, callback)
         res.vertices = refine(V, res.vertices, self.topology, polish=opts.polish, sharpness=opts.sharpness,
                               displacement=opts.displacement, unfold_folds=opts.unfold, pin_boundary=opts.pin_boundary)
         return res

@@ -285,11 +285,11 @@ class DeviceMesh:
         W = dev.bind("high_pass", n, [n, 1, x, self.offsets, self.nbrs, self.regular, a])
         Wt = dev.bind("high_pass_adjoint", n, [n, 1, a, self.MT, self.offsets, self.nbrs, self.rcode, x])
 
-        def apply(cols):
-            dev.write(x, to_lanes(cols, dev.real))
+        def apply(cols):  # (n, 3) columns are exactly one lane: no padding to add or strip
+            dev.write(x, cols.astype(dev.real).reshape(n, 1, 3))
             W.run()
             Wt.run()
-            return from_lanes(dev.read(x), 3)
+            return dev.read(x).reshape(n, 3)
 
         return largest_eigenvalue(apply, np.random.default_rng(seed).standard_normal((n, 3)), steps)
 
