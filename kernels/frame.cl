@@ -109,8 +109,6 @@ static inline ACC group_norms(int group, const real3 *h, ACC *sq) {
     return reg;
 }
 
-/* ------------------------------------------------------------------ the frame */
-
 /* ------------------------------------------------------------------ the neighbour table */
 /* Entry j (0 <= j < deg) of vertex v sits at position entry_at(v, j, row) of nbrs and rcode, with
  * row = row_of(offsets, nbrs, v) read once per vertex; deg = offsets[v + 1] - offsets[v] in both
@@ -140,6 +138,8 @@ static inline int entry_at(int v, int j, int row) {
     return row + j;
 #endif
 }
+
+/* ------------------------------------------------------------------ the frame */
 
 /* The data column [S(v), S(P1..P6)] of vertex v, lane b. */
 static inline void ring_column(__global const REAL *S, int q, __global const int *offsets,

@@ -151,7 +151,7 @@ def group_norms(group: int, h1: Any, h2: Any, h3: Any, h4: Any, h5: Any, h6: Any
     return reg, sq
 
 
-# ----------------------------------------------------------------------------- the frame
+# ----------------------------------------------------------------------------- the neighbour table
 
 
 @wp.func
@@ -179,6 +179,9 @@ def entry_at(v: int, j: int, row: int):
         if row == 0 or j < ELL_K - 1:
             return ell_slot(v, j)
     return row + j
+
+
+# ----------------------------------------------------------------------------- the frame
 
 
 @wp.func

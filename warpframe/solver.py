@@ -410,7 +410,7 @@ class Denoiser:
         """The surface model's solve and the refine stages, for options with every automatic
         choice filled in; ``frame`` is ``component_normalization(V, self.topology)``."""
         opts = given.resolve("surface")
-        res = self._solve(V, opts, lambda S, topo: frame, "surface", progress, callback)
+        res = self._solve(V, opts, frame, "surface", progress, callback)
         res.vertices = refine(V, res.vertices, self.topology, polish=opts.polish, sharpness=opts.sharpness,
                               displacement=opts.displacement, unfold_folds=opts.unfold, pin_boundary=opts.pin_boundary)
         return res
@@ -424,7 +424,8 @@ class Denoiser:
         F = self._check_rows(validate_vertices(arr, name="values", ncols=None), "values")
         F2 = F[:, None] if arr.ndim == 1 else F
         opts = _merge(options or self.options, overrides).resolve("field")
-        res = self._solve(F2, opts, field_normalization, "field", progress, callback)
+        frame = field_normalization(F2, self.topology) if opts.normalize else None
+        res = self._solve(F2, opts, frame, "field", progress, callback)
         res.vertices = res.vertices.astype(_output_dtype(arr), copy=False)
         if arr.ndim == 1:
             res.vertices = res.vertices[:, 0]
@@ -446,8 +447,10 @@ class Denoiser:
             self._meshes[key] = _Tables(be, be.mesh(self.topology, device=opts.device, dtype=opts.dtype))
         return self._meshes[key]
 
-    def _solve(self, S, opts: Options, normalization, kind: str, progress, callback) -> DenoiseResult:
-        centre, scale = normalization(S, self.topology) if opts.normalize else (np.zeros(S.shape[1]), 1.0)
+    def _solve(self, S, opts: Options, frame, kind: str, progress, callback) -> DenoiseResult:
+        """The model's solve of ``S`` in ``frame``, its (centre, scale) normalisation (used when
+        ``opts.normalize``)."""
+        centre, scale = frame if opts.normalize else (np.zeros(S.shape[1]), 1.0)
         Sn = normalize(S, centre, scale)
         tables = self._tables(opts)
         w1, lam_eff = fidelity_weights(opts.fidelity, opts.lam)

@@ -23,8 +23,9 @@ from typing import Any, Protocol
 import numpy as np
 
 from ..kernels.filterbank import N_HIGH, N_ROWS, transposed_table
-from ..kernels.layout import ELL_K, ELL_SLICE, GROUP_CODES, PARAM_INDEX, PARAMS, STEPS
+from ..kernels.layout import ELL_K, ELL_SLICE, GROUP_CODES, LAYOUTS, PARAM_INDEX, PARAMS, STEPS
 from ..model import FrameOps, largest_eigenvalue
+from ..options import check_choice
 from ..topology import REGULAR, Topology, locality_permutation
 
 #: Entries per block of the fixed-order partial sums.
@@ -164,30 +165,39 @@ def reverse_codes(topo: Topology) -> np.ndarray:
     return np.where(reg, slot, -topo.valence[nb].astype(np.int64)).astype(np.int32)
 
 
-def hybrid_table(offsets: np.ndarray, entries: np.ndarray, fill: int) -> np.ndarray:
-    """The CSR entries ``entries (2E,)`` rewritten in the "hyb" layout that ``frame.cl``'s
-    ``ell_slot``/``row_of``/``entry_at`` read (kernels/layout.py): ``ELL_K`` slots per vertex,
-    column-major within slices of ``ELL_SLICE`` vertices, unused slots ``fill``; a vertex of
-    valence above ``ELL_K`` keeps ``ELL_K − 1`` entries there and, in its last slot, ``−(s + 1)``
-    where ``s`` is the position of its other entries in the spill after the table."""
+def resolve_layout(layout, default: str) -> str:
+    """The neighbour-table layout a device opens with: ``default`` (the backend's measured
+    choice) for None, else ``layout``, checked against ``kernels/layout.LAYOUTS``."""
+    return default if layout is None else check_choice(layout, LAYOUTS, "layout")
+
+
+def hybrid_table(offsets: np.ndarray, *columns: tuple[np.ndarray, int]) -> list[np.ndarray]:
+    """Each ``(entries (2E,), fill)`` of CSR entries rewritten in the "hyb" layout that
+    ``frame.cl``'s ``ell_slot``/``row_of``/``entry_at`` read (kernels/layout.py): ``ELL_K`` slots
+    per vertex, column-major within slices of ``ELL_SLICE`` vertices, unused slots ``fill``; a
+    vertex of valence above ``ELL_K`` keeps ``ELL_K − 1`` entries there and, in its last slot,
+    ``−(s + 1)`` where ``s`` is the position of its other entries in the spill after the table.
+    The positions are computed once for all the columns."""
     n = len(offsets) - 1
     deg = np.diff(offsets).astype(np.int64)
     spills = deg > ELL_K
     kept = np.where(spills, ELL_K - 1, deg)
-    slices = -(-n // ELL_SLICE)
-    size = slices * ELL_K * ELL_SLICE
+    size = -(-n // ELL_SLICE) * ELL_K * ELL_SLICE
     spill_start = size + np.concatenate(([0], np.cumsum(deg - kept)[:-1])) if n else np.zeros(0, np.int64)
     v = np.repeat(np.arange(n, dtype=np.int64), deg)
-    j = np.arange(len(entries), dtype=np.int64) - offsets[v]
+    j = np.arange(int(offsets[-1]) if n else 0, dtype=np.int64) - offsets[v]
 
     def slot(v, j):
         return ((v // ELL_SLICE) * ELL_K + j) * ELL_SLICE + v % ELL_SLICE
 
     pos = np.where(j < kept[v], slot(v, j), spill_start[v] + j - kept[v])
-    out = np.full(size + int(np.sum(deg - kept)), fill, dtype=np.int32)
-    out[pos] = entries
     heavy = np.flatnonzero(spills)
-    out[slot(heavy, ELL_K - 1)] = -(spill_start[heavy] + 1)
+    out = []
+    for entries, fill in columns:
+        table = np.full(size + int(np.sum(deg - kept)), fill, dtype=np.int32)
+        table[pos] = entries
+        table[slot(heavy, ELL_K - 1)] = -(spill_start[heavy] + 1)
+        out.append(table)
     return out
 
 
@@ -196,7 +206,7 @@ def neighbour_tables(topo: Topology, layout: str) -> tuple[np.ndarray, np.ndarra
     the CSR row pointers give every vertex's valence in both layouts."""
     offsets, nbrs, rcode = topo.offsets.astype(np.int32), topo.neighbors.astype(np.int32), reverse_codes(topo)
     if layout == "hyb":
-        nbrs, rcode = hybrid_table(topo.offsets, nbrs, -1), hybrid_table(topo.offsets, rcode, 0)
+        nbrs, rcode = hybrid_table(topo.offsets, (nbrs, -1), (rcode, 0))
     return offsets, nbrs, rcode
 
 

@@ -10,10 +10,9 @@ from __future__ import annotations
 import numpy as np
 
 from ..kernels.filterbank import N_HIGH
-from ..kernels.layout import LAYOUTS
 from ..model import FrameOps, group_norm_sum, huber_grad, largest_eigenvalue, odd_weights, project
-from ..options import check_choice
 from ..topology import Topology
+from .core import resolve_layout
 
 name = "numpy"
 FLOAT = np.float64
@@ -142,8 +141,7 @@ class NumpyBackend:
 
     def mesh(self, topo: Topology, *, device=None, dtype=None, reorder: bool = True, layout=None) -> FrameOps:
         """The oracle's operator; it reads the topology itself, so ``layout`` (checked) changes nothing."""
-        if layout is not None:
-            check_choice(layout, LAYOUTS, "layout")
+        resolve_layout(layout, "csr")
         return FrameOps(topo)
 
     def solver(self, mesh: FrameOps, S_noisy, *, lam, nu, w1, group, odd_weight) -> SolverState:

@@ -16,9 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from ..kernels.filterbank import FILTERS
-from ..kernels.layout import LAYOUTS, cl_defines
-from ..options import check_choice
-from .core import DeviceBackend
+from ..kernels.layout import cl_defines
+from .core import DeviceBackend, resolve_layout
 
 name = "opencl"
 LOCAL = 64
@@ -169,7 +168,7 @@ class OpenCLDevice:
         self.real = float_type(dtype, self.cl_device)
         # the one decision both the host and the kernels follow (-DACC_IS_DOUBLE)
         self.acc = np.float64 if supports_fp64(self.cl_device) else np.float32
-        self.layout = DEFAULT_LAYOUT if layout is None else check_choice(layout, LAYOUTS, "layout")
+        self.layout = resolve_layout(layout, DEFAULT_LAYOUT)
         self.program = program(self.ctx, self.real, self.acc, self.layout)
 
     def kernel_arg(self, a):

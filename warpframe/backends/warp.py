@@ -16,9 +16,7 @@ import tempfile
 
 import numpy as np
 
-from ..kernels.layout import LAYOUTS
-from ..options import check_choice
-from .core import DeviceBackend
+from .core import DeviceBackend, resolve_layout
 
 name = "warp"
 _state = {}
@@ -162,7 +160,7 @@ class WarpDevice:
 
     def __init__(self, device=None, dtype=None, layout=None):
         self.wp, _ = _warp()
-        self.layout = DEFAULT_LAYOUT if layout is None else check_choice(layout, LAYOUTS, "layout")
+        self.layout = resolve_layout(layout, DEFAULT_LAYOUT)
         self.k = kernel_module(self.layout)
         self.name = resolve_device(device)
         self.real = float_type(dtype)
