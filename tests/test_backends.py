@@ -273,6 +273,38 @@ def test_primal_dual_steps_and_gap_match_oracle(mixed, backend, device, group, o
 
 
 @pytest.mark.parametrize("backend, device", BACKENDS, ids=IDS)
+def test_retarget_goes_on_from_the_iterate_with_the_dual_in_the_new_ball(mixed, backend, device):
+    # the whiteness guard's warm start: new λ and ν, the same X, y2 scaled into the ν-ball, X̄
+    # restarted at X; against the oracle step by step, and the oracle against its definition
+    _skip_no_fp64(backend, device, np.float64)
+    V, F = mixed
+    topo = build_topology(F, len(V))
+    noisy = V + 0.05 * np.random.default_rng(5).standard_normal(V.shape)
+    kw = dict(lam=30.0, nu=3.0, w1=1.0, group="vertex", odd_weight=1.0)
+    be = warpframe.backends.get(backend)
+    got = be.solver(be.mesh(topo, device=device, dtype=np.float64), noisy, **kw)
+    ref = warpframe.backends.get("numpy").solver(FrameOps(topo), noisy, **kw)
+    steps = pd_steps(0.02, 1.2, 30.0, 4)
+    for st in (got, ref):
+        st.pd_iterations(steps)
+    X, y2 = ref.result(), ref.dual()[1]
+    for st in (got, ref):
+        st.retarget(lam=60.0, nu=2.0)
+    fresh = warpframe.backends.get("numpy").solver(FrameOps(topo), noisy, **{**kw, "lam": 60.0, "nu": 2.0})
+    fresh.X, fresh.y2 = X, y2 * (2.0 / 3.0)
+    assert np.max(np.linalg.norm(fresh.y2, axis=(1, 2))) <= 2.0 * (1 + 1e-12)  # feasible in the new ball
+    steps = pd_steps(0.01, 1.2, 60.0, 3)
+    for st in (got, ref, fresh):
+        st.pd_iterations(steps)
+    assert rel(ref.result(), fresh.result()) < 1e-14 and rel(ref.dual()[1], fresh.dual()[1]) < 1e-14
+    assert rel(got.result(), ref.result()) < 1e-10 and rel(got.dual()[1], ref.dual()[1]) < 1e-10
+    (g, e), (g_ref, e_ref) = got.gap(), ref.gap()
+    assert e == pytest.approx(e_ref, rel=1e-10) and g == pytest.approx(g_ref, rel=1e-8)
+    assert e == pytest.approx(energy_terms(got.result(), noisy, topo, lam=60.0, nu=2.0, fidelity="l1+l2",
+                                           group="vertex", odd_weight=1.0)["total"], rel=1e-10)
+
+
+@pytest.mark.parametrize("backend, device", BACKENDS, ids=IDS)
 @pytest.mark.parametrize("fidelity, group, odd", [("l1+l2", "coordinate", 0.0), ("l1", "vertex", 1.0),
                                                   ("l2", "none", 0.4)])
 def test_energy_on_the_device_matches_the_model(mixed, backend, device, fidelity, group, odd):

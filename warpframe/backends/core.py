@@ -106,6 +106,8 @@ class SolverState(Protocol):
 
     def set_dual(self, y1: np.ndarray, y2: np.ndarray) -> None: ...
 
+    def retarget(self, *, lam: float, nu: float) -> None: ...  # new λ, ν; the iterate and dual stay (a warm start)
+
     def high_pass(self) -> None: ...  # W_high of the current iterate, on the device (benchmarks)
 
     def high_pass_adjoint(self) -> None: ...  # W_highᵀ of the last high_pass (benchmarks)
@@ -362,6 +364,7 @@ class DeviceSolver:
         self._scratch = None
         self._graphs: dict = {}  # captured launch sequences of this solve (CUDA), which hold its arrays
         self._steps = None  # device copy of the current block of primal-dual step rows
+        self._xbar_from_x = True  # the next primal-dual block starts X̄ at X
         self._columns_of_y2 = False  # whether cb holds the columns of y2 itself (after pd_dual, dual_step)
         self._bind_launches()
 
@@ -441,10 +444,11 @@ class DeviceSolver:
 
     def pd_iterations(self, steps: np.ndarray) -> None:
         """One primal-dual iteration per row (σ_k, τ_k, θ_k) of ``steps``; X̄ starts at X on the
-        first call."""
+        first call (and the first after :meth:`retarget`)."""
         k = len(steps)
-        if self._steps is None:
+        if self._xbar_from_x:
             self.dev.copy(self.Yb, self.X)
+            self._xbar_from_x = False
         if self._steps is None or self._steps_len != k:
             self._bind_steps(k)
         self.dev.write(self._steps, np.ascontiguousarray(steps, dtype=self.dev.real).ravel())
@@ -486,6 +490,17 @@ class DeviceSolver:
         self.dev.write(self.y1, to_lanes(self.mesh.to_device_order(y1), self.dev.real))
         self.dev.write(self.y2, to_lanes(self.mesh.to_device_order(y2), self.dev.real))
         self._columns_of_y2 = False
+
+    def retarget(self, *, lam: float, nu: float) -> None:
+        """Go on from the current iterate and dual at new λ and ν (a warm start): y2 is scaled
+        into the new ν-ball, so that the dual stays feasible."""
+        old_nu = float(self.params_host[PARAM_INDEX["nu"]])
+        if nu != old_nu:
+            y1, y2 = self.dual()
+            self.set_dual(y1, y2 * (nu / old_nu))
+        self.params_host[PARAM_INDEX["lam"]], self.params_host[PARAM_INDEX["nu"]] = lam, nu
+        self.dev.write(self.params, self.params_host)
+        self._xbar_from_x = True
 
     def high_pass(self) -> None:
         m, n, q = self.mesh, self.n, self.q

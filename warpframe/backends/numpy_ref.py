@@ -112,6 +112,12 @@ class SolverState:
     def set_dual(self, y1: np.ndarray, y2: np.ndarray) -> None:
         self.y1, self.y2 = np.array(y1, dtype=FLOAT), np.array(y2, dtype=FLOAT)
 
+    def retarget(self, *, lam: float, nu: float) -> None:
+        """Go on from the current iterate and dual at new λ and ν (y2 scaled into the new ball)."""
+        self.y2 = self.y2 * (nu / self.nu)
+        self.lam, self.nu = float(lam), float(nu)
+        self.Xb = None
+
     def high_pass(self) -> None:
         self._high = self.ops.high(self.X)
 
