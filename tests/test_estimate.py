@@ -193,10 +193,16 @@ def test_whiteness_guard_keeps_detail_that_reads_as_noise():
     guarded = wf.denoise(X, F)
     assert guarded.solves > 1 and guarded.params["strength"] < 1.0 and guarded.params["strength_guarded"]
     assert guarded.stats()["solves"] == guarded.solves
-    # the result of the last strength tried, and the work of every solve
+    # the model of the last strength tried, solved to the certified gap (from a warm start, so
+    # not bitwise the cold solve's iterate), and the work of every solve
     last = wf.denoise(X, F, strength=guarded.params["strength"])
-    np.testing.assert_allclose(guarded.vertices, last.vertices, rtol=0, atol=1e-6 * np.ptp(V))
+    assert guarded.params == last.params | {"strength_guarded": True} and guarded.converged and guarded.gap[-1] <= 1e-4
+    np.testing.assert_allclose(guarded.vertices, last.vertices, rtol=0, atol=1e-3 * np.ptp(V))
     assert guarded.operator_applications > last.operator_applications
+    # warm, screened repeats: less work than the cold solves at the same strengths
+    tried = [s for s in AUTO_RULE.guard_strengths() if s >= guarded.params["strength"]]
+    assert len(tried) == guarded.solves
+    assert guarded.operator_applications < sum(wf.denoise(X, F, strength=s).operator_applications for s in tried)
     assert guarded.params["strength"] in AUTO_RULE.guard_strengths()[1:]
     assert wf.snr(guarded.vertices, V) > wf.snr(unguarded.vertices, V) + 1.0
     assert wf.normal_error(guarded.vertices, F, V) < wf.normal_error(unguarded.vertices, F, V)

@@ -38,6 +38,10 @@ __all__ = ["DenoiseResult", "Denoiser", "DivergenceError", "SCHEDULES", "Schedul
 #: (bench/results/opnorm.md: within 0.7 % of the norm after 15 steps on the shared meshes measured).
 LIPSCHITZ_SAFETY = 1.05
 LANCZOS_STEPS = 15
+#: The certified relative gap at which the whiteness guard's screening solves stop: their
+#: residual correlation is then within 0.008 of the converged solve's, and the guard keeps the
+#: same strength in 375 of 378 cells (bench/results/guard.md).
+GUARD_SCREEN_TOL = 1e-3
 
 
 class DivergenceError(FloatingPointError):
@@ -199,11 +203,16 @@ class _AlmBlocks:
 
     check_pairs = 1
 
-    def __init__(self, state, opts: Options, lipschitz_w: float):
+    def __init__(self, state, opts: Options, lipschitz_w: float, step=None):
         self.state, self.sched = state, opts.schedule
         self.w1, self.lam = fidelity_weights(opts.fidelity, opts.lam)
         self.lipschitz_w = lipschitz_w
-        self.sigma = self.sched.sigma0
+        self.sigma = self.sched.sigma0 if step is None else step
+
+    @property
+    def step(self) -> float:
+        """The penalty σ to go on with."""
+        return self.sigma
 
     def run(self, k: int) -> tuple[float, float | None, float | None]:
         """(energy, gap or None, Σ residual²) after block k."""
@@ -222,11 +231,16 @@ class _PrimalDualBlocks:
 
     check_pairs = 1
 
-    def __init__(self, state, opts: Options, lipschitz_w: float, mean_group_norm: float):
+    def __init__(self, state, opts: Options, lipschitz_w: float, mean_group_norm: float, step=None):
         self.state, self.sched = state, opts.schedule
         _, self.gamma = fidelity_weights(opts.fidelity, opts.lam)
         self.lipschitz_w = lipschitz_w
-        self.tau, self.sigma = first_step(opts, lipschitz_w, mean_group_norm), None
+        self.tau, self.sigma = (first_step(opts, lipschitz_w, mean_group_norm), None) if step is None else step
+
+    @property
+    def step(self) -> tuple:
+        """The (τ, σ) to go on with."""
+        return self.tau, self.sigma
 
     def run(self, k: int) -> tuple[float, float, None]:
         # the block's step rows, continuing the sequence (computed per block: max_outer may be huge)
@@ -239,11 +253,15 @@ class _PrimalDualBlocks:
 
 
 def iterate(state, Sn: np.ndarray, opts: Options, result: DenoiseResult, *, n_active: int | None = None,
-            progress=False, callback=None) -> np.ndarray:
+            progress=False, callback=None, step=None, stop_tol: float = 0.0) -> tuple[np.ndarray, object]:
     """Run the schedule's method on a solver state until the duality gap certifies a relative
     energy gap of ``opts.tol`` (for ``"l1"``: ALM's RMS residual below ``RESIDUAL_TOL``) or
     ``max_outer`` outer iterations; fills ``result``'s histories and returns the (normalised)
-    solution.
+    solution and the step to go on with.
+
+    A ``result`` with outer iterations already recorded is gone on with (``step``: the step
+    this returned then). ``stop_tol`` above ``opts.tol`` stops earlier, at that certified gap,
+    without ``converged``: a screening solve, which a later call may finish.
 
     The RMS residual is taken over the entries of the ``n_active`` vertices that some face
     references (default: all): an isolated vertex's residual is zero, and counting it would let
@@ -253,9 +271,10 @@ def iterate(state, Sn: np.ndarray, opts: Options, result: DenoiseResult, *, n_ac
     n_rows = Sn.shape[0] if n_active is None else max(int(n_active), 1)
     if sched.method == "primal-dual":
         groups = {"vertex": 1, "coordinate": Sn.shape[1], "none": 6 * Sn.shape[1]}[opts.group] * n_rows
-        blocks = _PrimalDualBlocks(state, opts, result.lipschitz_w, result.initial_energy / (opts.nu * groups))
+        blocks = _PrimalDualBlocks(state, opts, result.lipschitz_w, result.initial_energy / (opts.nu * groups), step)
     else:
-        blocks = _AlmBlocks(state, opts, result.lipschitz_w)
+        blocks = _AlmBlocks(state, opts, result.lipschitz_w, step)
+    stop_tol = max(stop_tol, opts.tol)
     n_entries = n_rows * Sn.shape[1] * (6 + (1 if w1 > 0 else 0))
     floor = 1e-9 * n_rows * Sn.shape[1]
     # Any sane iterate has an energy of the order of E(S̃) or E(0); far above that is a blow-up.
@@ -267,7 +286,7 @@ def iterate(state, Sn: np.ndarray, opts: Options, result: DenoiseResult, *, n_ac
 
         bar = tqdm(total=opts.max_outer, desc="warpframe", unit="outer", leave=False)
     try:
-        for k in range(opts.max_outer):
+        for k in range(result.outer_iterations, opts.max_outer):
             E, gap, res_sumsq = blocks.run(k)
             rel = relative_gap(gap, E, floor) if gap is not None else None
             rms = math.sqrt(res_sumsq / n_entries) if res_sumsq is not None else None
@@ -280,8 +299,8 @@ def iterate(state, Sn: np.ndarray, opts: Options, result: DenoiseResult, *, n_ac
                                                 "operator_applications": result.operator_applications}):
                 result.stopped = True
                 break
-            if (rel <= opts.tol) if rel is not None else (rms < RESIDUAL_TOL):
-                result.converged = True
+            if (rel <= stop_tol) if rel is not None else (rms < RESIDUAL_TOL):
+                result.converged = rel is None or rel <= opts.tol
                 break
         out = state.result()
     finally:
@@ -289,7 +308,7 @@ def iterate(state, Sn: np.ndarray, opts: Options, result: DenoiseResult, *, n_ac
             bar.close()
     if not np.all(np.isfinite(out)):
         raise DivergenceError("The solver returned non-finite values; no result is returned.")
-    return out
+    return out, blocks.step
 
 
 def _record(result: DenoiseResult, k: int, iters: int, check_pairs: int, E: float, rel, rms) -> None:
@@ -383,19 +402,32 @@ class Denoiser:
                          else [check_positive(given.strength, "strength")])
         # the whiteness guard: weaker while the removed part is not white, and while weaker
         # changes what the estimate chooses (not at the floor of σ̂·strength, a clipped λ, or
-        # with those parameters given); a callback's stop ends it
-        pairs, solves, used, last = 0, 0, None, None
-        for strength in strengths:
+        # with those parameters given); a callback's stop ends it. Each repeat starts from the
+        # solve before (a warm start), and the repeats but the last possible one screen: they
+        # stop at the gap GUARD_SCREEN_TOL, and the one kept is then finished to ``tol``. The
+        # first solve, which most inputs keep, runs to ``tol`` at once (screening it would
+        # refine twice).
+        pairs, solves, used, last, warm, tried = 0, 0, None, None, None, None
+        for i, strength in enumerate(strengths):
             chosen = {} if strength is None else AUTO_RULE.parameters(noise, strength)
             left = {k: v for k, v in chosen.items() if getattr(given, k) is None}
             if solves and left == last:
                 break
-            res = self._surface_once(V, frame, given.filled(chosen), progress, callback)
-            solves, used, last = solves + 1, strength, left
+            tried = given.filled(chosen)
+            screen = GUARD_SCREEN_TOL if 0 < i < len(strengths) - 1 else 0.0
+            res = self._surface_once(V, frame, tried, progress, callback, warm, screen)
+            solves, used, last, warm = solves + 1, strength, left, res._warm
             pairs += res.operator_applications
             res.residual_correlation = residual_correlation(V, res.vertices, self.topology, frame=frame)
             if res.stopped or res.residual_correlation <= AUTO_RULE.max_residual_correlation:
                 break
+        if screen and res.gap and res.gap[-1] <= screen and not (res.converged or res.stopped):
+            # a screening solve kept: go on with it to ``tol``
+            screened = res.operator_applications
+            res = self._surface_once(V, frame, tried, progress, callback, warm)
+            pairs += res.operator_applications - screened
+            res.residual_correlation = residual_correlation(V, res.vertices, self.topology, frame=frame)
+        del warm, res._warm  # the solver state's device arrays
         res.solves, res.operator_applications = solves, pairs
         res.noise = None if noise is None else noise.as_dict()
         res.params["auto"] = sorted(last) if last else False
@@ -406,11 +438,13 @@ class Denoiser:
         res._surface_inputs = (V, res.vertices, self.topology)
         return res
 
-    def _surface_once(self, V: np.ndarray, frame, given: Options, progress, callback) -> DenoiseResult:
+    def _surface_once(self, V: np.ndarray, frame, given: Options, progress, callback, warm=None,
+                      stop_tol: float = 0.0) -> DenoiseResult:
         """The surface model's solve and the refine stages, for options with every automatic
-        choice filled in; ``frame`` is ``component_normalization(V, self.topology)``."""
+        choice filled in; ``frame`` is ``component_normalization(V, self.topology)``. ``warm``
+        and ``stop_tol``: as in :meth:`_solve`."""
         opts = given.resolve("surface")
-        res = self._solve(V, opts, frame, "surface", progress, callback)
+        res = self._solve(V, opts, frame, "surface", progress, callback, warm, stop_tol)
         res.vertices = refine(V, res.vertices, self.topology, polish=opts.polish, sharpness=opts.sharpness,
                               displacement=opts.displacement, unfold_folds=opts.unfold, pin_boundary=opts.pin_boundary)
         return res
@@ -426,6 +460,7 @@ class Denoiser:
         opts = _merge(options or self.options, overrides).resolve("field")
         frame = field_normalization(F2, self.topology) if opts.normalize else None
         res = self._solve(F2, opts, frame, "field", progress, callback)
+        del res._warm
         res.vertices = res.vertices.astype(_output_dtype(arr), copy=False)
         if arr.ndim == 1:
             res.vertices = res.vertices[:, 0]
@@ -447,27 +482,55 @@ class Denoiser:
             self._meshes[key] = _Tables(be, be.mesh(self.topology, device=opts.device, dtype=opts.dtype))
         return self._meshes[key]
 
-    def _solve(self, S, opts: Options, frame, kind: str, progress, callback) -> DenoiseResult:
+    def _solve(self, S, opts: Options, frame, kind: str, progress, callback, warm=None,
+               stop_tol: float = 0.0) -> DenoiseResult:
         """The model's solve of ``S`` in ``frame``, its (centre, scale) normalisation (used when
-        ``opts.normalize``)."""
+        ``opts.normalize``); ``stop_tol``: as in :func:`iterate`. The result's ``_warm`` holds
+        the solve's state. ``warm``, the ``_warm`` of an earlier solve of the same ``S`` with the
+        same options but for λ and ν, is started from (its iterate and dual); with the same λ
+        and ν too, that solve is gone on with (its result, and the step it stopped at)."""
         centre, scale = frame if opts.normalize else (np.zeros(S.shape[1]), 1.0)
         Sn = normalize(S, centre, scale)
         tables = self._tables(opts)
         w1, lam_eff = fidelity_weights(opts.fidelity, opts.lam)
-        state = tables.backend.solver(tables.mesh, Sn, lam=lam_eff, nu=opts.nu, w1=w1, group=opts.group,
-                                      odd_weight=opts.odd_weight)
-        if tables.lipschitz_w is None:
-            # ‖D W_high‖ ≤ ‖W_high‖ for ω ≤ 1, so the full operator's norm is a safe Lipschitz bound
-            # (for ω = 0 it is 1-30 % above the exact one on fandisk, rockerarm and twelve).
-            tables.lipschitz_w = state.op_norm_sq(LANCZOS_STEPS, 0) * LIPSCHITZ_SAFETY
-        E0 = state.energy()  # at S̃, by the backend
-        res = DenoiseResult(vertices=S, initial_energy=E0, lipschitz_w=tables.lipschitz_w, backend=tables.backend.name,
-                            device=state.device_name, params=_params(opts, kind),
-                            model={**opts.model(), "frame": (centre, scale)})
-        out = iterate(state, Sn, opts, res, n_active=int(np.count_nonzero(self.topology.valence)), progress=progress,
-                      callback=callback)
+        same = (id(tables), w1, opts.group, opts.odd_weight, opts.normalize)
+        warm = warm if warm is not None and warm.same == same else None
+        resume = warm is not None and (warm.lam, warm.nu) == (lam_eff, opts.nu)
+        if warm is not None:
+            state = warm.state
+            if not resume:
+                state.retarget(lam=lam_eff, nu=opts.nu)
+            E0 = warm.initial_energy * (opts.nu / warm.nu)  # E(S̃) = ν Σ ‖W_high S̃‖: no fidelity term
+        else:
+            state = tables.backend.solver(tables.mesh, Sn, lam=lam_eff, nu=opts.nu, w1=w1, group=opts.group,
+                                          odd_weight=opts.odd_weight)
+            if tables.lipschitz_w is None:
+                # ‖D W_high‖ ≤ ‖W_high‖ for ω ≤ 1, so the full operator's norm is a safe Lipschitz bound
+                # (for ω = 0 it is 1-30 % above the exact one on fandisk, rockerarm and twelve).
+                tables.lipschitz_w = state.op_norm_sq(LANCZOS_STEPS, 0) * LIPSCHITZ_SAFETY
+            E0 = state.energy()  # at S̃, by the backend
+        res = warm.result if resume else DenoiseResult(
+            vertices=S, initial_energy=E0, lipschitz_w=tables.lipschitz_w, backend=tables.backend.name,
+            device=state.device_name, params=_params(opts, kind), model={**opts.model(), "frame": (centre, scale)})
+        out, step = iterate(state, Sn, opts, res, n_active=int(np.count_nonzero(self.topology.valence)),
+                            progress=progress, callback=callback, step=warm.step if resume else None,
+                            stop_tol=stop_tol)
         res.vertices = denormalize(out, centre, scale)
+        res._warm = _Warm(state, same, E0, lam_eff, opts.nu, step, res)
         return res
+
+
+@dataclass
+class _Warm:
+    """A finished solve's state, for a repeat at other λ and ν to start from."""
+
+    state: object
+    same: tuple  # what a repeat must share: the tables, the ℓ1 fidelity weight, the group, ω, the frame
+    initial_energy: float  # E(S̃)
+    lam: float
+    nu: float
+    step: object  # the step to go on with (iterate)
+    result: "DenoiseResult"
 
 
 @dataclass
