@@ -1,10 +1,11 @@
-"""The primal-dual first step τ₀ = tau_scale · ḡ/ν, fitted on a training split, reported on the rest.
+"""The primal-dual first step τ₀ = tau_scale · (ḡ/ν) · (λḡ/ν)^tau_power, fitted on a training split.
 
     python bench/first_step.py [--quick]
 
 The default solver's work to the default tolerance (W/Wᵀ pairs, certificate included, until
-the certified relative gap is 1e-4) for candidate values of ``Schedule.tau_scale``; "balanced"
-is the cap τ₀ = 1/√L alone. Training split: procedural meshes (icospheres, tori) and three
+the certified relative gap is 1e-4), with the automatic parameters at strength 1, for candidate
+values of ``(Schedule.tau_scale, Schedule.tau_power)``: power 0 is the rule before (τ₀ = 3 ḡ/ν),
+power 1 scales the step with λḡ/ν; "balanced" is the cap τ₀ = 1/√L alone. Training split: procedural meshes (icospheres, tori) and three
 shared models (the bunny, the armadillo, the angel scan), seed 0. Report split: the other
 shared models (two scans, a sculpture, a CAD part), seed 1. Procedural meshes alone are not
 enough to fit on: they are regular and smooth, and the value they pick (1) takes up to 3× the
@@ -30,7 +31,9 @@ from warpframe.meshes import icosphere
 from warpframe.metrics import mean_edge_length, vertex_normals
 from warpframe.options import SCHEDULES
 
-CANDIDATES = (0.6, 1.0, 3.0, 5.0, 10.0, math.inf)
+#: (tau_scale, tau_power); (inf, 0) is the balanced step
+CANDIDATES = ((3.0, 0.0), (50.0, 1.0), (100.0, 1.0), (150.0, 1.0), (250.0, 1.0), (400.0, 1.0), (math.inf, 0.0))
+BEFORE = (3.0, 0.0)
 FAMILIES = ("mixed", "low", "light impulses", "tangential")
 TRAIN_SHARED = ["pairs/bunny/original.ply", "clean/armadillo_43k.ply", "real/angel_scan.ply"]
 REPORT = ["real/iron_scan.ply", "real/rabbit_scan.ply", "pairs/twelve/original.ply", "pairs/fandisk/original.ply"]
@@ -63,8 +66,8 @@ def noisy(V, F, family: str, seed: int) -> np.ndarray:
     return V + mean_edge_length(V, F) * (0.3 * tangential + 0.05 * rng.standard_normal((len(V), 1)) * N)
 
 
-def pairs(V_noisy, F, tau_scale: float) -> tuple[int, bool]:
-    sched = dataclasses.replace(SCHEDULES["primal-dual"], tau_scale=tau_scale)
+def pairs(V_noisy, F, candidate) -> tuple[int, bool]:
+    sched = dataclasses.replace(SCHEDULES["primal-dual"], tau_scale=candidate[0], tau_power=candidate[1])
     r = wf.denoise(V_noisy, F, schedule=sched, max_outer=MAX_OUTER, strength=1.0)  # one solve: no guard
     return r.operator_applications, bool(r.converged)
 
@@ -77,27 +80,30 @@ def sweep(cases, candidates, seed: int) -> list[dict]:
             row = {"mesh": name, "n": len(V), "family": fam, "pairs": {}, "converged": {}}
             for c in candidates:
                 p, ok = pairs(Vn, F, c)
-                row["pairs"][str(c)], row["converged"][str(c)] = p, ok
+                row["pairs"][key(c)], row["converged"][key(c)] = p, ok
             print(row, flush=True)
             recs.append(row)
     return recs
 
 
+def key(c) -> str:
+    return "balanced" if c[0] == math.inf else f"{c[0]:g}, {c[1]:g}"
+
+
 def worst_ratio(recs, c) -> float:
-    return max(r["pairs"][str(c)] / min(r["pairs"].values()) for r in recs)
+    return max(r["pairs"][key(c)] / min(r["pairs"].values()) for r in recs)
 
 
 def table(recs, candidates) -> str:
-    label = {str(c): ("balanced" if c == math.inf else f"{c:g}") for c in candidates}
     rows = []
     for r in recs:
         best = min(r["pairs"].values())
         rows.append([r["mesh"], r["n"], r["family"]] + [
-            f"{'**' if r['pairs'][str(c)] == best else ''}{r['pairs'][str(c)]}{'' if r['converged'][str(c)] else '+'}"
-            f"{'**' if r['pairs'][str(c)] == best else ''}" for c in candidates])
+            f"{'**' if r['pairs'][key(c)] == best else ''}{r['pairs'][key(c)]}{'' if r['converged'][key(c)] else '+'}"
+            f"{'**' if r['pairs'][key(c)] == best else ''}" for c in candidates])
     rows.append(["worst ratio to the best", "", ""] + [f"{worst_ratio(recs, c):.2f}" for c in candidates])
-    rows.append(["most pairs", "", ""] + [str(max(r["pairs"][str(c)] for r in recs)) for c in candidates])
-    return md_table(["mesh", "n", "noise"] + [label[str(c)] for c in candidates], rows)
+    rows.append(["most pairs", "", ""] + [str(max(r["pairs"][key(c)] for r in recs)) for c in candidates])
+    return md_table(["mesh", "n", "noise"] + [key(c) for c in candidates], rows)
 
 
 def main():
@@ -105,21 +111,23 @@ def main():
     ap.add_argument("--quick", action="store_true", help="training meshes up to 41k only")
     a = ap.parse_args()
     train = sweep(training_meshes(a.quick), CANDIDATES, seed=0)
-    fitted = min(CANDIDATES, key=lambda c: (worst_ratio(train, c), max(r["pairs"][str(c)] for r in train)))
+    fitted = min(CANDIDATES, key=lambda c: (worst_ratio(train, c), max(r["pairs"][key(c)] for r in train)))
     report_meshes = shared(REPORT)
-    shown = [0.6, fitted, math.inf] if fitted not in (0.6, math.inf) else [0.6, math.inf]
+    shown = [BEFORE, fitted, CANDIDATES[-1]] if fitted not in (BEFORE, CANDIDATES[-1]) else [BEFORE, CANDIDATES[-1]]
     report = sweep(report_meshes, shown, seed=1)
     lines = [f"Command: `python bench/first_step.py{' --quick' if a.quick else ''}`"
              f"{' (training meshes up to 41k vertices)' if a.quick else ''}.", "",
-             f"Fitted on the training split: **tau_scale = {fitted:g}** (the smallest worst ratio to the best "
-             f"candidate, then the fewest pairs). 0.6 was the value before, fitted on mixed-noise icospheres.", "",
+             f"Fitted on the training split: **tau_scale, tau_power = {key(fitted)}** (the smallest worst ratio to "
+             f"the best candidate, then the fewest pairs). {key(BEFORE)} (τ₀ = 3 ḡ/ν) was the rule before, fitted "
+             "the same way under the fixed defaults.", "",
+             "Candidates: tau_scale, tau_power.", "",
              "W/Wᵀ pairs to the certified relative gap 1e-4 (bold: the case's best; +: not reached within "
-             f"{MAX_OUTER} checks). Backend auto (OpenCL here), float32, default model.", "",
+             f"{MAX_OUTER} checks). Backend auto (OpenCL here), float32, automatic parameters at strength 1.", "",
              "## Training split (procedural meshes and three shared models, seed 0)", "", table(train, CANDIDATES), "",
              "## Report split (the other shared models, seed 1)", "",
              "The ratios here are to the best of the three candidates shown.", "", table(report, shown)]
     write_report("first_step.md", "The primal-dual first step: fitted on a training split", lines)
-    write_json("first_step.json", {"fitted": str(fitted), "train": train, "report": report})
+    write_json("first_step.json", {"fitted": key(fitted), "train": train, "report": report})
 
 
 if __name__ == "__main__":

@@ -65,8 +65,9 @@ class Schedule:
     ``method="alm"``: ALM-APG with the penalty schedule σ₀, ``σ ← σ·growth + step`` (capped at
     ``sigma_max``) and ``inner_iters`` APG iterations per outer iteration.
     ``method="primal-dual"``: the accelerated primal-dual iteration with the first step
-    ``τ₀ = tau_scale · ḡ/ν`` (``solver.first_step``), ``inner_iters`` iterations between two duality-gap checks (one
-    "outer iteration"); ``sigma0``, ``growth`` and ``step`` are unused.
+    ``τ₀ = tau_scale · (ḡ/ν) · (λḡ/ν)^tau_power`` (``solver.first_step``), ``inner_iters``
+    iterations between two duality-gap checks (one "outer iteration"); ``sigma0``, ``growth``
+    and ``step`` are unused.
     """
 
     name: str
@@ -78,9 +79,11 @@ class Schedule:
     #: Fixed APG step; None (the default) uses τ = 1/L. The paper's τ = 1 diverges for L > 2.
     tau: float | None = None
     method: str = "alm"
-    #: Primal-dual only: the first step over ḡ/ν (solver.first_step), fitted on a training split of
-    #: procedural meshes and noise families and reported on real models in bench/results/first_step.md.
-    tau_scale: float = 3.0
+    #: Primal-dual only: the first step's constant and power (solver.first_step), fitted on a training
+    #: split of procedural and shared meshes under four noise families, with the automatic parameters,
+    #: and reported on other models and another seed in bench/results/first_step.md.
+    tau_scale: float = 150.0
+    tau_power: float = 1.0
 
     def next(self, sigma: float) -> float:
         return min(sigma * self.growth + self.step, self.sigma_max)

@@ -183,18 +183,23 @@ def relative_gap(gap: float, energy: float, floor: float) -> float:
 
 
 def first_step(opts: Options, lipschitz_w: float, mean_group_norm: float) -> float:
-    """τ₀ = tau_scale · ḡ/ν, at most the balanced step 1/√L.
+    """τ₀ = tau_scale · (ḡ/ν) · (λḡ/ν)^tau_power, at most the balanced step 1/√L.
 
     τ₀/σ₀ = τ₀²L weighs the primal against the dual step, and should be the squared ratio of
     their distances to the solution: the displacement, of the order of the input's mean
-    high-pass group norm ḡ = E(S̃)/(ν · groups), against the dual ball's radius ν. tau_scale is
-    fitted on a training split of procedural and shared meshes under four noise families
-    (bench/results/first_step.md); an input with ḡ = 0 (already a minimiser) takes the balanced
-    step."""
+    high-pass group norm ḡ = E(S̃)/(ν · groups), against the dual ball's radius ν. How much of
+    the distance is the dual's also depends on the dimensionless λḡ/ν, which the automatic
+    parameters set about 5× smaller under outliers (small λ, the dual spread over flat regions)
+    than without; tau_scale and tau_power are fitted on a training split of procedural and shared
+    meshes under four noise families (docs/design.md §3b, bench/results/first_step.md). An input
+    with ḡ = 0 (already a minimiser) takes the balanced step."""
     balanced = 1.0 / math.sqrt(lipschitz_w)
     if not mean_group_norm > 0:
         return balanced
-    return min(opts.schedule.tau_scale * mean_group_norm / opts.nu, balanced)
+    sched = opts.schedule
+    reach = mean_group_norm / opts.nu
+    _, lam = fidelity_weights(opts.fidelity, opts.lam)
+    return min(sched.tau_scale * reach * (lam * reach) ** sched.tau_power, balanced)
 
 
 class _AlmBlocks:
