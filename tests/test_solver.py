@@ -249,3 +249,21 @@ def test_denoise_reports_surface_changes():
     expect = surface_changes(noisy, res.vertices, t)
     assert res.surface() == expect and {k: res.stats()[k] for k in expect} == expect
     assert wf.denoise_field(noisy[:, 0], F, backend="numpy", max_outer=2).surface() is None
+
+
+def test_first_step_follows_the_fitted_rule_below_the_balanced_step():
+    from warpframe.options import Options
+    from warpframe.solver import first_step
+
+    sched = SCHEDULES["primal-dual"]
+    L = 1.05
+    for lam, nu, g in ((30.0, 4.0, 0.003), (1000.0, 6.0, 0.0008)):
+        opts = Options(lam=lam, nu=nu).resolve("surface")
+        expect = sched.tau_scale * (g / nu) * (lam * g / nu) ** sched.tau_power
+        assert expect < 1 / np.sqrt(L) and first_step(opts, L, g) == pytest.approx(expect, rel=1e-12)
+    # the outlier branch's small λ takes a smaller first step than the same ḡ at a large λ
+    small, large = (first_step(Options(lam=lam, nu=4.0).resolve("surface"), L, 0.003) for lam in (30.0, 1000.0))
+    assert small < large
+    # capped at the balanced step, which an input that is already a minimiser (ḡ = 0) takes
+    opts = Options(lam=1e4, nu=1.0).resolve("surface")
+    assert first_step(opts, L, 10.0) == first_step(opts, L, 0.0) == pytest.approx(1 / np.sqrt(L))
