@@ -77,7 +77,8 @@ def stop_point(rows):
 
 def run_case(name, V, F, family, solvers, budget):
     Vn = noisy_input(V, F, family)
-    ref = wf.Denoiser(F, len(V), backend="opencl", dtype="float64", displacement="free", polish=0, unfold=False)
+    ref = wf.Denoiser(F, len(V), backend="opencl", dtype="float64", displacement="free", polish=0, unfold=False,
+                      strength=1.0)  # the traces' model: one solve, no whiteness guard
     rres = ref.denoise(Vn, tol=1e-7, max_outer=budget["ref"])
     traces = {s: trace(Vn, F, s, budget[s]) for s in solvers}
     e_star = min([rres.energy[-1]] + [min(r[2] for r in t[0]) for t in traces.values()])
@@ -158,7 +159,8 @@ def main():
     write_report("convergence.md", "Convergence: energy gap against operator applications", [
         "W/Wᵀ pairs (iterations plus those of the convergence checks) and seconds until the relative energy "
         f"gap (E − E*)/E* stays ≤ {TARGET:g}; E* is the lowest energy reached, a float64 primal-dual run to a "
-        "certified 1e-7 included. Defaults (surface model, OpenCL, float32), solved without the refine stages. "
+        "certified 1e-7 included. Defaults (surface model, OpenCL, float32; the automatic parameters at strength 1, "
+        "one solve, with free displacement), solved without the refine stages. "
         "Last column: where the default stopping rule (duality gap ≤ 1e-4) stopped the primal-dual run. "
         "\"not reached\": not within the run's budget (primal-dual 100 outer iterations = 1,100 pairs, 80 at 655k; "
         "fast 400 = 2,400, 300 = 1,800 at 655k; paper 200 = 5,200, skipped at 655k; at 2.6M primal-dual 60 = 660 and fast 200 = 1,200).", "",
