@@ -5,11 +5,11 @@
 The default solver's work to the default tolerance (W/Wᵀ pairs, certificate included, until
 the certified relative gap is 1e-4), with the automatic parameters at strength 1, for candidate
 values of ``(Schedule.tau_scale, Schedule.tau_power)``: power 0 is the rule before (τ₀ = 3 ḡ/ν),
-power 1 scales the step with λḡ/ν; "balanced" is the cap τ₀ = 1/√L alone. Training split: procedural meshes (icospheres, tori) and three
-shared models (the bunny, the armadillo, the angel scan), seed 0. Report split: the other
-shared models (two scans, a sculpture, a CAD part), seed 1. Procedural meshes alone are not
-enough to fit on: they are regular and smooth, and the value they pick (1) takes up to 3× the
-best candidate's pairs on the angel scan. Noise families: the mixed protocol
+power 1 scales the step with λḡ/ν; "balanced" is the cap τ₀ = 1/√L alone. Training split:
+procedural meshes (icospheres, tori) and three shared models (the bunny, the armadillo, the
+angel scan), seed 0. Report split: the other shared models (two scans, a sculpture, a CAD
+part), seed 1. Procedural meshes alone are not enough to fit on: they are regular and smooth,
+and under mixed noise they prefer a smaller first step than the scans. Noise families: the mixed protocol
 (20 % impulses within ±1 edge, Gaussian 0.2 edges), low Gaussian noise (0.05 edges), light
 impulses (5 % within ±1 edge, Gaussian 0.02 edges) and tangential jitter (0.3 edges in the
 tangent plane, 0.05 edges along the normal). The fitted value minimises the worst ratio, over the
