@@ -264,6 +264,12 @@ def test_first_step_follows_the_fitted_rule_below_the_balanced_step():
     # the outlier branch's small λ takes a smaller first step than the same ḡ at a large λ
     small, large = (first_step(Options(lam=lam, nu=4.0).resolve("surface"), L, 0.003) for lam in (30.0, 1000.0))
     assert small < large
+    # an extreme λ takes the step of the nearest end of the range the rule was fitted on
+    from warpframe.solver import FIRST_STEP_RATIOS
+
+    opts = Options(lam=1e-8, nu=4.0).resolve("surface")
+    lo = sched.tau_scale * (0.003 / 4.0) * FIRST_STEP_RATIOS[0] ** sched.tau_power
+    assert first_step(opts, L, 0.003) == pytest.approx(lo, rel=1e-12)
     # capped at the balanced step, which an input that is already a minimiser (ḡ = 0) takes
     opts = Options(lam=1e4, nu=1.0).resolve("surface")
     assert first_step(opts, L, 10.0) == first_step(opts, L, 0.0) == pytest.approx(1 / np.sqrt(L))

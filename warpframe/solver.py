@@ -42,6 +42,10 @@ LANCZOS_STEPS = 15
 #: residual correlation is then within 0.008 of the converged solve's, and the guard keeps the
 #: same strength in 375 of 378 cells (bench/results/guard.md).
 GUARD_SCREEN_TOL = 1e-3
+#: The range of λḡ/ν that the first step's rule holds on (solver.first_step): it was fitted where
+#: λḡ/ν is 0.008-0.3, and outside this range the nearest end stands in (an extreme λ or ν would
+#: otherwise take a vanishing first step, or one past the balanced one).
+FIRST_STEP_RATIOS = (0.002, 1.0)
 
 
 class DivergenceError(FloatingPointError):
@@ -191,15 +195,17 @@ def first_step(opts: Options, lipschitz_w: float, mean_group_norm: float) -> flo
     the distance is the dual's also depends on the dimensionless λḡ/ν, which the automatic
     parameters set about 5× smaller under outliers (small λ, the dual spread over flat regions)
     than without; tau_scale and tau_power are fitted on a training split of procedural and shared
-    meshes under four noise families (docs/design.md §3b, bench/results/first_step.md). An input
-    with ḡ = 0 (already a minimiser) takes the balanced step."""
+    meshes under four noise families (docs/design.md §3b, bench/results/first_step.md), and
+    λḡ/ν is held within FIRST_STEP_RATIOS. An input with ḡ = 0 (already a minimiser) takes
+    the balanced step."""
     balanced = 1.0 / math.sqrt(lipschitz_w)
     if not mean_group_norm > 0:
         return balanced
     sched = opts.schedule
     reach = mean_group_norm / opts.nu
     _, lam = fidelity_weights(opts.fidelity, opts.lam)
-    return min(sched.tau_scale * reach * (lam * reach) ** sched.tau_power, balanced)
+    ratio = min(max(lam * reach, FIRST_STEP_RATIOS[0]), FIRST_STEP_RATIOS[1])
+    return min(sched.tau_scale * reach * ratio ** sched.tau_power, balanced)
 
 
 class _AlmBlocks:
