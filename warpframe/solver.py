@@ -426,8 +426,8 @@ class Denoiser:
                 break
             tried = given.filled(chosen)
             screen = GUARD_SCREEN_TOL if 0 < i < len(strengths) - 1 else 0.0
-            res = self._surface_once(V, frame, tried, progress, callback, warm, screen)
-            solves, used, last, warm = solves + 1, strength, left, res._warm
+            res, warm = self._surface_once(V, frame, tried, progress, callback, warm, screen)
+            solves, used, last = solves + 1, strength, left
             pairs += res.operator_applications
             res.residual_correlation = residual_correlation(V, res.vertices, self.topology, frame=frame)
             if res.stopped or res.residual_correlation <= AUTO_RULE.max_residual_correlation:
@@ -435,10 +435,9 @@ class Denoiser:
         if screen and res.gap and res.gap[-1] <= screen and not (res.converged or res.stopped):
             # a screening solve kept: go on with it to ``tol``
             screened = res.operator_applications
-            res = self._surface_once(V, frame, tried, progress, callback, warm)
+            res, _ = self._surface_once(V, frame, tried, progress, callback, warm)
             pairs += res.operator_applications - screened
             res.residual_correlation = residual_correlation(V, res.vertices, self.topology, frame=frame)
-        del warm, res._warm  # the solver state's device arrays
         res.solves, res.operator_applications = solves, pairs
         res.noise = None if noise is None else noise.as_dict()
         res.params["auto"] = sorted(last) if last else False
@@ -450,15 +449,15 @@ class Denoiser:
         return res
 
     def _surface_once(self, V: np.ndarray, frame, given: Options, progress, callback, warm=None,
-                      stop_tol: float = 0.0) -> DenoiseResult:
+                      stop_tol: float = 0.0) -> tuple[DenoiseResult, "_Warm"]:
         """The surface model's solve and the refine stages, for options with every automatic
-        choice filled in; ``frame`` is ``component_normalization(V, self.topology)``. ``warm``
-        and ``stop_tol``: as in :meth:`_solve`."""
+        choice filled in; ``frame`` is ``component_normalization(V, self.topology)``. ``warm``,
+        ``stop_tol`` and what it returns: as in :meth:`_solve`."""
         opts = given.resolve("surface")
-        res = self._solve(V, opts, frame, "surface", progress, callback, warm, stop_tol)
+        res, warm = self._solve(V, opts, frame, "surface", progress, callback, warm, stop_tol)
         res.vertices = refine(V, res.vertices, self.topology, polish=opts.polish, sharpness=opts.sharpness,
                               displacement=opts.displacement, unfold_folds=opts.unfold, pin_boundary=opts.pin_boundary)
-        return res
+        return res, warm
 
     def denoise_field(self, values, options: Options | None = None, *, progress: bool = False, callback=None,
                       **overrides) -> DenoiseResult:
@@ -470,8 +469,7 @@ class Denoiser:
         F2 = F[:, None] if arr.ndim == 1 else F
         opts = _merge(options or self.options, overrides).resolve("field")
         frame = field_normalization(F2, self.topology) if opts.normalize else None
-        res = self._solve(F2, opts, frame, "field", progress, callback)
-        del res._warm
+        res, _ = self._solve(F2, opts, frame, "field", progress, callback)
         res.vertices = res.vertices.astype(_output_dtype(arr), copy=False)
         if arr.ndim == 1:
             res.vertices = res.vertices[:, 0]
@@ -494,12 +492,12 @@ class Denoiser:
         return self._meshes[key]
 
     def _solve(self, S, opts: Options, frame, kind: str, progress, callback, warm=None,
-               stop_tol: float = 0.0) -> DenoiseResult:
+               stop_tol: float = 0.0) -> tuple[DenoiseResult, "_Warm"]:
         """The model's solve of ``S`` in ``frame``, its (centre, scale) normalisation (used when
-        ``opts.normalize``); ``stop_tol``: as in :func:`iterate`. The result's ``_warm`` holds
-        the solve's state. ``warm``, the ``_warm`` of an earlier solve of the same ``S`` with the
-        same options but for λ and ν, is started from (its iterate and dual); with the same λ
-        and ν too, that solve is gone on with (its result, and the step it stopped at)."""
+        ``opts.normalize``); ``stop_tol``: as in :func:`iterate`. Returns the result and the
+        solve's state. ``warm``, the state of an earlier solve of the same ``S`` with the same
+        options but for λ and ν, is started from (its iterate and dual); with the same λ and ν
+        too, that solve is gone on with (its result, and the step it stopped at)."""
         centre, scale = frame if opts.normalize else (np.zeros(S.shape[1]), 1.0)
         Sn = normalize(S, centre, scale)
         tables = self._tables(opts)
@@ -511,7 +509,7 @@ class Denoiser:
             state = warm.state
             if not resume:
                 state.retarget(lam=lam_eff, nu=opts.nu)
-            E0 = warm.initial_energy * (opts.nu / warm.nu)  # E(S̃) = ν Σ ‖W_high S̃‖: no fidelity term
+            E0 = warm.result.initial_energy * (opts.nu / warm.nu)  # E(S̃) = ν Σ ‖W_high S̃‖: no fidelity term
         else:
             state = tables.backend.solver(tables.mesh, Sn, lam=lam_eff, nu=opts.nu, w1=w1, group=opts.group,
                                           odd_weight=opts.odd_weight)
@@ -527,8 +525,7 @@ class Denoiser:
                             progress=progress, callback=callback, step=warm.step if resume else None,
                             stop_tol=stop_tol)
         res.vertices = denormalize(out, centre, scale)
-        res._warm = _Warm(state, same, E0, lam_eff, opts.nu, step, res)
-        return res
+        return res, _Warm(state, same, lam_eff, opts.nu, step, res)
 
 
 @dataclass
@@ -537,11 +534,10 @@ class _Warm:
 
     state: object
     same: tuple  # what a repeat must share: the tables, the ℓ1 fidelity weight, the group, ω, the frame
-    initial_energy: float  # E(S̃)
     lam: float
     nu: float
     step: object  # the step to go on with (iterate)
-    result: "DenoiseResult"
+    result: "DenoiseResult"  # its initial_energy is E(S̃)
 
 
 @dataclass
