@@ -41,8 +41,39 @@ def _skip_no_fp64(backend, device, dtype):
 
 
 def test_opencl_runs_in_this_suite():
-    # CI installs PoCL through the test extra: the OpenCL tests must not silently vanish
-    assert has_opencl(), "no OpenCL device found: install pocl-binary-distribution"
+    # CI installs PoCL through the test extra (and Debian's where the wheel's cannot build for
+    # the CPU, .ci/run): the OpenCL tests must not silently vanish there
+    import os
+
+    from warpframe.backends import opencl as ob
+
+    broken = ob.unusable_devices()
+    if not has_opencl() and broken and not os.environ.get("CI"):
+        pytest.skip("no OpenCL device here builds kernels, so the OpenCL tests cannot run: " + "; ".join(broken)
+                    + " (apt install pocl-opencl-icd gives a PoCL that builds; CI fails here instead)")
+    assert has_opencl(), f"no OpenCL device builds kernels: {broken or 'none found'}; install pocl-binary-distribution"
+
+
+def test_a_device_whose_compiler_fails_is_passed_over_with_its_reason(monkeypatch):
+    # the PoCL wheel lists a Zen 5 CPU but cannot compile for it: "auto" must fall back on
+    # Warp, and asking for OpenCL must name the compiler's error and the way out
+    from warpframe.backends import opencl as ob
+
+    class Platform:
+        version = "OpenCL 3.0 PoCL 3.0-rc2  Linux, Release, RELOC, LLVM 14.0.6, SLEEF, DISTRO"
+
+    class Device:
+        name, platform, type, int_ptr = "pthread-AMD EPYC", Platform(), 2, -1
+
+    monkeypatch.setattr(ob, "_all_devices", lambda: [Device()])
+    monkeypatch.setitem(ob._failures, -1, "error: unknown target CPU 'generic'")
+    assert ob.list_devices() == [] and not ob.available()
+    assert ob.unusable_devices() == [
+        "pthread-AMD EPYC (PoCL 3.0-rc2, LLVM 14.0.6): error: unknown target CPU 'generic'"]
+    if not wb.cuda_available():
+        assert warpframe.backends.resolve("auto") == "warp"
+    with pytest.raises(ValueError, match=r"unknown target CPU 'generic'.*pocl-opencl-icd.*backend='warp'"):
+        ob.pick_device(None)
 
 
 @parametrize_backends

@@ -11,6 +11,8 @@ import warpframe as wf
 from warpframe.meshes import cad_part, icosphere, tri_grid
 from warpframe.topology import NONMANIFOLD, build_topology
 
+from backends import fast_backends
+
 
 def noisy_grid(seed=0):
     V, F = tri_grid(8, 8)
@@ -124,7 +126,7 @@ def test_huge_valence_fan():
     F = np.stack([np.zeros(k, int), 1 + np.arange(k), 1 + (np.arange(k) + 1) % k], 1)
     t = build_topology(F, len(V))
     assert t.valence[0] == k and t.neighbors.shape[0] == 4 * k  # CSR stays O(E)
-    for backend in ["numpy", "warp", "opencl"]:
+    for backend in ["numpy"] + sorted({b for b, _ in fast_backends()}):
         finite_result(V, F, backend=backend)
 
 
@@ -192,7 +194,7 @@ _DET = (
 )
 
 
-@pytest.mark.parametrize("backend", ["warp", "opencl"])
+@pytest.mark.parametrize("backend", sorted({b for b, _ in fast_backends()}))
 def test_bitwise_identical_across_processes(backend, tmp_path):
     # run outside the checkout so that the subprocess imports the installed package
     outs = [subprocess.run([sys.executable, "-c", _DET, backend], capture_output=True, text=True, check=True,

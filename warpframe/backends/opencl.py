@@ -10,6 +10,7 @@ global size is padded to the work-group size, so any n works.
 from __future__ import annotations
 
 import os
+import re
 from importlib import resources
 from pathlib import Path
 
@@ -25,6 +26,8 @@ LOCAL = 64
 DEFAULT_LAYOUT = "csr"
 _programs: dict = {}
 _contexts: dict = {}
+_failures: dict = {}
+PROBE_SOURCE = "__kernel void probe(__global float *a) { a[get_global_id(0)] += 1.0f; }"
 
 
 def _cl():
@@ -41,8 +44,7 @@ def _cl():
     return cl
 
 
-def list_devices() -> list:
-    """All OpenCL devices, GPUs first."""
+def _all_devices() -> list:
     cl = _cl()
     try:
         platforms = cl.get_platforms()
@@ -52,11 +54,62 @@ def list_devices() -> list:
     return sorted(devs, key=lambda d: 0 if d.type & cl.device_type.GPU else 1)
 
 
+def build_failure(dev) -> str | None:
+    """None when ``dev``'s compiler builds a kernel, else the first line of its error (memoised
+    per device; the probe's context is kept for :func:`context`).
+
+    A platform can list a device that cannot compile: the PoCL wheel's LLVM 14 does not know
+    CPUs newer than itself (AMD Zen 5 among them), names them ``generic`` and fails every
+    build with "unknown target CPU 'generic'". A newer PoCL (Debian's ``pocl-opencl-icd``)
+    builds there.
+    """
+    key = dev.int_ptr
+    if key not in _failures:
+        cl = _cl()
+        try:
+            ctx = cl.Context([dev])
+            cl.Program(ctx, PROBE_SOURCE).build()
+        except cl.Error as exc:
+            lines = [ln.strip() for ln in str(exc).splitlines() if "error" in ln.lower()]
+            _failures[key] = (lines[-1] if lines else str(exc).splitlines()[0])[:200]
+        else:
+            _failures[key] = None
+            _contexts.setdefault(key, (ctx, cl.CommandQueue(ctx, dev), dev))
+    return _failures[key]
+
+
+def list_devices() -> list:
+    """The OpenCL devices that can build kernels, GPUs first (what ``device=`` indexes)."""
+    return [d for d in _all_devices() if build_failure(d) is None]
+
+
+def unusable_devices() -> list[str]:
+    """'device (platform): why' for each listed device whose compiler fails."""
+    out = []
+    for d in _all_devices():
+        if build_failure(d) is not None:
+            version = d.platform.version.split()
+            llvm = re.search(r"LLVM [\d.]+", d.platform.version)
+            line = (f"{d.name.strip()} ({' '.join(version[2:4])}{', ' + llvm.group(0) if llvm else ''}): "
+                    f"{build_failure(d)}")
+            out += [line] if line not in out else []
+    return out
+
+
 def available() -> bool:
     try:
         return bool(list_devices())
     except ImportError:
         return False
+
+
+def _none_usable() -> str:
+    broken = unusable_devices()
+    if not broken:
+        return ("No OpenCL platform found: pip install pocl-binary-distribution (a CPU OpenCL driver), "
+                "or install your GPU vendor's OpenCL runtime.")
+    return ("No OpenCL device here can build kernels: " + "; ".join(broken) + ". Install a PoCL whose LLVM "
+            "knows this CPU (Debian and Ubuntu: apt install pocl-opencl-icd), or use backend='warp'.")
 
 
 def pick_device(device):
@@ -65,10 +118,7 @@ def pick_device(device):
     cl = _cl()
     devs = list_devices()
     if not devs:
-        raise RuntimeError(
-            "No OpenCL platform found: pip install pocl-binary-distribution (a CPU OpenCL driver), "
-            "or install your GPU vendor's OpenCL runtime."
-        )
+        raise ValueError(_none_usable())  # as Warp does for a missing CUDA device: the CLI exits 2
     if device is None:
         spec = os.environ.get("PYOPENCL_CTX")
         if spec:
@@ -80,6 +130,10 @@ def pick_device(device):
                 raise ValueError(f"PYOPENCL_CTX={spec!r} selects no OpenCL device ({exc}); platforms: {found}. "
                                  "Set it to PLATFORM[:DEVICE] (indices or name fragments, e.g. '0' or '0:0'), "
                                  "unset it, or pass --device.") from None
+            why = build_failure(ctx.devices[0])
+            if why is not None:
+                raise ValueError(f"PYOPENCL_CTX={spec!r} selects {ctx.devices[0].name.strip()!r}, which cannot build "
+                                 f"kernels ({why}); select another device or unset it.")
             return ctx.devices[0], ctx
         return devs[0], None
     if isinstance(device, (int, np.integer)) and not isinstance(device, bool):
