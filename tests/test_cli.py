@@ -270,12 +270,14 @@ def test_ctrl_c_at_any_moment_exits_130_with_one_line(tmp_path, delay):
         proc.kill()
         proc.communicate()
         pytest.fail(f"SIGINT at {delay} s was swallowed: the run was still going 90 s later")
-    if proc.returncode == -signal.SIGINT and "Traceback" in err and "warpframe/cli.py" not in err:
-        # Python's own KeyboardInterrupt before the first line of warpframe/cli.py ran: in the
-        # interpreter's start-up, or in `import warpframe` (the package __init__, which `-m` and
-        # the console script run first and which imports NumPy and SciPy): out of the CLI's reach.
-        where = "`import warpframe`" if "warpframe/__init__.py" in err else "start-up or runpy"
-        pytest.xfail(f"SIGINT at {delay} s landed in {where}, before the first line of warpframe/cli.py")
+    if proc.returncode == -signal.SIGINT and "Traceback" in err and ", in main" not in err:
+        # Python's own KeyboardInterrupt before warpframe.cli.main ran: in the interpreter's
+        # start-up, in `import warpframe` (the package __init__, which `-m` and the console script
+        # run first and which imports NumPy and SciPy), or in cli.py's own standard-library
+        # imports: out of the CLI's reach.
+        where = ("`import warpframe`" if "warpframe/__init__.py" in err
+                 else "cli.py's imports" if "warpframe/cli.py" in err else "start-up or runpy")
+        pytest.xfail(f"SIGINT at {delay} s landed in {where}, before warpframe.cli.main ran")
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert proc.returncode == 130, err
     assert lines == ["warpframe: interrupted"], err

@@ -649,16 +649,16 @@ def _first_line(exc) -> str:
 
 def main(argv=None) -> int:
     guard = _InterruptGuard()
-    with guard, _quiet_libraries(), _native_stderr_held():
-        try:
+    try:  # around the context managers too: a SIGINT may land while they set up or restore
+        with guard, _quiet_libraries(), _native_stderr_held():
             code = _run(argv)
             if guard.interrupted:  # a library swallowed the KeyboardInterrupt: still an interrupt
                 raise KeyboardInterrupt
             return code
-        except KeyboardInterrupt:
-            guard.finishing = True
-            print("warpframe: interrupted", file=sys.stderr)
-            return EXIT_INTERRUPT
+    except KeyboardInterrupt:
+        guard.finishing = True
+        print("warpframe: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPT
 
 
 def _run(argv) -> int:
