@@ -16,7 +16,8 @@ that run them (whichever of them the package in use has):
 - initial energy: E(S̃), on the device (`SolverState.energy`) or, before that, on the host
   (`energy_terms` with its `FrameOps`);
 - solve: `iterate`, the primal-dual or ALM loop;
-- refine: `refine`, the normals, polish and displacement stages;
+- refine: `refine`, the normals, polish and displacement stages (on the host), or
+  `DeviceSolver.refined` (their kernels on the backend);
 - whiteness: `residual_correlation`, the whiteness guard's test after each solve;
 - other: the rest of the wall time (normalisation, validation, downloads).
 
@@ -50,6 +51,7 @@ WRAPPED = (
     ("initial energy", "warpframe.solver", "FrameOps"),
     ("solve", "warpframe.solver", "iterate"),
     ("refine", "warpframe.solver", "refine"),
+    ("refine", "warpframe.backends.core", "DeviceSolver.refined"),
     ("whiteness", "warpframe.solver", "residual_correlation"),
 )
 

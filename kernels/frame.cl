@@ -563,6 +563,82 @@ __kernel void pd_gap(int n, int q, __global const REAL *Ht, __global const REAL 
     energy_v[v] = e;
 }
 
+/* ------------------------------------------------------------------ refine stages */
+/* The stages after the solve on vertex positions, one lane each (q = 1), in the solver's frame
+ * (see warp_kernels.py; warpframe/refine.py is their float64 oracle). */
+
+/* P = S~ + X, the solved positions; S~ itself at the vertices fixed marks (a pinned rim). */
+__kernel void refine_start(int n, __global const REAL *St, __global const REAL *X, __global const int *fixed,
+                           __global REAL *P) {
+    int v = get_global_id(0);
+    if (v >= n) return;
+    STORE(fixed[v] != 0 ? LOAD(St, v) : LOAD(St, v) + LOAD(X, v), P, v);
+}
+
+/* Area-weighted unit vertex normals of P (zero where undefined) over v's faces
+ * vf_faces[vf_offsets[v] .. vf_offsets[v + 1]), whose corners are tri[3f .. 3f + 3). */
+__kernel void vertex_normals(int n, __global const REAL *P, __global const int *vf_offsets,
+                             __global const int *vf_faces, __global const int *tri, __global REAL *N) {
+    int v = get_global_id(0);
+    if (v >= n) return;
+    real3 s = (real3)(0);
+    for (int k = vf_offsets[v]; k < vf_offsets[v + 1]; ++k) {
+        int f = vf_faces[k];
+        real3 a = LOAD(P, tri[3 * f]);
+        s += cross(LOAD(P, tri[3 * f + 1]) - a, LOAD(P, tri[3 * f + 2]) - a);
+    }
+    REAL r = length(s);
+    STORE(r > (REAL)0 ? s / r : s, N, v);
+}
+
+/* out = S~ + N N^T (P - S~): only the motion along the vertex normal N; P where N is zero. */
+__kernel void normal_displacement(int n, __global const REAL *St, __global const REAL *P, __global const REAL *N,
+                                  __global REAL *out) {
+    int v = get_global_id(0);
+    if (v >= n) return;
+    real3 nv = LOAD(N, v), p = LOAD(P, v);
+    if (dot(nv, nv) > (REAL)0) {
+        real3 s = LOAD(St, v);
+        p = s + dot(nv, p - s) * nv;
+    }
+    STORE(p, out, v);
+}
+
+/* The polish's neighbour weights max(n_v . n_j, 0)^sharpness + 1e-12, each row divided by its
+ * sum, at v's CSR positions offsets[v] + j (in either table layout); sharpness 0: uniform. */
+__kernel void umbrella_weights(int n, __global const REAL *N, __global const int *offsets, __global const int *nbrs,
+                               REAL sharpness, __global REAL *wts) {
+    int v = get_global_id(0);
+    if (v >= n) return;
+    int row = row_of(offsets, nbrs, v), start = offsets[v], deg = offsets[v + 1] - start;
+    real3 nv = LOAD(N, v);
+    REAL total = 0;
+    for (int j = 0; j < deg; ++j) {
+        REAL c = clamp(dot(nv, LOAD(N, nbrs[entry_at(v, j, row)])), (REAL)0, (REAL)1);
+        REAL w = pow(c, sharpness) + (REAL)1e-12;
+        wts[start + j] = w;
+        total += w;
+    }
+    for (int j = 0; j < deg; ++j) wts[start + j] /= total;
+}
+
+/* out = P + c (sum_j w_vj P_j - P) at the vertices that move (valence > 0, not fixed), P
+ * elsewhere: one half of a Taubin lambda|mu step. */
+__kernel void taubin_step(int n, __global const REAL *P, __global const int *offsets, __global const int *nbrs,
+                          __global const REAL *wts, __global const int *fixed, REAL c, __global REAL *out) {
+    int v = get_global_id(0);
+    if (v >= n) return;
+    real3 p = LOAD(P, v);
+    int start = offsets[v], deg = offsets[v + 1] - start;
+    if (deg > 0 && fixed[v] == 0) {
+        int row = row_of(offsets, nbrs, v);
+        real3 m = (real3)(0);
+        for (int j = 0; j < deg; ++j) m += wts[start + j] * LOAD(P, nbrs[entry_at(v, j, row)]);
+        p = p + c * (m - p);
+    }
+    STORE(p, out, v);
+}
+
 /* ------------------------------------------------------------------ small helpers */
 
 /* out[c] = sum x[c*block : (c+1)*block] over the first n entries of x, in a fixed order; one

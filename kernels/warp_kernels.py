@@ -805,6 +805,103 @@ def pd_gap(
     energy_v[v] = e
 
 
+# ----------------------------------------------------------------------------- refine stages
+# The stages after the solve on vertex positions, one lane each (q = 1), in the solver's frame;
+# warpframe/refine.py is their float64 oracle on the host.
+
+
+@wp.kernel
+def refine_start(n: int, St: wp.array2d(dtype=Any), X: wp.array2d(dtype=Any), fixed: IntArray,
+                 P: wp.array2d(dtype=Any)):
+    """P = S̃ + X, the solved positions; S̃ itself at the vertices ``fixed`` marks (a pinned rim)."""
+    v = wp.tid()
+    if v >= n:
+        return
+    if fixed[v] != 0:
+        P[v, 0] = St[v, 0]
+    else:
+        P[v, 0] = St[v, 0] + X[v, 0]
+
+
+@wp.kernel
+def vertex_normals(n: int, P: wp.array2d(dtype=Any), vf_offsets: IntArray, vf_faces: IntArray, tri: IntArray,
+                   N: wp.array2d(dtype=Any)):
+    """Area-weighted unit vertex normals of P (zero where undefined): the sum of the cross
+    products of v's faces ``vf_faces[vf_offsets[v]:vf_offsets[v + 1]]``, whose corners are
+    ``tri[3f:3f + 3]``."""
+    v = wp.tid()
+    if v >= n:
+        return
+    s = P.dtype()
+    for k in range(vf_offsets[v], vf_offsets[v + 1]):
+        f = vf_faces[k]
+        a = P[tri[3 * f], 0]
+        s += wp.cross(P[tri[3 * f + 1], 0] - a, P[tri[3 * f + 2], 0] - a)
+    r = wp.length(s)
+    if r > type(r)(0.0):
+        s = s / r
+    N[v, 0] = s
+
+
+@wp.kernel
+def normal_displacement(n: int, St: wp.array2d(dtype=Any), P: wp.array2d(dtype=Any), N: wp.array2d(dtype=Any),
+                        out: wp.array2d(dtype=Any)):
+    """out = S̃ + N Nᵀ(P − S̃): only the motion along the vertex normal N; P where N is zero."""
+    v = wp.tid()
+    if v >= n:
+        return
+    nv = N[v, 0]
+    p = P[v, 0]
+    if wp.dot(nv, nv) > type(p[0])(0.0):
+        s = St[v, 0]
+        p = s + wp.dot(nv, p - s) * nv
+    out[v, 0] = p
+
+
+@wp.kernel
+def umbrella_weights(n: int, N: wp.array2d(dtype=Any), offsets: IntArray, nbrs: IntArray, sharpness: Any,
+                     wts: wp.array(dtype=Any)):
+    """The polish's neighbour weights ``max(n_v·n_j, 0)^sharpness + 1e-12``, each row divided by
+    its sum, at v's CSR positions ``offsets[v] + j`` (in either table layout); sharpness 0 gives
+    the uniform umbrella."""
+    v = wp.tid()
+    if v >= n:
+        return
+    row = row_of(offsets, nbrs, v)
+    start = offsets[v]
+    deg = offsets[v + 1] - start
+    nv = N[v, 0]
+    zero = type(sharpness)(0.0)
+    total = zero
+    for j in range(deg):
+        c = wp.clamp(wp.dot(nv, N[nbrs[entry_at(v, j, row)], 0]), zero, type(sharpness)(1.0))
+        w = wp.pow(c, sharpness) + type(sharpness)(1e-12)
+        wts[start + j] = w
+        total += w
+    for j in range(deg):
+        wts[start + j] = wts[start + j] / total
+
+
+@wp.kernel
+def taubin_step(n: int, P: wp.array2d(dtype=Any), offsets: IntArray, nbrs: IntArray, wts: wp.array(dtype=Any),
+                fixed: IntArray, c: Any, out: wp.array2d(dtype=Any)):
+    """out = P + c (Σ_j w_vj P_j − P) at the vertices that move (valence > 0, not ``fixed``), P
+    elsewhere: one half of a Taubin λ|μ step."""
+    v = wp.tid()
+    if v >= n:
+        return
+    p = P[v, 0]
+    start = offsets[v]
+    deg = offsets[v + 1] - start
+    if deg > 0 and fixed[v] == 0:
+        row = row_of(offsets, nbrs, v)
+        m = P.dtype()
+        for j in range(deg):
+            m += wts[start + j] * P[nbrs[entry_at(v, j, row)], 0]
+        p = p + c * (m - p)
+    out[v, 0] = p
+
+
 # ----------------------------------------------------------------------------- small helpers
 
 
@@ -837,6 +934,11 @@ def _declare_overloads():
         wp.overload(pd_dual, {"Ht": v3, "Xb": v2, "y2": v3, "params": a1, "steps": a1, "cb": v3})
         wp.overload(pd_primal, {"cb": v3, "params": a1, "steps": a1, "X": v2, "Xb": v2})
         wp.overload(pd_gap, {"Ht": v3, "X": v2, "cb": v3, "y2": v3, "params": a1})
+        wp.overload(refine_start, {"St": v2, "X": v2, "P": v2})
+        wp.overload(vertex_normals, {"P": v2, "N": v2})
+        wp.overload(normal_displacement, {"St": v2, "P": v2, "N": v2, "out": v2})
+        wp.overload(umbrella_weights, {"N": v2, "sharpness": T, "wts": a1})
+        wp.overload(taubin_step, {"P": v2, "wts": a1, "c": T, "out": v2})
 
 
 _declare_overloads()

@@ -12,6 +12,7 @@ from warpframe.kernels.layout import ELL_K, ELL_SLICE, LAYOUTS
 from warpframe.meshes import icosphere
 from warpframe.model import FrameOps, energy_terms, largest_eigenvalue, odd_weights, project
 from warpframe.options import fidelity_weights
+from warpframe.refine import TAUBIN_LAMBDA, TAUBIN_MU, refine
 from warpframe.solver import LANCZOS_STEPS, pd_steps
 from warpframe.topology import build_topology
 
@@ -474,3 +475,35 @@ def test_operator_norm_estimate_is_within_one_percent_below_the_dense_norm(backe
     est = be.solver(be.mesh(topo, device=device, dtype=np.float64), V, lam=1.0, nu=1.0, w1=1.0, group="coordinate",
                     odd_weight=1.0).op_norm_sq(LANCZOS_STEPS, 0)
     assert exact * 0.99 <= est <= exact * (1 + 1e-9)
+
+
+@pytest.mark.parametrize("backend, device", BACKENDS, ids=IDS)
+@pytest.mark.parametrize("layout", LAYOUTS)
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_refine_stages_on_the_device_match_the_host_oracle(backend, device, layout, dtype):
+    # vertex normals, polish and normal displacement as kernels, against warpframe.refine on the
+    # same solved positions: rims, a non-manifold vertex, an isolated one and rows longer than
+    # the padded table's slots; the solver state stays as it was
+    _skip_no_fp64(backend, device, dtype)
+    V, F = high_valence_mesh()
+    topo = build_topology(F, len(V))
+    noisy = V + 0.05 * np.random.default_rng(7).standard_normal(V.shape)
+    be = warpframe.backends.get(backend)
+    st = be.solver(be.mesh(topo, device=device, dtype=dtype, layout=layout), noisy, lam=30.0, nu=3.0, w1=1.0,
+                   group="vertex", odd_weight=0.0)
+    st.pd_iterations(pd_steps(0.02, 1.2, 30.0, 6))
+    solved = st.result()
+    assert rel(solved, noisy) > 1e-4
+    tol = {np.float32: 2e-4, np.float64: 1e-10}[dtype]  # float32: of the positions, up to 20 from the origin
+    alone = topo.valence == 0  # the isolated vertex: no stage moves it
+    assert np.count_nonzero(alone) == 1
+    for stages in (dict(polish=8, sharpness=8.0, displacement="normal", pin_boundary=False),
+                   dict(polish=3, sharpness=0.0, displacement="free", pin_boundary=True),
+                   dict(polish=2, sharpness=3.0, displacement="free", pin_boundary=False),
+                   dict(polish=0, sharpness=8.0, displacement="normal", pin_boundary=True)):
+        want = refine(noisy, solved, topo, **stages)
+        got = noisy + st.refined(**stages, lam=TAUBIN_LAMBDA, mu=TAUBIN_MU)
+        assert rel(want, solved) > 1e-4, stages  # the stages do move the vertices
+        assert rel(got - solved, want - solved) < tol, stages
+        assert np.array_equal(got[alone], noisy[alone]) and np.array_equal(want[alone], noisy[alone])
+    assert np.array_equal(st.result(), solved)

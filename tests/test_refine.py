@@ -106,7 +106,8 @@ def test_normal_displacement_beats_the_free_minimiser(noisy_torus):
     assert normal.params["displacement"] == "normal" and free.params["displacement"] == "free"
     # the regulariser evens out the sampling, which costs vertex accuracy: measured +8.2 dB
     assert wf.snr(normal.vertices, V) > wf.snr(free.vertices, V) + 3.0
-    np.testing.assert_allclose(normal.vertices, normal_displacement(noisy, free.vertices, F), atol=1e-12)
+    # the fast backends run the stage as a kernel on float32 positions in the solver's frame
+    np.testing.assert_allclose(normal.vertices, normal_displacement(noisy, free.vertices, F), atol=1e-6)
 
 
 def test_polish_lowers_the_normal_error_on_a_fine_smooth_surface():

@@ -13,8 +13,9 @@
   paper's noise model, act along the normal. With this stage the sampling of the input surface
   is kept.
 
-Both stages are O(n) on the host (SciPy sparse); they are measured against the plain model in
-``bench/results/quality.md``.
+Both stages are O(n), here on the host in float64 (SciPy sparse): the numpy backend's path, and
+the oracle of the kernels that the fast backends run instead (``DeviceSolver.refined``,
+docs/design.md §5). They are measured against the plain model in ``bench/results/quality.md``.
 """
 
 from __future__ import annotations

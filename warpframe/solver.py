@@ -29,7 +29,7 @@ from .estimate import AUTO_RULE, automatic_estimate, residual_correlation
 from .metrics import surface_changes
 from .model import component_normalization, denormalize, field_normalization, normalize
 from .options import RESIDUAL_TOL, SCHEDULES, Options, Schedule, check_positive, fidelity_weights
-from .refine import refine
+from .refine import TAUBIN_LAMBDA, TAUBIN_MU, refine, unfold
 from .topology import Topology, build_topology, validate_vertices
 
 __all__ = ["DenoiseResult", "Denoiser", "DivergenceError", "SCHEDULES", "Schedule", "denoise", "denoise_field"]
@@ -455,8 +455,16 @@ class Denoiser:
         ``stop_tol`` and what it returns: as in :meth:`_solve`."""
         opts = given.resolve("surface")
         res, warm = self._solve(V, opts, frame, "surface", progress, callback, warm, stop_tol)
-        res.vertices = refine(V, res.vertices, self.topology, polish=opts.polish, sharpness=opts.sharpness,
-                              displacement=opts.displacement, unfold_folds=opts.unfold, pin_boundary=opts.pin_boundary)
+        stages = {"polish": opts.polish, "sharpness": opts.sharpness, "displacement": opts.displacement,
+                  "pin_boundary": opts.pin_boundary}
+        on_device = getattr(warm.state, "refined", None)  # the fast backends run the stages as kernels
+        if on_device is None or not opts.normalize or not (opts.polish or opts.displacement == "normal"
+                                                             or opts.pin_boundary):
+            res.vertices = refine(V, res.vertices, self.topology, **stages, unfold_folds=opts.unfold)
+        else:  # in the solver's frame, where the working precision holds the positions well
+            res.vertices = V + on_device(**stages, lam=TAUBIN_LAMBDA, mu=TAUBIN_MU) * res.model["frame"][1]
+            if opts.unfold:
+                res.vertices = unfold(V, res.vertices, self.topology)
         return res, warm
 
     def denoise_field(self, values, options: Options | None = None, *, progress: bool = False, callback=None,

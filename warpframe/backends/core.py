@@ -26,7 +26,7 @@ from ..kernels.filterbank import N_HIGH, N_ROWS, transposed_table
 from ..kernels.layout import ELL_K, ELL_SLICE, GROUP_CODES, LAYOUTS, PARAM_INDEX, PARAMS, STEPS
 from ..model import FrameOps, largest_eigenvalue
 from ..options import check_choice
-from ..topology import REGULAR, Topology, locality_permutation
+from ..topology import BOUNDARY, REGULAR, Topology, locality_permutation
 
 #: Entries per block of the fixed-order partial sums.
 BLOCK = 1024
@@ -248,6 +248,26 @@ class DeviceMesh:
         self.offsets, self.nbrs, self.rcode = (dev.array(a) for a in neighbour_tables(t, dev.layout))
         self.regular = dev.array((t.kind == REGULAR).astype(np.int32))
         self.MT = dev.array(transposed_table(dev.real))
+        self._faces = None
+
+    def face_tables(self):
+        """(tri, vf_offsets, vf_faces) int32 on the device, built on first use: the faces'
+        corners in the device's vertex order, and each vertex's faces as CSR rows (the refine
+        stages' vertex normals)."""
+        if self._faces is None:
+            n, F = self.n, self.topo.faces.astype(np.int64)
+            if 3 * len(F) >= INT32_MAX:
+                raise ValueError(f"Mesh too large for 32-bit kernel indices ({len(F)} faces).")
+            if self.perm is not None:
+                new_of_old = np.empty(n, dtype=np.int64)
+                new_of_old[self.perm] = np.arange(n)
+                F = new_of_old[F]
+            corners = F.reshape(-1)
+            offsets = np.zeros(n + 1, dtype=np.int64)
+            np.cumsum(np.bincount(corners, minlength=n), out=offsets[1:])
+            faces_of = np.argsort(corners, kind="stable") // 3  # each vertex's faces, in face order
+            self._faces = tuple(self.dev.array(a.astype(np.int32)) for a in (corners, offsets, faces_of))
+        return self._faces
 
     def to_device_order(self, a: np.ndarray) -> np.ndarray:
         return a if self.perm is None else a[self.perm]
@@ -365,6 +385,7 @@ class DeviceSolver:
         self._graphs: dict = {}  # captured launch sequences of this solve (CUDA), which hold its arrays
         self._steps = None  # device copy of the current block of primal-dual step rows
         self._xbar_from_x = True  # the next primal-dual block starts X̄ at X
+        self._refine_input = None  # S̃ for the refine stages, uploaded on first use
         self._columns_of_y2 = False  # whether cb holds the columns of y2 itself (after pd_dual, dual_step)
         self._bind_launches()
 
@@ -482,6 +503,49 @@ class DeviceSolver:
     def result(self) -> np.ndarray:
         """S̃ + X in float64 and the caller's order."""
         return self.S_noisy + self.mesh.download(self.X, self.d)
+
+    def refined(self, *, polish: int, sharpness: float, displacement: str, pin_boundary: bool, lam: float,
+                mu: float) -> np.ndarray:
+        """The refine stages of :func:`warpframe.refine.refine` (their float64 oracle), without
+        the fold guard, on the device from S̃ + X: the (n, 3) float64 displacement of the refined
+        positions from S̃, in the caller's order. The stages work on positions in the working
+        precision; the displacement is their difference from S̃ in that precision, which is
+        exact, so a vertex that no stage moves from S̃ gets 0. The state itself is left as it
+        is (a later solve may go on from it)."""
+        if self.d != 3:
+            raise ValueError(f"The refine stages work on vertex positions (3 columns), not {self.d}.")
+        m, dev, n = self.mesh, self.dev, self.n
+        tri, vf_offsets, vf_faces = m.face_tables()
+        if self._refine_input is None:  # S̃ in lanes of the working precision, on the host and the device
+            St32 = to_lanes(m.to_device_order(self.S_noisy), dev.real)
+            self._refine_input = (St32, dev.lanes(St32))
+        St32, St = self._refine_input
+        rim = (m.topo.kind == BOUNDARY) if pin_boundary else np.zeros(n, dtype=bool)
+        fixed = dev.array(m.to_device_order(rim).astype(np.int32))
+        P, Q, N = (dev.zeros((n, 1), dev.real, lanes=True) for _ in range(3))
+        wts = dev.zeros(max(m.topo.n_entries, 1), dev.real)
+
+        def along_normals(P, Q):  # Q = S̃ + N Nᵀ(P − S̃) with N the normals of P; returns (Q, P)
+            dev.bind("vertex_normals", n, [n, P, vf_offsets, vf_faces, tri, N]).run()
+            dev.bind("normal_displacement", n, [n, St, P, N, Q]).run()
+            return Q, P
+
+        dev.bind("refine_start", n, [n, St, self.X, fixed, P]).run()
+        if displacement == "normal":
+            P, Q = along_normals(P, Q)
+        if polish > 0:
+            if sharpness > 0:
+                dev.bind("vertex_normals", n, [n, P, vf_offsets, vf_faces, tri, N]).run()
+            dev.bind("umbrella_weights", n, [n, N, m.offsets, m.nbrs, float(sharpness), wts]).run()
+            steps = [dev.bind("taubin_step", n, [n, a, m.offsets, m.nbrs, wts, fixed, float(c), b])
+                     for a, b, c in ((P, Q, lam), (Q, P, mu))]
+            for _ in range(polish):
+                for step in steps:
+                    step.run()
+            if displacement == "normal":
+                P, Q = along_normals(P, Q)
+        moved = dev.read(P).reshape(n, 1, 3).astype(np.float64) - St32  # exact: both in the working precision
+        return m.to_caller_order(from_lanes(moved, 3))
 
     def dual(self) -> tuple[np.ndarray, np.ndarray]:
         return self.mesh.download(self.y1, self.d), self.mesh.download(self.y2, self.d)
