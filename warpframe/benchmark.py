@@ -65,10 +65,10 @@ def peak_rss_mb() -> float:
 def machine() -> dict:
     info = {"python": platform.python_version(), "machine": platform.machine(), "cores": os.cpu_count(), "gpu": "none"}
     try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                info["cpu"] = line.split(":", 1)[1].strip()
-                break
+        fields = dict(line.split(":", 1) for line in Path("/proc/cpuinfo").read_text().splitlines() if ":" in line)
+        fields = {k.strip(): v.strip() for k, v in fields.items()}
+        if "model name" in fields:  # the family tells CPU generations of one name apart (AMD 26: Zen 5)
+            info["cpu"] = fields["model name"] + (f" (family {fields['cpu family']})" if "cpu family" in fields else "")
     except OSError:
         pass
     try:
