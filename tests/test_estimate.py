@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import warpframe as wf
-from warpframe.estimate import AUTO_RULE, NoiseEstimate, residual_correlation
+from warpframe.estimate import AUTO_RULE, FIELD_RULE, NoiseEstimate, residual_correlation
 from warpframe.meshes import cad_part, icosphere, torus
 from warpframe.options import SURFACE
 from warpframe.topology import build_topology
@@ -265,3 +265,66 @@ def test_too_small_or_degenerate_meshes_take_the_fixed_defaults():
     flat = wf.denoise(np.zeros_like(V), F)  # every edge of length 0
     assert flat.noise is None and np.all(flat.vertices == 0.0)
     assert wf.denoise(V, F, auto=np.True_).params["auto"]  # NumPy booleans are booleans
+
+
+# --------------------------------------------------------------------------- functions on meshes
+
+
+def _field(V):
+    X = (V - V.min(axis=0)) / np.ptp(V, axis=0).max()
+    return np.sin(4 * X[:, 0]) + np.cos(3 * X[:, 1]) * X[:, 2]
+
+
+@pytest.mark.parametrize("sigma", [0.005, 0.02, 0.08])
+def test_field_gaussian_level_is_read_from_the_values(sphere, sigma):
+    f = _field(sphere[0])
+    g = wf.add_mixed_noise_field(f, impulse_ratio=0.0, sigma=sigma, seed=1)[0]
+    e = wf.estimate_field_noise(g, sphere[1])
+    assert e.sigma == pytest.approx(sigma, rel=0.1) and e.outlier_ratio < 0.03
+    assert e.scale == pytest.approx(np.ptp(g), rel=1e-12)
+    # scale-free: the same estimate, in the field's units, at any scale and offset
+    e2 = wf.estimate_field_noise(1e6 * g - 3e6, topology=build_topology(sphere[1], len(g)))
+    assert e2.sigma == pytest.approx(1e6 * e.sigma, rel=1e-6) and e2.outlier_ratio == pytest.approx(e.outlier_ratio)
+
+
+def test_field_outliers_are_counted_and_do_not_inflate_the_gaussian_level(sphere):
+    f = _field(sphere[0])
+    rng = np.random.default_rng(2)
+    g = f + 0.01 * rng.standard_normal(len(f))
+    hit = rng.random(len(f)) < 0.15
+    g[hit] += rng.choice([-1.0, 1.0], hit.sum()) * rng.uniform(0.3, 0.6, hit.sum())  # impulses of 30-60 σ
+    e = wf.estimate_field_noise(g, sphere[1])
+    assert e.outlier_ratio == pytest.approx(0.15, abs=0.03)
+    assert e.sigma == pytest.approx(0.01, rel=0.2)
+    with pytest.raises(ValueError, match="'values' has 5 rows"):
+        wf.estimate_field_noise(g[:5], topology=build_topology(sphere[1], len(g)))
+
+
+def test_denoise_field_chooses_from_the_estimate_and_explicit_values_win(sphere):
+    V, F = sphere
+    f = _field(V)
+    g = wf.add_mixed_noise_field(f, impulse_ratio=0.0, sigma=0.02, seed=4)[0]
+    auto = wf.denoise_field(g, F)
+    assert auto.params["auto"] == ["lam", "nu"] and auto.noise["sigma"] == pytest.approx(0.02, rel=0.1)
+    assert auto.params["lam"] == pytest.approx(FIELD_RULE.parameters(wf.estimate_field_noise(g, F))["lam"])
+    fixed = wf.denoise_field(g, F, auto=False)
+    assert fixed.params["auto"] is False and fixed.noise is None and fixed.params["lam"] == 11.0
+    given = wf.denoise_field(g, F, lam=5.0, nu=0.5)
+    assert given.params["auto"] is False and (given.params["lam"], given.params["nu"]) == (5.0, 0.5)
+    half = wf.denoise_field(g, F, nu=0.5)
+    assert half.params["auto"] == ["lam"] and half.params["nu"] == 0.5
+    assert not wf.Options(normalize=False).automatic("field") and not wf.Options(fidelity="l1").automatic("field")
+    stronger = wf.denoise_field(g, F, strength=4.0)
+    assert stronger.params["lam"] == pytest.approx(auto.params["lam"] / 4.0)
+
+
+def test_field_rule_is_the_committed_fit():
+    # the constants come from bench/field_params.py's fit, not from a hand
+    import json
+    from pathlib import Path
+
+    chosen = json.loads((Path(__file__).resolve().parents[1] / "bench" / "results" / "field_params.json")
+                        .read_text())["chosen"]
+    assert FIELD_RULE.outlier_ratio == chosen["threshold"]
+    assert (FIELD_RULE.lam_inliers, FIELD_RULE.nu_inliers) == tuple(map(float, chosen["inliers"].split(",")))
+    assert (FIELD_RULE.lam_outliers, FIELD_RULE.nu_outliers) == tuple(map(float, chosen["outliers"].split(",")))

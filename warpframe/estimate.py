@@ -163,17 +163,18 @@ def _estimate(V0: np.ndarray, topo: Topology, frame: tuple[np.ndarray, np.ndarra
                          isolated_outliers=isolated, outlier_tangent=tangent)
 
 
-def _topology(V: np.ndarray, faces, topology: Topology | None) -> Topology:
+def _topology(V: np.ndarray, faces, topology: Topology | None, caller: str = "estimate_noise",
+              name: str = "vertices") -> Topology:
     if topology is not None:
         if faces is not None:
-            raise TypeError("estimate_noise takes 'faces' or 'topology', not both.")
+            raise TypeError(f"{caller} takes 'faces' or 'topology', not both.")
         if not isinstance(topology, Topology):
             raise TypeError(f"Expected a warpframe Topology for 'topology', but got {type(topology).__name__}.")
         if topology.n_vertices != len(V):
-            raise ValueError(f"'vertices' has {len(V)} rows, but the topology has {topology.n_vertices} vertices.")
+            raise ValueError(f"'{name}' has {len(V)} rows, but the topology has {topology.n_vertices} vertices.")
         return topology
     if faces is None:
-        raise TypeError("estimate_noise needs 'faces' or 'topology'.")
+        raise TypeError(f"{caller} needs 'faces' or 'topology'.")
     return build_topology(validate_faces(faces, len(V)), len(V))
 
 
@@ -302,6 +303,98 @@ def _clean_edge_length(V, topo: Topology, sigma: float, tangential: float) -> fl
     return h * float(np.sqrt(max(1.0 - added / float(np.mean(sq)), 0.25)))
 
 
+# --------------------------------------------------------------------------- functions on meshes
+
+
+@dataclass(frozen=True)
+class FieldNoiseEstimate:
+    """Noise levels of a function on a mesh, in the function's own units
+    (:func:`estimate_field_noise`).
+
+    Attributes
+    ----------
+    sigma : float
+        Gaussian standard deviation, the root mean square over the columns of each column's.
+    outlier_ratio : float
+        Fraction of the values (vertices × columns) that are outliers beyond the Gaussian noise.
+    outlier_amplitude : float
+        Half-width of the outliers' (uniform) deviations from their neighbours' median.
+    scale : float
+        The largest column range of the values at the vertices some face references.
+    isolated_outliers : float
+        Fraction of the values that are outliers with no outlier among their neighbours (in
+        their column): impulses, not the lines of values that stand out along a jump of a
+        piecewise-constant function: under Gaussian noise alone 0–0.004 on
+        ``bench/field_params.py``'s cases, where the outlier ratio reads up to 0.036; with
+        impulses 0.008–0.057 on its report split.
+    """
+
+    sigma: float
+    outlier_ratio: float
+    outlier_amplitude: float
+    scale: float
+    isolated_outliers: float = 0.0
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def estimate_field_noise(values, faces=None, *, topology: Topology | None = None) -> FieldNoiseEstimate:
+    """Estimate the noise of a function on a mesh from its noisy values alone.
+
+    The same statistics as :func:`estimate_noise`, on the values instead of the heights along
+    the normals: each value's deviation from its neighbours' median, fitted by a Gaussian +
+    uniform mixture, gives the outliers; the bi-Laplacian residual of the values with their
+    outliers replaced by that median, over its per-vertex noise gain, gives the Gaussian level
+    by its median absolute deviation (Donoho–Johnstone's estimate, on the mesh).
+
+    Parameters
+    ----------
+    values : (n,) or (n, d) float
+    faces : (m, 3) int
+        Triangles (or give ``topology``).
+    topology : Topology, optional
+
+    Examples
+    --------
+    >>> f = np.sin(3 * V[:, 0]) + 0.05 * np.random.default_rng(0).standard_normal(len(V))
+    >>> wf.estimate_field_noise(f, F).sigma  # about 0.05
+    """
+    arr = np.asarray(values)
+    X = validate_vertices(arr, name="values", ncols=None)
+    X = X[:, None] if X.ndim == 1 else X
+    topo = _topology(X, faces, topology, "estimate_field_noise", "values")
+    return _field_estimate(np.asarray(X, dtype=np.float64), topo)
+
+
+def _field_estimate(X: np.ndarray, topo: Topology) -> FieldNoiseEstimate:
+    active = topo.valence > 0
+    if not np.any(active):
+        raise ValueError("The mesh has no edges: noise levels cannot be estimated on isolated vertices.")
+    scale = float(np.max(np.ptp(X[active], axis=0)))
+    if not (np.isfinite(scale) and scale > 0):
+        return FieldNoiseEstimate(sigma=0.0, outlier_ratio=0.0, outlier_amplitude=0.0, scale=0.0)
+    Z = X / scale  # any value scale, with no overflow in the squares
+    P = umbrella(topo)
+    L2, gain = _bilaplacian(topo, P, active)
+    rows, nbrs = topo.row_of_entries(), topo.neighbors.astype(np.int64)
+    d = Z.shape[1]
+    dev = np.stack([_row_medians(Z[rows, c] - Z[nbrs, c], topo.offsets) for c in range(d)], axis=1)
+    levels = np.array([_robust_scale((L2 @ Z[:, c])[active] / gain) for c in range(d)])
+    unit = np.where(levels > TINY_LEVEL, levels, TINY_LEVEL)  # each column's deviations in its own level
+    heights = (dev / unit).T.ravel()
+    ratio, amplitude, outlier = _outlier_mixture(heights, np.tile(active, d), 1.0)
+    flagged = outlier.reshape(d, -1).T
+    inliers = Z - np.where(flagged, dev, 0.0)
+    sigma = np.array([_robust_scale((L2 @ inliers[:, c])[active] / gain) for c in range(d)])
+    amp = amplitude * float(np.sqrt(np.mean(unit**2)))
+    alone = sum(np.count_nonzero(flagged[:, c] & (np.bincount(rows, weights=flagged[nbrs, c], minlength=len(Z)) == 0))
+                for c in range(d))
+    return FieldNoiseEstimate(sigma=float(np.sqrt(np.mean(sigma**2)) * scale), outlier_ratio=float(ratio),
+                              outlier_amplitude=float(amp * scale), scale=scale,
+                              isolated_outliers=float(alone / (np.count_nonzero(active) * d)))
+
+
 # --------------------------------------------------------------------------- automatic parameters
 
 
@@ -411,7 +504,60 @@ def automatic_estimate(vertices: np.ndarray, topology: Topology, frame) -> Noise
         return None
 
 
+@dataclass(frozen=True)
+class FieldRule:
+    """How :func:`warpframe.denoise_field`'s λ and ν follow the noise estimate
+    (:class:`FieldNoiseEstimate`, docs/design.md §8).
+
+    In units of the estimated Gaussian level (``s = max(σ̂, sigma_floor · range) · strength``)
+    the noise has the same amplitude whatever its level, so there λ and ν can be constants: the
+    model's two ℓ1 terms scale alike and ν does not change with the unit, while λ, which weighs a
+    square, does. In the field's own frame (its range, ``model.field_normalization``) that is
+    ``λ = lam · range / s`` and ``ν = nu``; one pair without outliers and one with (an estimated
+    fraction of isolated outliers above ``outlier_ratio``). ``strength`` > 1 treats the noise as that much
+    stronger (smoother results). Fitted by ``bench/field_params.py``
+    (``bench/results/field_params.md``).
+    """
+
+    outlier_ratio: float
+    lam_inliers: float
+    nu_inliers: float
+    lam_outliers: float
+    nu_outliers: float
+    sigma_floor: float = 1e-3
+
+    def parameters(self, estimate: FieldNoiseEstimate, strength: float = 1.0) -> dict:
+        """The keywords ``lam`` and ``nu`` for ``estimate``, in the range frame."""
+        lam, nu = self.choices({k: np.asarray(v) for k, v in estimate.as_dict().items()}, strength)
+        return {"lam": float(lam), "nu": float(nu)}
+
+    def choices(self, e: dict, strength: float = 1.0, *, lam_nu=None) -> tuple[np.ndarray, np.ndarray]:
+        """(λ, ν) for the arrays of estimates ``e`` (the keys of :meth:`FieldNoiseEstimate.as_dict`),
+        element by element; ``lam_nu`` = ((λ, ν) without outliers, (λ, ν) with) replaces the
+        rule's constants (the fit's candidates, ``bench/field_params.py``)."""
+        (li, ni), (lo, no) = lam_nu or ((self.lam_inliers, self.nu_inliers), (self.lam_outliers, self.nu_outliers))
+        outliers = e["isolated_outliers"] > self.outlier_ratio
+        rel = np.maximum(e["sigma"] / np.where(e["scale"] > 0, e["scale"], 1.0), self.sigma_floor) * strength
+        return np.where(outliers, lo, li) / rel, np.where(outliers, no, ni)
+
+
+def automatic_field_estimate(values: np.ndarray, topology: Topology) -> FieldNoiseEstimate | None:
+    """The estimate that :data:`FIELD_RULE` reads, of validated (n, d) ``values``, or None where
+    none can be made (fewer than ``AUTO_MIN_INTERIOR`` vertices off the open boundaries, or a
+    constant field): then the fixed defaults apply."""
+    from .topology import BOUNDARY, ISOLATED
+
+    interior = np.count_nonzero((topology.kind != BOUNDARY) & (topology.kind != ISOLATED))
+    if interior < AUTO_MIN_INTERIOR:
+        return None
+    est = _field_estimate(np.asarray(values, dtype=np.float64), topology)
+    return est if est.scale > 0 else None
+
+
 #: The fitted rule (bench/results/auto_params.md).
 AUTO_RULE = AutoRule(lam_log10_at_unit=1.75, lam_slope=-1.0, outlier_ratio=0.06, lam_outliers=30.0, nu_inliers=6.0,
                      nu_outliers=4.0, light_polish_sigma=0.05, full_polish_sigma=0.15, free_share=0.45,
                      free_tangential=0.2, free_isolated=0.01, free_outlier_tangent=0.45, max_residual_correlation=0.0)
+
+#: The fitted rule for functions on meshes (bench/results/field_params.md).
+FIELD_RULE = FieldRule(outlier_ratio=0.005, lam_inliers=3.0, nu_inliers=8.0, lam_outliers=0.001, nu_outliers=2.0)

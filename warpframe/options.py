@@ -5,8 +5,8 @@
 benchmarks read. A field left ``None`` takes its measured default when the options are
 resolved for a kind of input (:meth:`Options.resolve`). For surfaces with the ``"l1+l2"``
 fidelity, ``auto`` (on by default) first fills λ, ν, the polish and the displacement from the
-input's noise estimate (:mod:`warpframe.estimate`, docs/design.md §8); the fixed defaults below
-are what ``auto=False`` gives:
+input's noise estimate (:mod:`warpframe.estimate`, docs/design.md §8), and for functions on
+meshes λ and ν from theirs; the fixed defaults below are what ``auto=False`` gives:
 
 - **surfaces** (vertex positions, ``"l1+l2"``): ω = 0, λ = 100, ν = 6, 8 polish steps of
   sharpness 8, normal displacement (``bench/results/defaults.md``, docs/design.md §5);
@@ -30,6 +30,8 @@ DTYPE_CHOICES = ("float32", "float64")
 KINDS = ("surface", "field")
 #: The fields that the noise estimate fills when ``auto`` is on (warpframe.estimate.AutoRule).
 AUTO_FIELDS = ("lam", "nu", "polish", "displacement")
+#: The same for functions on meshes (warpframe.estimate.FieldRule).
+AUTO_FIELD_FIELDS = ("lam", "nu")
 
 
 @dataclass(frozen=True)
@@ -310,11 +312,15 @@ class Options:
         return self.replace(**{k: v for k, v in values.items() if getattr(self, k) is None})
 
     def automatic(self, kind: str) -> bool:
-        """Whether the noise estimate chooses the parameters for ``kind``: ``auto`` on, a
-        surface, the ``"l1+l2"`` fidelity, and at least one of λ, ν, polish, displacement left
-        ``None``."""
-        return (check_flag(self.auto, "auto") and kind == "surface" and self.fidelity == "l1+l2"
-                and any(getattr(self, k) is None for k in AUTO_FIELDS))
+        """Whether the noise estimate chooses the parameters for ``kind``: ``auto`` on, the
+        ``"l1+l2"`` fidelity, and at least one of the parameters it fills left ``None`` (for a
+        surface λ, ν, polish, displacement; for a field λ and ν, with ``normalize`` on)."""
+        check_choice(kind, KINDS, "kind")
+        if not (check_flag(self.auto, "auto") and self.fidelity == "l1+l2"):
+            return False
+        if kind == "field":
+            return bool(self.normalize) and any(getattr(self, k) is None for k in AUTO_FIELD_FIELDS)
+        return any(getattr(self, k) is None for k in AUTO_FIELDS)
 
     def model(self) -> dict:
         """The keywords of :func:`warpframe.energy` that define the minimised model."""

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import backends
-from .estimate import AUTO_RULE, automatic_estimate, residual_correlation
+from .estimate import AUTO_RULE, FIELD_RULE, automatic_estimate, automatic_field_estimate, residual_correlation
 from .metrics import surface_changes
 from .model import component_normalization, denormalize, field_normalization, normalize
 from .options import RESIDUAL_TOL, SCHEDULES, Options, Schedule, check_positive, fidelity_weights
@@ -82,8 +82,9 @@ class DenoiseResult:
     params : dict
         Every resolved option (JSON-ready).
     noise : dict or None
-        The noise estimate that chose the parameters (:meth:`warpframe.NoiseEstimate.as_dict`),
-        when ``auto`` did; None otherwise. ``params["auto"]`` lists the fields it chose (False
+        The noise estimate that chose the parameters (:meth:`warpframe.NoiseEstimate.as_dict`;
+        for functions :meth:`warpframe.FieldNoiseEstimate.as_dict`), when ``auto`` did; None
+        otherwise. ``params["auto"]`` lists the fields it chose (False
         when it chose none: ``auto=False``, every one of them given, another fidelity, or a
         mesh too small to estimate).
     residual_correlation : float or None
@@ -475,9 +476,17 @@ class Denoiser:
         arr = np.asarray(values)
         F = self._check_rows(validate_vertices(arr, name="values", ncols=None), "values")
         F2 = F[:, None] if arr.ndim == 1 else F
-        opts = _merge(options or self.options, overrides).resolve("field")
+        given = _merge(options or self.options, overrides)
+        noise = automatic_field_estimate(F2, self.topology) if given.automatic("field") else None
+        strength = 1.0 if given.strength is None else check_positive(given.strength, "strength")
+        chosen = {} if noise is None else FIELD_RULE.parameters(noise, strength)
+        left = sorted(k for k, v in chosen.items() if getattr(given, k) is None)
+        opts = given.filled(chosen).resolve("field")
         frame = field_normalization(F2, self.topology) if opts.normalize else None
         res, _ = self._solve(F2, opts, frame, "field", progress, callback)
+        res.noise = None if noise is None else noise.as_dict()
+        res.params["auto"] = left or False
+        res.params["strength"] = None if noise is None else strength
         res.vertices = res.vertices.astype(_output_dtype(arr), copy=False)
         if arr.ndim == 1:
             res.vertices = res.vertices[:, 0]
@@ -610,10 +619,12 @@ def denoise_field(values, faces, options: Options | None = None, *, progress: bo
                   **overrides) -> DenoiseResult:
     """Denoise a function on a mesh: ``values`` of shape (n,) or (n, d).
 
-    The field is normalised by its own midrange and range (its largest column range), and the
-    paper model's defaults apply (λ = 11, ν = 2, ω = 1; no refine stages). Other parameters as
-    in :func:`denoise`. ``result.vertices`` holds the denoised values, with the shape of
-    ``values``.
+    The field is normalised by its own midrange and range (its largest column range). With
+    ``auto`` (the default, ``"l1+l2"``), λ and ν left unset follow the field's noise estimate
+    (:func:`warpframe.estimate_field_noise`, :data:`warpframe.estimate.FIELD_RULE`; ``strength``
+    > 1 smooths more); without it, or on a mesh too small to estimate, the paper model's
+    defaults apply (λ = 11, ν = 2). ω = 1, no refine stages. Other parameters as in
+    :func:`denoise`. ``result.vertices`` holds the denoised values, with the shape of ``values``.
     """
     n = validate_vertices(values, name="values", ncols=None).shape[0]
     return Denoiser(faces, n, options=options, **overrides).denoise_field(values, progress=progress, callback=callback)
