@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import re
+import warnings
 from importlib import resources
 from pathlib import Path
 
@@ -56,7 +57,8 @@ def _all_devices() -> list:
 
 def build_failure(dev) -> str | None:
     """None when ``dev``'s compiler builds a kernel, else the first line of its error (memoised
-    per device; the probe's context is kept for :func:`context`).
+    per device; the probe's context is kept for :func:`context`). CPU devices only: a GPU's
+    compiler comes with its driver, and a probe would hold a context on every GPU.
 
     A platform can list a device that cannot compile: the PoCL wheel's LLVM 14 does not know
     CPUs newer than itself (AMD Zen 5 among them), names them ``generic`` and fails every
@@ -66,12 +68,17 @@ def build_failure(dev) -> str | None:
     key = dev.int_ptr
     if key not in _failures:
         cl = _cl()
+        if not dev.type & cl.device_type.CPU:
+            _failures[key] = None
+            return None
         try:
-            ctx = cl.Context([dev])
-            cl.Program(ctx, PROBE_SOURCE).build()
+            with warnings.catch_warnings():  # a non-empty build log is a CompilerWarning
+                warnings.simplefilter("ignore")
+                ctx = cl.Context([dev])
+                cl.Program(ctx, PROBE_SOURCE).build()
         except cl.Error as exc:
-            lines = [ln.strip() for ln in str(exc).splitlines() if "error" in ln.lower()]
-            _failures[key] = (lines[-1] if lines else str(exc).splitlines()[0])[:200]
+            lines = [ln.strip() for ln in str(exc).splitlines() if "error:" in ln]
+            _failures[key] = (lines[0] if lines else type(exc).__name__)[:200]
         else:
             _failures[key] = None
             _contexts.setdefault(key, (ctx, cl.CommandQueue(ctx, dev), dev))
@@ -101,6 +108,11 @@ def available() -> bool:
         return bool(list_devices())
     except ImportError:
         return False
+
+
+def _passed_over() -> str:
+    broken = unusable_devices()
+    return f"; passed over, as they cannot build kernels: {'; '.join(broken)}" if broken else ""
 
 
 def _none_usable() -> str:
@@ -138,13 +150,14 @@ def pick_device(device):
         return devs[0], None
     if isinstance(device, (int, np.integer)) and not isinstance(device, bool):
         if not 0 <= device < len(devs):
-            raise ValueError(f"OpenCL device index {device} out of range ({len(devs)} devices).")
+            raise ValueError(f"OpenCL device index {device} out of range ({len(devs)} devices{_passed_over()}).")
         return devs[int(device)], None
     if isinstance(device, str):
         for d in devs:
             if device.lower() in d.name.lower():
                 return d, None
-        raise ValueError(f"No OpenCL device matches {device!r} (found: {', '.join(d.name for d in devs)}).")
+        raise ValueError(f"No OpenCL device matches {device!r} (found: {', '.join(d.name for d in devs)}"
+                         f"{_passed_over()}).")
     raise TypeError(f"Expected an OpenCL device index or name, but got {device!r}.")
 
 
