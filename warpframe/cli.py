@@ -657,6 +657,8 @@ def main(argv=None) -> int:
             return code
     except KeyboardInterrupt:
         guard.finishing = True
+        with contextlib.suppress(ValueError):  # the guard's handler is gone: a second Ctrl-C changes nothing
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
         print("warpframe: interrupted", file=sys.stderr)
         return EXIT_INTERRUPT
 
