@@ -128,12 +128,13 @@ def fit(train: list[dict]) -> dict:
         pairs, total = {}, 0.0
         for branch in (False, True):
             sel = [r for r in train if (r["estimate"]["isolated_outliers"] > t) == branch]
-            if not sel:
+            if not sel:  # no training case in this branch: it takes the other's pair (below)
                 pairs[branch] = None
                 continue
             key = max(sel[0]["grid"], key=lambda k: np.mean([r["grid"][k] - r["noisy"] for r in sel]))
             pairs[branch] = key
             total += sum(r["grid"][key] - r["noisy"] for r in sel)
+        pairs = {b: pairs[b] or pairs[not b] for b in pairs}
         if best is None or total > best["total"]:
             best = {"threshold": t, "inliers": pairs[False], "outliers": pairs[True], "total": total}
     best["mean_gain"] = best.pop("total") / len(train)

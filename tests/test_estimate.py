@@ -325,6 +325,17 @@ def test_field_rule_is_the_committed_fit():
 
     chosen = json.loads((Path(__file__).resolve().parents[1] / "bench" / "results" / "field_params.json")
                         .read_text())["chosen"]
-    assert FIELD_RULE.outlier_ratio == chosen["threshold"]
+    assert FIELD_RULE.isolated_outliers == chosen["threshold"]
     assert (FIELD_RULE.lam_inliers, FIELD_RULE.nu_inliers) == tuple(map(float, chosen["inliers"].split(",")))
     assert (FIELD_RULE.lam_outliers, FIELD_RULE.nu_outliers) == tuple(map(float, chosen["outliers"].split(",")))
+
+
+def test_a_constant_column_changes_no_field_estimate(sphere):
+    f = _field(sphere[0])
+    g = wf.add_mixed_noise_field(f, impulse_ratio=0.0, sigma=0.02, seed=6)[0]
+    alone = wf.estimate_field_noise(g, sphere[1])
+    for extra in (np.zeros_like(g), np.full_like(g, 0.3)):
+        both = wf.estimate_field_noise(np.stack([g, extra], axis=1), sphere[1])
+        assert both.sigma == pytest.approx(alone.sigma, rel=1e-12)
+        assert both.outlier_ratio == alone.outlier_ratio and both.isolated_outliers == alone.isolated_outliers
+    assert wf.FieldNoiseEstimate.from_dict(alone.as_dict()) == alone

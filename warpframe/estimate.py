@@ -314,7 +314,8 @@ class FieldNoiseEstimate:
     Attributes
     ----------
     sigma : float
-        Gaussian standard deviation, the root mean square over the columns of each column's.
+        Gaussian standard deviation, the root mean square over the columns of each column's
+        (a constant column does not count).
     outlier_ratio : float
         Fraction of the values (vertices × columns) that are outliers beyond the Gaussian noise.
     outlier_amplitude : float
@@ -337,6 +338,11 @@ class FieldNoiseEstimate:
 
     def as_dict(self) -> dict:
         return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "FieldNoiseEstimate":
+        """The estimate of an :meth:`as_dict` record (unknown keys ignored)."""
+        return cls(**{f.name: d[f.name] for f in fields(cls) if f.name in d})
 
 
 def estimate_field_noise(values, faces=None, *, topology: Topology | None = None) -> FieldNoiseEstimate:
@@ -378,10 +384,13 @@ def _field_estimate(X: np.ndarray, topo: Topology) -> FieldNoiseEstimate:
     P = umbrella(topo)
     L2, gain = _bilaplacian(topo, P, active)
     rows, nbrs = topo.row_of_entries(), topo.neighbors.astype(np.int64)
+    # a constant column (a zero component, a flat channel) has nothing to estimate, and its
+    # exact zeros would narrow the pooled mixture: it stays out
+    Z = Z[:, np.ptp(Z[active], axis=0) > 0]
+    levels = np.array([_robust_scale((L2 @ Z[:, c])[active] / gain) for c in range(Z.shape[1])])
+    unit = np.where(levels > TINY_LEVEL, levels, TINY_LEVEL)  # each column's deviations in its own level
     d = Z.shape[1]
     dev = np.stack([_row_medians(Z[rows, c] - Z[nbrs, c], topo.offsets) for c in range(d)], axis=1)
-    levels = np.array([_robust_scale((L2 @ Z[:, c])[active] / gain) for c in range(d)])
-    unit = np.where(levels > TINY_LEVEL, levels, TINY_LEVEL)  # each column's deviations in its own level
     heights = (dev / unit).T.ravel()
     ratio, amplitude, outlier = _outlier_mixture(heights, np.tile(active, d), 1.0)
     flagged = outlier.reshape(d, -1).T
@@ -514,17 +523,18 @@ class FieldRule:
     model's two ℓ1 terms scale alike and ν does not change with the unit, while λ, which weighs a
     square, does. In the field's own frame (its range, ``model.field_normalization``) that is
     ``λ = lam · range / s`` and ``ν = nu``; one pair without outliers and one with (an estimated
-    fraction of isolated outliers above ``outlier_ratio``). ``strength`` > 1 treats the noise as that much
+    fraction of isolated outliers above ``isolated_outliers``). ``strength`` > 1 treats the noise as that much
     stronger (smoother results). Fitted by ``bench/field_params.py``
     (``bench/results/field_params.md``).
     """
 
-    outlier_ratio: float
+    isolated_outliers: float
     lam_inliers: float
     nu_inliers: float
     lam_outliers: float
     nu_outliers: float
     sigma_floor: float = 1e-3
+    lam_range: tuple = (1e-6, 1e12)
 
     def parameters(self, estimate: FieldNoiseEstimate, strength: float = 1.0) -> dict:
         """The keywords ``lam`` and ``nu`` for ``estimate``, in the range frame."""
@@ -536,9 +546,9 @@ class FieldRule:
         element by element; ``lam_nu`` = ((λ, ν) without outliers, (λ, ν) with) replaces the
         rule's constants (the fit's candidates, ``bench/field_params.py``)."""
         (li, ni), (lo, no) = lam_nu or ((self.lam_inliers, self.nu_inliers), (self.lam_outliers, self.nu_outliers))
-        outliers = e["isolated_outliers"] > self.outlier_ratio
+        outliers = e["isolated_outliers"] > self.isolated_outliers
         rel = np.maximum(e["sigma"] / np.where(e["scale"] > 0, e["scale"], 1.0), self.sigma_floor) * strength
-        return np.where(outliers, lo, li) / rel, np.where(outliers, no, ni)
+        return np.clip(np.where(outliers, lo, li) / rel, *self.lam_range), np.where(outliers, no, ni)
 
 
 def automatic_field_estimate(values: np.ndarray, topology: Topology) -> FieldNoiseEstimate | None:
@@ -560,4 +570,4 @@ AUTO_RULE = AutoRule(lam_log10_at_unit=1.75, lam_slope=-1.0, outlier_ratio=0.06,
                      free_tangential=0.2, free_isolated=0.01, free_outlier_tangent=0.45, max_residual_correlation=0.0)
 
 #: The fitted rule for functions on meshes (bench/results/field_params.md).
-FIELD_RULE = FieldRule(outlier_ratio=0.005, lam_inliers=3.0, nu_inliers=8.0, lam_outliers=0.001, nu_outliers=2.0)
+FIELD_RULE = FieldRule(isolated_outliers=0.005, lam_inliers=3.0, nu_inliers=8.0, lam_outliers=0.001, nu_outliers=2.0)

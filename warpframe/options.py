@@ -236,9 +236,9 @@ class Options:
     normalize : bool
         Solve in the normalised frame (docs/design.md §2).
     auto : bool
-        Surfaces with the ``"l1+l2"`` fidelity: derive λ, ν, the polish and the displacement
-        that are left ``None`` from the input's noise estimate (default on). ``False`` gives the
-        fixed defaults of the module docstring.
+        With the ``"l1+l2"`` fidelity: derive λ, ν, the polish and the displacement (surfaces),
+        or λ and ν (functions, with ``normalize``), that are left ``None`` from the input's noise
+        estimate (default on). ``False`` gives the fixed defaults of the module docstring.
     strength : float > 0, optional
         For ``auto``: treat the noise as this many times its estimate; above 1 smooths more,
         below 1 keeps more of the input. Left ``None`` (the default), it is 1 under the

@@ -486,7 +486,7 @@ class Denoiser:
         res, _ = self._solve(F2, opts, frame, "field", progress, callback)
         res.noise = None if noise is None else noise.as_dict()
         res.params["auto"] = left or False
-        res.params["strength"] = None if noise is None else strength
+        res.params["strength"] = given.strength if noise is None else strength
         res.vertices = res.vertices.astype(_output_dtype(arr), copy=False)
         if arr.ndim == 1:
             res.vertices = res.vertices[:, 0]
