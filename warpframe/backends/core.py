@@ -21,6 +21,7 @@ from __future__ import annotations
 from typing import Any, Protocol
 
 import numpy as np
+import scipy.sparse as sp
 
 from ..kernels.filterbank import N_HIGH, N_ROWS, transposed_table
 from ..kernels.layout import ELL_K, ELL_SLICE, GROUP_CODES, LAYOUTS, PARAM_INDEX, PARAMS, STEPS
@@ -263,10 +264,11 @@ class DeviceMesh:
                 new_of_old[self.perm] = np.arange(n)
                 F = new_of_old[F]
             corners = F.reshape(-1)
-            offsets = np.zeros(n + 1, dtype=np.int64)
-            np.cumsum(np.bincount(corners, minlength=n), out=offsets[1:])
-            faces_of = np.argsort(corners, kind="stable") // 3  # each vertex's faces, in face order
-            self._faces = tuple(self.dev.array(a.astype(np.int32)) for a in (corners, offsets, faces_of))
+            # each vertex's corners, in face order: SciPy's compressed assembly is a counting sort
+            by_vertex = sp.csr_array((np.ones(len(corners), dtype=np.int8), (corners, np.arange(len(corners)))),
+                                     shape=(n, max(len(corners), 1)))
+            tables = (corners, by_vertex.indptr, by_vertex.indices // 3)
+            self._faces = tuple(self.dev.array(a.astype(np.int32)) for a in tables)
         return self._faces
 
     def to_device_order(self, a: np.ndarray) -> np.ndarray:
