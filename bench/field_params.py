@@ -152,7 +152,24 @@ def family(rec: dict) -> str:
     return f"impulses {rec['ratio']:g}" + (f" + Gaussian {rec['sigma']:g}" if rec["sigma"] else "")
 
 
-def report(train: list[dict], test: list[dict], chosen: dict) -> None:
+def paper_fields() -> list[dict]:
+    """The paper's own field experiments (bench/paper.py: Ω1, Ω2 with 40 % impulses, more than
+    either split has; the slope and cartoon images): the rule as shipped against the fixed
+    defaults."""
+    from paper import cases as paper_cases
+
+    out = []
+    for name, kind, V, F, truth, noisy, _ in paper_cases():
+        if kind != "field":
+            continue
+        fixed, auto = wf.denoise_field(noisy, F, auto=False), wf.denoise_field(noisy, F)
+        out.append({"case": name, "noisy": snr(noisy, truth), "fixed": snr(fixed.vertices, truth),
+                    "rule": snr(auto.vertices, truth), "lam": auto.params["lam"], "nu": auto.params["nu"],
+                    "pairs": auto.operator_applications, "converged": bool(auto.converged)})
+    return out
+
+
+def report(train: list[dict], test: list[dict], chosen: dict, paper: list[dict]) -> None:
     rows = []
     for name, recs in (("train", train), ("report", test)):
         for fam in sorted({family(r) for r in recs}):
@@ -189,6 +206,11 @@ def report(train: list[dict], test: list[dict], chosen: dict) -> None:
                   "rule < noisy"], rows), "",
         "Report split, per function (the last two held out of the fit): mean gain over the noisy input.", "",
         md_table(["function", "cases", "fixed defaults", "rule", "rule > fixed"], per_fn), "",
+        "The paper's field experiments (`bench/paper.py`; its noise, 40 % impulses on Ω1 and Ω2, is in neither "
+        "split), SNR (dB); `bench/results/paper.md` has each model's best over its ν grid for comparison:", "",
+        md_table(["case", "noisy", "fixed defaults", "rule", "rule's λ", "rule's ν", "pairs", "converged"],
+                 [[r["case"], f"{r['noisy']:.2f}", f"{r['fixed']:.2f}", f"{r['rule']:.2f}", f"{r['lam']:.3g}",
+                   f"{r['nu']:g}", r["pairs"], r["converged"]] for r in paper]), "",
         "The estimate on the report split's smooth and cartoon functions (σ̂ in units of the noisy input's range, which the "
         "noise widens; random-valued impulses close to the true value are no outliers, so the ratio reads "
         "low):", "",
@@ -202,14 +224,18 @@ def main():
         from common import RESULTS
 
         data = json.loads((RESULTS / "field_params.json").read_text())
-        report(data["train"], data["report"], data["chosen"])
+        if "paper" not in data:
+            data["paper"] = paper_fields()
+            write_json("field_params.json", data)
+        report(data["train"], data["report"], data["chosen"], data["paper"])
         return
     train = sweep("train")
     chosen = fit(train)
     print("fitted", chosen, flush=True)
     test = sweep("report", sorted({chosen["inliers"], chosen["outliers"]}))  # the rule's two pairs, to tol
-    write_json("field_params.json", {"chosen": chosen, "train": train, "report": test})
-    report(train, test, chosen)
+    paper = paper_fields()
+    write_json("field_params.json", {"chosen": chosen, "train": train, "report": test, "paper": paper})
+    report(train, test, chosen, paper)
 
 
 if __name__ == "__main__":
