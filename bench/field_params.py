@@ -211,7 +211,8 @@ def report(train: list[dict], test: list[dict], chosen: dict, paper: list[dict])
         md_table(["case", "noisy", "fixed defaults", "rule", "rule's λ", "rule's ν", "pairs", "converged"],
                  [[r["case"], f"{r['noisy']:.2f}", f"{r['fixed']:.2f}", f"{r['rule']:.2f}", f"{r['lam']:.3g}",
                    f"{r['nu']:g}", r["pairs"], r["converged"]] for r in paper]), "",
-        "The estimate on the report split's smooth and cartoon functions (σ̂ in units of the noisy input's range, which the "
+        "The estimate on the report split's smooth and cartoon functions (σ̂ in units of the noisy input's range, "
+        "which the "
         "noise widens; random-valued impulses close to the true value are no outliers, so the ratio reads "
         "low):", "",
         md_table(["mesh", "function", "σ", "impulse ratio", "σ̂", "estimated ratio", "isolated outliers"], est),
