@@ -193,9 +193,15 @@ def _robust_scale(z: np.ndarray) -> float:
 
 def _bilaplacian(topo: Topology, P: sp.csr_matrix, active: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
     """(I − P)², and the noise gain ‖row_i (I − P)²‖ of each ``active`` vertex."""
-    L = sp.identity(topo.n_vertices, format="csr") - P
-    L2 = L @ L
-    return L2, np.sqrt(np.asarray(L2.multiply(L2).sum(axis=1)).ravel())[active]
+    n = topo.n_vertices
+    L = sp.identity(n, format="csr") - P
+    L2 = (L @ L).tocsr()
+    sq, counts = L2.data * L2.data, np.diff(L2.indptr)
+    if n and np.all(counts > 0):  # every row holds its diagonal: sums of runs of the CSR data
+        norms = np.add.reduceat(sq, L2.indptr[:-1])  # (an elementwise product took 1.5 s at 2.77M)
+    else:
+        norms = np.bincount(np.repeat(np.arange(n), counts), weights=sq, minlength=n)
+    return L2, np.sqrt(norms)[active]
 
 
 def _gaussian_levels(V, N, L2: sp.csr_matrix, gain: np.ndarray, active: np.ndarray,
