@@ -290,7 +290,8 @@ class DeviceMesh:
         return self.to_caller_order(from_lanes(self.dev.read(h), d))
 
     def nbytes(self) -> int:
-        return sum(self.dev.nbytes(h) for h in (self.offsets, self.nbrs, self.rcode, self.regular, self.MT))
+        tables = (self.offsets, self.nbrs, self.rcode, self.regular, self.MT) + (self._faces or ())
+        return sum(self.dev.nbytes(h) for h in tables)
 
     # one-shot operators (Frame): W and Wᵀ with all seven rows
     def analysis(self, S: np.ndarray) -> np.ndarray:
@@ -587,6 +588,7 @@ class DeviceSolver:
 
     def device_bytes(self) -> int:
         arrays = [self.Ht, self.X, self.Yb, self.y1, self.y2, self.cb, self.res_v, self.energy_v, self.reduce.partial]
+        arrays += [self._refine_input[1]] if self._refine_input is not None else []  # S̃ for the refine stages
         return self.mesh.nbytes() + sum(self.dev.nbytes(a) for a in arrays)
 
 
