@@ -282,14 +282,19 @@ def _responsibilities(inside: np.ndarray, z2: np.ndarray, p: float, s: float, a:
     return np.where(inside <= a, wide / np.maximum(core + wide, 1e-300), 0.0)
 
 
+def _alone(topo: Topology, flagged: np.ndarray) -> np.ndarray:
+    """(n,) bool: the vertices of the mask ``flagged`` that have no flagged neighbour."""
+    flagged_nbrs = np.bincount(topo.row_of_entries(), weights=flagged[topo.neighbors.astype(np.int64)],
+                               minlength=topo.n_vertices)
+    return flagged & (flagged_nbrs == 0)
+
+
 def _isolated_outliers(V, N, P: sp.csr_matrix, topo: Topology, heights: np.ndarray, outlier: np.ndarray,
                        unit: float) -> tuple[float, float]:
     """(fraction of the active vertices, median tangent-to-normal offset ratio) of the outliers that
     have no outlier among their neighbours. The offset is the vertex's from its neighbours'
     mean, split by the smoothed normal; the height is its ring-median height."""
-    flagged_nbrs = np.bincount(topo.row_of_entries(), weights=outlier[topo.neighbors.astype(np.int64)],
-                               minlength=topo.n_vertices)
-    isolated = outlier & (flagged_nbrs == 0)
+    isolated = _alone(topo, outlier)
     if not np.any(isolated):
         return 0.0, 0.0
     D = (V[isolated] - P[isolated] @ V) / unit
@@ -403,8 +408,7 @@ def _field_estimate(X: np.ndarray, topo: Topology) -> FieldNoiseEstimate:
     inliers = Z - np.where(flagged, dev, 0.0)
     sigma = np.array([_robust_scale((L2 @ inliers[:, c])[active] / gain) for c in range(d)])
     amp = amplitude * float(np.sqrt(np.mean(unit**2)))
-    alone = sum(np.count_nonzero(flagged[:, c] & (np.bincount(rows, weights=flagged[nbrs, c], minlength=len(Z)) == 0))
-                for c in range(d))
+    alone = sum(np.count_nonzero(_alone(topo, flagged[:, c])) for c in range(d))
     return FieldNoiseEstimate(sigma=float(np.sqrt(np.mean(sigma**2)) * scale), outlier_ratio=float(ratio),
                               outlier_amplitude=float(amp * scale), scale=scale,
                               isolated_outliers=float(alone / (np.count_nonzero(active) * d)))

@@ -243,7 +243,7 @@ class DeviceMesh:
         check_index_range(topo, 1)
         self.dev = dev
         self.topo = topo
-        self.perm = locality_permutation(topo)[0] if reorder else None
+        self.perm, self._new_of_old = locality_permutation(topo) if reorder else (None, None)
         t = topo if self.perm is None else topo.permuted(self.perm)
         self.n = t.n_vertices
         self.offsets, self.nbrs, self.rcode = (dev.array(a) for a in neighbour_tables(t, dev.layout))
@@ -259,10 +259,8 @@ class DeviceMesh:
             n, F = self.n, self.topo.faces.astype(np.int64)
             if 3 * len(F) >= INT32_MAX:
                 raise ValueError(f"Mesh too large for 32-bit kernel indices ({len(F)} faces).")
-            if self.perm is not None:
-                new_of_old = np.empty(n, dtype=np.int64)
-                new_of_old[self.perm] = np.arange(n)
-                F = new_of_old[F]
+            if self._new_of_old is not None:
+                F = self._new_of_old[F]
             corners = F.reshape(-1)
             # each vertex's corners, in face order: SciPy's compressed assembly is a counting sort
             by_vertex = sp.csr_array((np.ones(len(corners), dtype=np.int8), (corners, np.arange(len(corners)))),
