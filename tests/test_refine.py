@@ -108,6 +108,11 @@ def test_normal_displacement_beats_the_free_minimiser(noisy_torus):
     assert wf.snr(normal.vertices, V) > wf.snr(free.vertices, V) + 3.0
     # the fast backends run the stage as a kernel on float32 positions in the solver's frame
     np.testing.assert_allclose(normal.vertices, normal_displacement(noisy, free.vertices, F), atol=1e-6)
+    # the numpy backend runs this very function on the host in float64: the composition is exact
+    kw = dict(backend="numpy", polish=0, unfold=False, max_outer=5, strength=1.0)  # one solve each
+    free64 = wf.denoise(noisy, F, displacement="free", **kw)
+    normal64 = wf.denoise(noisy, F, displacement="normal", **kw)
+    np.testing.assert_allclose(normal64.vertices, normal_displacement(noisy, free64.vertices, F), atol=1e-12)
 
 
 def test_polish_lowers_the_normal_error_on_a_fine_smooth_surface():
