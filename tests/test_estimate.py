@@ -61,6 +61,29 @@ def test_outlier_mixture_fitted_to_a_sample_of_a_large_mesh_agrees_with_the_full
     assert sampled.isolated_outliers == pytest.approx(full.isolated_outliers, rel=0.2)
 
 
+def test_the_levels_read_the_bilaplacian_rows_of_every_vertex_or_of_a_strided_sample(monkeypatch):
+    # the rows of (I − P)² that the Gaussian levels read are exactly those of the whole matrix,
+    # and above EM_SAMPLE vertices they are an evenly strided sample of the active ones
+    from warpframe.estimate import _bilaplacian, _level_rows
+    from warpframe.refine import umbrella
+
+    V, F = icosphere(3)
+    F = F[F.max(axis=1) < len(V) - 2]  # two isolated vertices, which no level reads
+    topo = build_topology(F, len(V))
+    P = umbrella(topo)
+    L = np.eye(len(V)) - P.toarray()
+    active = topo.valence > 0
+    rows = _level_rows(active)
+    np.testing.assert_array_equal(rows, np.flatnonzero(active))
+    L2, gain = _bilaplacian(topo, P, rows)
+    np.testing.assert_allclose(L2.toarray(), (L @ L)[rows], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(gain, np.linalg.norm((L @ L)[rows], axis=1), rtol=1e-14)
+    monkeypatch.setattr(sys.modules["warpframe.estimate"], "EM_SAMPLE", 100)
+    sample = _level_rows(active)
+    np.testing.assert_array_equal(sample, np.flatnonzero(active)[:: -(-active.sum() // 100)])
+    assert 50 < sample.size <= 100
+
+
 @pytest.mark.parametrize("direction, free", [("normal", False), ("isotropic", True)])
 def test_the_direction_of_impulses_is_read_from_the_isolated_ones(sphere, direction, free):
     V, F = sphere

@@ -147,13 +147,15 @@ def _estimate(V0: np.ndarray, topo: Topology, frame: tuple[np.ndarray, np.ndarra
     h_noisy = mean_edge_length(V, topo)
     if not (np.isfinite(h_noisy) and h_noisy > 0):
         raise ValueError("Every edge of the mesh has length 0: noise levels cannot be estimated.")
-    L2, gain = _bilaplacian(topo, P, active)
+    level_rows = _level_rows(active)
+    L2, gain = _bilaplacian(topo, P, level_rows)
     heights = _ring_median_heights(V, N, topo, h_noisy)
-    ratio, amplitude, outlier = _outlier_mixture(heights, active, _gaussian_levels(V, N, L2, gain, active, h_noisy)[0])
+    sigma0 = _gaussian_levels(V, N, L2, gain, level_rows, h_noisy)[0]
+    ratio, amplitude, outlier = _outlier_mixture(heights, active, sigma0)
     # the Gaussian levels of the input with its outliers moved onto their rings' median heights
     inliers = V - (np.where(outlier, heights, 0.0) * h_noisy)[:, None] * N
     h_inliers = mean_edge_length(inliers, topo)
-    sigma, tangential = _gaussian_levels(inliers, N, L2, gain, active, h_inliers)
+    sigma, tangential = _gaussian_levels(inliers, N, L2, gain, level_rows, h_inliers)
     h = _clean_edge_length(inliers, topo, sigma, tangential)
     scale = h_inliers / h  # the levels above are in noisy mean edge lengths
     isolated, tangent = _isolated_outliers(V, N, P, topo, heights, outlier, h_noisy)
@@ -191,25 +193,35 @@ def _robust_scale(z: np.ndarray) -> float:
     return float(np.median(np.abs(z)) / MAD_NORMAL) if z.size else 0.0
 
 
-def _bilaplacian(topo: Topology, P: sp.csr_matrix, active: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
-    """(I − P)², and the noise gain ‖row_i (I − P)²‖ of each ``active`` vertex."""
+def _level_rows(active: np.ndarray) -> np.ndarray:
+    """The vertices whose bi-Laplacian residuals give the Gaussian levels: every ``active``
+    one, or above ``EM_SAMPLE`` of them an evenly strided sample (the EM's stride), so that the
+    cost of the levels stops growing with the mesh. No model of the training or quality
+    matrices reaches that size, so the fitted rules saw the levels of every vertex."""
+    rows = np.flatnonzero(active)
+    return rows[:: -(-rows.size // EM_SAMPLE)] if rows.size > EM_SAMPLE else rows
+
+
+def _bilaplacian(topo: Topology, P: sp.csr_matrix, rows: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
+    """The ``rows`` of (I − P)², and the noise gain ‖row_i (I − P)²‖ of each."""
     n = topo.n_vertices
     L = sp.identity(n, format="csr") - P
-    L2 = (L @ L).tocsr()
+    L2 = (L[rows] @ L).tocsr()
     sq, counts = L2.data * L2.data, np.diff(L2.indptr)
-    if n and np.all(counts > 0):  # every row holds its diagonal: sums of runs of the CSR data
+    if L2.shape[0] and np.all(counts > 0):  # every row holds its diagonal: sums of runs of the CSR data
         norms = np.add.reduceat(sq, L2.indptr[:-1])  # (an elementwise product took 1.5 s at 2.77M)
     else:
-        norms = np.bincount(np.repeat(np.arange(n), counts), weights=sq, minlength=n)
-    return L2, np.sqrt(norms)[active]
+        norms = np.bincount(np.repeat(np.arange(L2.shape[0]), counts), weights=sq, minlength=L2.shape[0])
+    return L2, np.sqrt(norms)
 
 
-def _gaussian_levels(V, N, L2: sp.csr_matrix, gain: np.ndarray, active: np.ndarray,
+def _gaussian_levels(V, N, L2: sp.csr_matrix, gain: np.ndarray, rows: np.ndarray,
                      edge: float) -> tuple[float, float]:
-    """(along the normal, per tangent direction) of the bi-Laplacian residual, each over its
-    per-vertex noise gain, in units of ``edge`` (V's mean edge length)."""
-    R = (L2 @ V)[active] / edge
-    n = N[active]
+    """(along the normal, per tangent direction) of the bi-Laplacian residual at ``rows``
+    (``L2``'s rows: :func:`_bilaplacian`), each over its per-vertex noise gain, in units of
+    ``edge`` (V's mean edge length)."""
+    R = (L2 @ V) / edge
+    n = N[rows]
     along = np.einsum("ij,ij->i", R, n)
     across = np.linalg.norm(R - along[:, None] * n, axis=1)
     # |across| of 2-D Gaussian noise with deviation t per axis is Rayleigh: median t·√(2 ln 2)
@@ -393,12 +405,12 @@ def _field_estimate(X: np.ndarray, topo: Topology) -> FieldNoiseEstimate:
         return FieldNoiseEstimate(sigma=0.0, outlier_ratio=0.0, outlier_amplitude=0.0, scale=0.0)
     Z = X / scale  # any value scale, with no overflow in the squares
     P = umbrella(topo)
-    L2, gain = _bilaplacian(topo, P, active)
+    L2, gain = _bilaplacian(topo, P, _level_rows(active))
     rows, nbrs = topo.row_of_entries(), topo.neighbors.astype(np.int64)
     # a constant column (a zero component, a flat channel) has nothing to estimate, and its
     # exact zeros would narrow the pooled mixture: it stays out
     Z = Z[:, np.ptp(Z[active], axis=0) > 0]
-    levels = np.array([_robust_scale((L2 @ Z[:, c])[active] / gain) for c in range(Z.shape[1])])
+    levels = np.array([_robust_scale((L2 @ Z[:, c]) / gain) for c in range(Z.shape[1])])
     unit = np.where(levels > TINY_LEVEL, levels, TINY_LEVEL)  # each column's deviations in its own level
     d = Z.shape[1]
     dev = np.stack([_row_medians(Z[rows, c] - Z[nbrs, c], topo.offsets) for c in range(d)], axis=1)
@@ -406,7 +418,7 @@ def _field_estimate(X: np.ndarray, topo: Topology) -> FieldNoiseEstimate:
     ratio, amplitude, outlier = _outlier_mixture(heights, np.tile(active, d), 1.0)
     flagged = outlier.reshape(d, -1).T
     inliers = Z - np.where(flagged, dev, 0.0)
-    sigma = np.array([_robust_scale((L2 @ inliers[:, c])[active] / gain) for c in range(d)])
+    sigma = np.array([_robust_scale((L2 @ inliers[:, c]) / gain) for c in range(d)])
     amp = amplitude * float(np.sqrt(np.mean(unit**2)))
     alone = sum(np.count_nonzero(_alone(topo, flagged[:, c])) for c in range(d))
     return FieldNoiseEstimate(sigma=float(np.sqrt(np.mean(sigma**2)) * scale), outlier_ratio=float(ratio),
