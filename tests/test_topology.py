@@ -273,3 +273,14 @@ def test_torus_is_regular_and_its_seam_is_short(nu, nv):
     e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     length = np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1)
     assert length.max() < 2.0 * np.median(length)
+
+
+def test_edges_are_every_undirected_edge_once_computed_once_and_read_only():
+    V, F = tri_grid(4, 3)
+    t = build_topology(F, len(V))
+    a, b = t.edges()
+    expected = {tuple(sorted(e)) for f in F.tolist() for e in ((f[0], f[1]), (f[1], f[2]), (f[2], f[0]))}
+    assert np.all(a < b) and set(zip(a.tolist(), b.tolist())) == expected and len(a) == len(expected)
+    assert t.edges()[0] is a  # the cached arrays, which no caller may change
+    with pytest.raises(ValueError):
+        a[0] = 0

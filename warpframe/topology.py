@@ -15,6 +15,7 @@ huge valence.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import NamedTuple
 
 import numpy as np
@@ -163,10 +164,18 @@ class Topology:
 
     def edges(self) -> tuple[np.ndarray, np.ndarray]:
         """(a, b), int64 arrays of the E undirected edges with ``a < b``: the CSR tables list each
-        edge twice, so no sort is needed."""
+        edge twice, so no sort is needed. Computed once per topology (a denoise reads them four times
+        or more: the edge lengths of the noise estimate and of the solver's frame); read-only."""
+        return self._edges
+
+    @cached_property
+    def _edges(self) -> tuple[np.ndarray, np.ndarray]:
         rows, nbrs = self.row_of_entries(), self.neighbors.astype(np.int64)
         once = rows < nbrs
-        return rows[once], nbrs[once]
+        a, b = rows[once], nbrs[once]
+        a.setflags(write=False)
+        b.setflags(write=False)
+        return a, b
 
     def ring(self, v: int) -> np.ndarray:
         """The neighbours of vertex ``v`` (ordered for regular/manifold vertices)."""
