@@ -21,12 +21,14 @@ def small():
 def test_measure_backend_records_a_consistent_throughput(small, backend, device):
     V, F, topo = small
     rec = bm.measure_backend(backend, device, "torus", topo, V, dtype=np.float32, repeats=2, full_iters=20)
-    for key in ("apg_iter_ms", "analysis_ms", "adjoint_ms", "denoise_fixed_s"):
+    for key in ("apg_iter_ms", "pd_iter_ms", "analysis_ms", "adjoint_ms", "denoise_fixed_s"):
         assert np.isfinite(rec[key]) and rec[key] > 0, key
     itemsize = 8 if backend == "numpy" else 4
     assert rec["bytes_per_vertex_iter"] == bm.bytes_per_vertex_iteration(itemsize) == 96 * itemsize + 84
     # GB/s and vertex-iterations per second are the same measurement in two units
     assert rec["apg_gbps"] == pytest.approx(rec["bytes_per_vertex_iter"] * rec["vertex_iters_per_s"] / 1e9)
+    assert rec["pd_bytes_per_vertex_iter"] == bm.bytes_per_vertex_pd_iteration(itemsize) == 108 * itemsize + 84
+    assert rec["pd_gbps"] == pytest.approx(rec["pd_bytes_per_vertex_iter"] * len(V) / rec["pd_iter_ms"] * 1e-6)
     assert rec["n"] == len(V) and rec["denoise_fixed_iters"] == 20
     if backend != "numpy":
         # the state holds at least S̃, X, Ȳ, y1 (3 lanes each), y2 (6) and the columns (7)

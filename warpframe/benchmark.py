@@ -15,6 +15,12 @@ columns (21s), y1, Ȳ, X (9s), writes Ȳ, X (6s) and reads offsets, neighbours a
 (52 B). Neighbour values are assumed to come from cache (vertices are locality-ordered), so
 this is the compulsory traffic: 96·s + 84 bytes. (Before the device iterated on the displacement
 from S̃, docs/design.md §6, prox read no Ht and the step read S̃: 81·s + 84.)
+
+The same model per vertex and iteration of the default primal-dual solver (docs/design.md §3b):
+``pd_dual`` reads X̄ (3s), Ht (18s) and y2 (18s), writes y2 (18s) and the 7 columns (21s) and
+reads offsets, 6 neighbour indices and the regular flag (32 B); ``pd_primal`` reads its share of
+the columns (21s) and X (3s), writes X and X̄ (6s) and reads offsets, neighbours and reverse
+codes (52 B): 108·s + 84 bytes.
 """
 
 from __future__ import annotations
@@ -33,12 +39,16 @@ import numpy as np
 from . import backends
 from .meshes import icosphere, subdivide, torus
 from .options import PAPER, SCHEDULES, SURFACE, Options, Schedule, fidelity_weights
-from .solver import Denoiser
+from .solver import Denoiser, pd_steps
 from .topology import build_topology
 
 
 def bytes_per_vertex_iteration(itemsize: int) -> int:
     return 96 * itemsize + 84
+
+
+def bytes_per_vertex_pd_iteration(itemsize: int) -> int:
+    return 108 * itemsize + 84
 
 
 def _median_time(fn, repeats: int) -> float:
@@ -202,6 +212,9 @@ def measure_backend(backend, device, name, topo, V, *, dtype, repeats, full_iter
     inner = 2 if backend == "numpy" and n > 200_000 else 10
     _timed(lambda: st.apg(1.0, 0.2, 2), st)()
     rec["apg_iter_ms"] = 1e3 * _median_time(_timed(lambda: st.apg(1.0, 0.2, inner), st), repeats) / inner
+    steps = pd_steps(1e-3, 1.5, BENCH_MODEL["lam"], inner)  # σ₀τ₀ · 1.5 = 1: stable whatever ‖W_high‖² ≤ 1.5
+    _timed(lambda: st.pd_iterations(steps), st)()
+    rec["pd_iter_ms"] = 1e3 * _median_time(_timed(lambda: st.pd_iterations(steps), st), repeats) / inner
     for key, fn in (("analysis_ms", st.high_pass), ("adjoint_ms", st.high_pass_adjoint)):
         fn()
         rec[key] = 1e3 * _median_time(_timed(fn, st), repeats)
@@ -210,6 +223,8 @@ def measure_backend(backend, device, name, topo, V, *, dtype, repeats, full_iter
     rec["bytes_per_vertex_iter"] = bpv
     rec["apg_gbps"] = bpv * n / (rec["apg_iter_ms"] / 1e3) / 1e9
     rec["vertex_iters_per_s"] = n / (rec["apg_iter_ms"] / 1e3)
+    rec["pd_bytes_per_vertex_iter"] = bytes_per_vertex_pd_iteration(itemsize)
+    rec["pd_gbps"] = rec["pd_bytes_per_vertex_iter"] * n / (rec["pd_iter_ms"] / 1e3) / 1e9
     rec["host_rss_delta_mb"] = rss_mb() - rss0
     if backend != "numpy":
         rec["device_bytes_per_vertex"] = st.device_bytes() / n
@@ -345,11 +360,13 @@ QUICK = {"tori": [(100, 100), (250, 160)], "repeats": 2, "full_iters": 20, "tria
 
 def _records_table(records) -> list[str]:
     """One line per throughput record, under a header."""
-    lines = [f"  {'backend':<15} {'mesh':<18} {'n':>8} {'APG iter':>10} {'W':>9} {'Wᵀ':>9} {'GB/s':>7} {'denoise':>9}"]
+    lines = [f"  {'backend':<15} {'mesh':<18} {'n':>8} {'APG iter':>10} {'W':>9} {'Wᵀ':>9} {'GB/s':>7} {'PD iter':>10} "
+             f"{'denoise':>9}"]
     for r in records:
         den = f"{r['denoise_fixed_s']:.2f} s" if "denoise_fixed_s" in r else "–"
         lines.append(f"  {r['backend'] + '/' + r['device']:<15} {r['mesh']:<18} {r['n']:>8} {r['apg_iter_ms']:>7.2f} ms "
-                     f"{r['analysis_ms']:>6.2f} ms {r['adjoint_ms']:>6.2f} ms {r['apg_gbps']:>7.2f} {den:>9}")
+                     f"{r['analysis_ms']:>6.2f} ms {r['adjoint_ms']:>6.2f} ms {r['apg_gbps']:>7.2f} "
+                     f"{r['pd_iter_ms']:>7.2f} ms {den:>9}")
     return lines
 
 
@@ -446,26 +463,29 @@ def write_reports(result: dict, out_dir: Path) -> None:
              + (f", OpenCL triad (all threads) {tri['opencl_all_threads']:.2f} GB/s" if tri.get("opencl_all_threads") else "")
              + "".join(f", {k} {v:.1f} GB/s" for k, v in tri.items() if k.startswith("copy_")) + ".",
              "", "Times are medians; float32 for the fast backends, float64 for NumPy. GB/s uses the bytes-moved model in "
-             "`warpframe/benchmark.py` (compulsory traffic, 468 B per vertex and APG iteration in float32).", ""]
+             "`warpframe/benchmark.py` (compulsory traffic in float32: 468 B per vertex and APG iteration, 516 B per "
+             "primal-dual iteration, the default solver's).", ""]
     ref = {}
     for r in result["records"]:
         if r["backend"] == "numpy":
             ref[r["mesh"]] = r["apg_iter_ms"]
     hdr = ["mesh", "n", "backend", "APG iter (ms)", "W (ms)", "Wᵀ (ms)", "denoise, 100 iters (s)", "GB/s", "of baseline",
-           "speed-up vs NumPy", "Mvertex-iter/s", "device B/vertex"]
+           "PD iter (ms)", "PD GB/s", "PD of baseline", "speed-up vs NumPy", "Mvertex-iter/s", "device B/vertex"]
     lines += ["| " + " | ".join(hdr) + " |", "|" + "---|" * len(hdr)]
     for r in result["records"]:
         base = tri["numpy_1_thread"] if r["backend"] in ("numpy", "warp") and r["device"] == "cpu" else tri.get("opencl_all_threads")
         if r["device"].startswith("cuda"):
             base = tri.get(f"copy_{r['device']}")
         frac = f"{100 * r['apg_gbps'] / base:.0f} %" if base else "–"
+        pd_frac = f"{100 * r['pd_gbps'] / base:.0f} %" if base and "pd_gbps" in r else "–"
+        pd = f"{r['pd_iter_ms']:.2f} | {r['pd_gbps']:.2f}" if "pd_gbps" in r else "– | –"
         sp = f"{ref[r['mesh']] / r['apg_iter_ms']:.1f}×" if r["mesh"] in ref and r["backend"] != "numpy" else ("1.0×" if r["backend"] == "numpy" else "–")
         den = f"{r['denoise_fixed_s']:.2f}" if "denoise_fixed_s" in r else "–"
         if "denoise_fixed_iters" in r and r["denoise_fixed_iters"] != 100:
             den += f" ({r['denoise_fixed_iters']} it)"
         dev = f"{r['backend']}/{r['device']}"
         lines.append(f"| {r['mesh']} | {r['n']} | {dev} | {r['apg_iter_ms']:.2f} | {r['analysis_ms']:.2f} | {r['adjoint_ms']:.2f} | "
-                     f"{den} | {r['apg_gbps']:.2f} | {frac} | {sp} | {r['vertex_iters_per_s'] / 1e6:.1f} | "
+                     f"{den} | {r['apg_gbps']:.2f} | {frac} | {pd} | {pd_frac} | {sp} | {r['vertex_iters_per_s'] / 1e6:.1f} | "
                      f"{r.get('device_bytes_per_vertex', float('nan')):.0f} |")
     lines += ["", "Baseline for the fraction: NumPy/Warp CPU against the one-thread triad (Warp's CPU backend runs one "
               "thread), OpenCL against the all-thread triad, CUDA against the device copy.", ""]
