@@ -21,8 +21,9 @@ that run them (whichever of them the package in use has):
 - whiteness: `residual_correlation`, the whiteness guard's test after each solve;
 - other: the rest of the wall time (normalisation, validation, downloads).
 
-``--baseline PKGDIR`` runs the same measurement, in the same run and one after the other, on a
-package installed in PKGDIR (for example an earlier commit, `pip install --no-deps --target
+``--baseline PKGDIR`` runs the same measurement, in the same run and mesh by mesh before this
+tree's (so that a slow spell of the shared machine falls on both), on a package installed in
+PKGDIR (for example an earlier commit, `pip install --no-deps --target
 PKGDIR <checkout>`), and the table gives both. Writes bench/results/host_stages.{md,json}.
 """
 
@@ -56,6 +57,11 @@ WRAPPED = (
 )
 
 
+#: The stage clock of this process, and whether its timers are installed.
+CLOCK: dict = {}
+TIMED: list = []
+
+
 def install_timers(clock: dict):
     import importlib
 
@@ -84,8 +90,10 @@ def measure(sizes: list[int], mesh_dir: str | None = None) -> list[dict]:
     baseline package solves the very meshes this tree builds)."""
     import warpframe as wf
 
-    clock: dict = {}
-    install_timers(clock)
+    clock = CLOCK
+    if not TIMED:  # once per process: measure() runs once per mesh
+        install_timers(clock)
+        TIMED.append(True)
     wf.denoise(np.eye(3), np.array([[0, 1, 2]]))  # load the kernel modules before timing
     out = []
     for n in sizes:
@@ -157,8 +165,13 @@ def main():
     if a.child:
         measure(sizes, a.mesh_dir)
         return
-    base = run_elsewhere(a.baseline, sizes) if a.baseline else None
-    report(measure(sizes), base, a.baseline_label)
+    # mesh by mesh, the baseline first: a slow spell of the shared machine then falls on both
+    base, new = ([] if a.baseline else None), []
+    for n in sizes:
+        if a.baseline:
+            base += run_elsewhere(a.baseline, [n])
+        new += measure([n])
+    report(new, base, a.baseline_label)
 
 
 if __name__ == "__main__":

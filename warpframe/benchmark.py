@@ -485,7 +485,8 @@ def write_reports(result: dict, out_dir: Path) -> None:
             den += f" ({r['denoise_fixed_iters']} it)"
         dev = f"{r['backend']}/{r['device']}"
         lines.append(f"| {r['mesh']} | {r['n']} | {dev} | {r['apg_iter_ms']:.2f} | {r['analysis_ms']:.2f} | {r['adjoint_ms']:.2f} | "
-                     f"{den} | {r['apg_gbps']:.2f} | {frac} | {pd} | {pd_frac} | {sp} | {r['vertex_iters_per_s'] / 1e6:.1f} | "
+                     f"{den} | {r['apg_gbps']:.2f} | {frac} | {pd} | {pd_frac} | {sp} | "
+                     f"{r['vertex_iters_per_s'] / 1e6:.1f} | "
                      f"{r.get('device_bytes_per_vertex', float('nan')):.0f} |")
     lines += ["", "Baseline for the fraction: NumPy/Warp CPU against the one-thread triad (Warp's CPU backend runs one "
               "thread), OpenCL against the all-thread triad, CUDA against the device copy.", ""]
