@@ -204,24 +204,34 @@ static inline void weighted_high_coeffs(__global const REAL *Ht, __global const 
     for (int r = 3; r < 6; ++r) h[r] *= wodd;
 }
 
-/* h = eta = y2 - sigma D W_high (St + Z) at vertex v, lane b, projected for the "none" and
- * "coordinate" groups; returns sum |eta|^2 for the "vertex" group (else 0), which scales all
- * lanes after. */
-static inline ACC projected_eta(__global const REAL *Ht, __global const REAL *Z, int q, __global const REAL *y2,
-                                __global const int *offsets, __global const int *nbrs,
-                                __global const int *regular, REAL sigma, REAL nu, REAL wodd, int group,
-                                int v, int b, real3 *h) {
-    offset_high_coeffs(Ht, Z, q, offsets, nbrs, regular, v, b, h);
+/* h = eta = y2 - sigma a at vertex v, lane b, with a = D W_high (St + Z) (the odd rows 4-6
+ * weighted by wodd), projected for the "none" and "coordinate" groups; a itself; returns
+ * sum |eta|^2 for the "vertex" group (else 0), which scales all lanes after. */
+static inline ACC eta_and_coeffs(__global const REAL *Ht, __global const REAL *Z, int q, __global const REAL *y2,
+                                 __global const int *offsets, __global const int *nbrs,
+                                 __global const int *regular, REAL sigma, REAL nu, REAL wodd, int group,
+                                 int v, int b, real3 *h, real3 *a) {
+    offset_high_coeffs(Ht, Z, q, offsets, nbrs, regular, v, b, a);
     real3 ss = (real3)(0);
     ACC sq = 0;
     for (int r = 0; r < 6; ++r) {
-        h[r] = LOAD(y2, LANE(v, b) * 6 + r) - (r < 3 ? sigma : sigma * wodd) * h[r];
+        h[r] = LOAD(y2, LANE(v, b) * 6 + r) - (r < 3 ? sigma : sigma * wodd) * a[r];
         ss += h[r] * h[r];
     }
+    for (int r = 3; r < 6; ++r) a[r] *= wodd;
     if (group == GROUP_VERTEX)
         for (int r = 0; r < 6; ++r) sq += dot64(h[r]);
     project_lanes(h, ss, nu, group);
     return sq;
+}
+
+/* The projected eta of eta_and_coeffs and its sum |eta|^2, without a. */
+static inline ACC projected_eta(__global const REAL *Ht, __global const REAL *Z, int q, __global const REAL *y2,
+                                __global const int *offsets, __global const int *nbrs,
+                                __global const int *regular, REAL sigma, REAL nu, REAL wodd, int group,
+                                int v, int b, real3 *h) {
+    real3 a[6];
+    return eta_and_coeffs(Ht, Z, q, y2, offsets, nbrs, regular, sigma, nu, wodd, group, v, b, h, a);
 }
 
 /* (column, factor) for a neighbour: code is m's slot in k's ring when k is regular (column
@@ -481,22 +491,30 @@ __kernel void dual_step(int n, int q, __global const REAL *Ht, __global const RE
  * y2 <- P_nu(y2 - sigma D W_high (St + Xbar)). steps is (k, 3): sigma_k, tau_k, theta_k per
  * iteration (layout.STEPS), precomputed on the host. */
 
-/* y2 <- P_nu(y2 - sigma_k D W_high (St + Xbar)); cb <- the per-vertex columns of (D W_high)^T y2. */
+/* y2 <- P_nu(y2 - sigma_k a), a = D W_high (St + Xbar); cb <- the per-vertex columns of
+ * (D W_high)^T y2. With check, also the group half of the certificate of (Xbar, the new y2),
+ * nu |a| + <y2, a>, into gap_v and nu |a| into energy_v (pd_primal adds the entry half). */
 __kernel void pd_dual(int n, int q, __global const REAL *Ht, __global const REAL *Xb, __global REAL *y2,
                       __global const int *offsets, __global const int *nbrs, __global const int *regular,
                       __global const REAL *params, __global const REAL *steps, int it, int group,
-                      __global REAL *cb) {
+                      __global REAL *cb, int check, __global ACC *gap_v, __global ACC *energy_v) {
     int v = get_global_id(0);
     if (v >= n) return;
     REAL sigma = steps[it * N_STEPS + S_SIGMA], nu = params[P_NU], wodd = params[P_WODD];
     int deg = offsets[v + 1] - offsets[v];
     int reg = regular[v];
-    ACC total = 0;
+    ACC total = 0, norms = 0, asq = 0, cross = 0;
     for (int b = 0; b < q; ++b) {
-        real3 h[6];
-        total += projected_eta(Ht, Xb, q, y2, offsets, nbrs, regular, sigma, nu, wodd, group, v, b, h);
+        real3 h[6], a[6];
+        total += eta_and_coeffs(Ht, Xb, q, y2, offsets, nbrs, regular, sigma, nu, wodd, group, v, b, h, a);
         for (int r = 0; r < 6; ++r) STORE(h[r], y2, LANE(v, b) * 6 + r);
-        store_columns(cb, q, v, b, reg, deg, wodd, h);
+        if (check) {
+            ACC sb;
+            norms += group_norms(group, a, &sb);
+            asq += sb;
+            for (int r = 0; r < 6; ++r) cross += lane_dot64(h[r], a[r]);
+        }
+        store_columns(cb, q, v, b, reg, deg, wodd, h); /* scales h's odd rows */
     }
     if (group == GROUP_VERTEX) {
         REAL f = ball_factor(total, nu);
@@ -507,27 +525,49 @@ __kernel void pd_dual(int n, int q, __global const REAL *Ht, __global const REAL
                     size_t i = LANE(v, b) * 6 + r;
                     STORE(f * LOAD(y2, i), y2, i);
                 }
+            cross *= (ACC)f;
         }
+        norms = sqrt(asq);
+    }
+    if (check) {
+        ACC e = (ACC)nu * norms;
+        gap_v[v] = e + cross;
+        energy_v[v] = e;
     }
 }
 
 /* X+ = prox_{tau G}(X - tau K^T y) in closed form for the displacement X (G(X) = w1|X| + lam/2 X^2),
- * Xbar = X+ + theta (X+ - X); K^T y is gathered. */
+ * Xbar = X+ + theta (X+ - X); K^T y is gathered. With check, before Xbar is overwritten: Xc <- Xbar,
+ * and the entry half of the certificate of (Xbar, y2), g(z) + g*(w) - w z with z = Xbar and
+ * w = (D W_high)^T y2 (as in pd_gap), added to gap_v, and g(z) to energy_v. */
 __kernel void pd_primal(int n, int q, __global const REAL *cb, __global const int *offsets,
                         __global const int *nbrs, __global const int *rcode, __global const REAL *params,
-                        __global const REAL *steps, int it, __global REAL *X, __global REAL *Xb) {
+                        __global const REAL *steps, int it, __global REAL *X, __global REAL *Xb, int check,
+                        __global ACC *gap_v, __global ACC *energy_v, __global REAL *Xc) {
     int v = get_global_id(0);
     if (v >= n) return;
     REAL tau = steps[it * N_STEPS + S_TAU], theta = steps[it * N_STEPS + S_THETA];
     REAL lam = params[P_LAM], w1 = params[P_W1];
     REAL shrink = (REAL)1 / ((REAL)1 + tau * lam);
+    ACC fid = 0, rest = 0;
     for (int b = 0; b < q; ++b) {
         size_t i = LANE(v, b);
         real3 wt = gather_columns(cb, q, offsets, nbrs, rcode, v, b);
         real3 x = LOAD(X, i);
+        if (check) {
+            real3 z = LOAD(Xb, i);
+            STORE(z, Xc, i);
+            real3 over = fmax(fabs(wt) - w1, (real3)(0));
+            fid += (ACC)w1 * lane_abs_sum(z) + (ACC)0.5 * (ACC)lam * dot64(z);
+            rest += dot64(over) / ((ACC)2 * (ACC)lam) - lane_dot64(wt, z);
+        }
         real3 xn = lane_soft(shrink * (x + tau * wt), tau * w1 * shrink);
         STORE(xn + theta * (xn - x), Xb, i);
         STORE(xn, X, i);
+    }
+    if (check) {
+        gap_v[v] += fid + rest;
+        energy_v[v] += fid;
     }
 }
 

@@ -260,6 +260,39 @@ def weighted_high_coeffs(Ht: wp.array3d(dtype=Any), Z: wp.array2d(dtype=Any), of
 
 
 @wp.func
+def eta_and_coeffs(
+    Ht: wp.array3d(dtype=Any),
+    Z: wp.array2d(dtype=Any),
+    y2: wp.array3d(dtype=Any),
+    offsets: IntArray,
+    nbrs: IntArray,
+    regular: IntArray,
+    sigma: Any,
+    nu: Any,
+    wodd: Any,
+    group: int,
+    v: int,
+    b: int,
+):
+    """η = y2 − σ a at vertex v, lane b, projected for the "none" and "coordinate" groups, (for
+    the "vertex" group only, else 0) Σ‖η‖² in float64, which that group needs to scale all lanes
+    afterwards, and a = D W_high (S̃ + Z) itself, whose rows 4-6 D weights by wodd."""
+    h1, h2, h3, h4, h5, h6 = offset_high_coeffs(Ht, Z, offsets, nbrs, regular, v, b)
+    so = sigma * wodd
+    e1 = y2[v, b, 0] - sigma * h1
+    e2 = y2[v, b, 1] - sigma * h2
+    e3 = y2[v, b, 2] - sigma * h3
+    e4 = y2[v, b, 3] - so * h4
+    e5 = y2[v, b, 4] - so * h5
+    e6 = y2[v, b, 5] - so * h6
+    sq = wp.float64(0.0)
+    if group == GROUP_VERTEX:
+        sq = dot64(e1) + dot64(e2) + dot64(e3) + dot64(e4) + dot64(e5) + dot64(e6)
+    e1, e2, e3, e4, e5, e6 = project_lanes(group, nu, e1, e2, e3, e4, e5, e6)
+    return e1, e2, e3, e4, e5, e6, sq, h1, h2, h3, wodd * h4, wodd * h5, wodd * h6
+
+
+@wp.func
 def projected_eta(
     Ht: wp.array3d(dtype=Any),
     Z: wp.array2d(dtype=Any),
@@ -274,22 +307,9 @@ def projected_eta(
     v: int,
     b: int,
 ):
-    """η = y2 − σ D W_high (S̃ + Z) at vertex v, lane b, projected for the "none" and
-    "coordinate" groups, and (for the "vertex" group only, else 0) Σ‖η‖² in float64, which that
-    group needs to scale all lanes afterwards. D = diag(1, 1, 1, wodd, wodd, wodd) weights the
-    odd rows."""
-    h1, h2, h3, h4, h5, h6 = offset_high_coeffs(Ht, Z, offsets, nbrs, regular, v, b)
-    so = sigma * wodd
-    e1 = y2[v, b, 0] - sigma * h1
-    e2 = y2[v, b, 1] - sigma * h2
-    e3 = y2[v, b, 2] - sigma * h3
-    e4 = y2[v, b, 3] - so * h4
-    e5 = y2[v, b, 4] - so * h5
-    e6 = y2[v, b, 5] - so * h6
-    sq = wp.float64(0.0)
-    if group == GROUP_VERTEX:
-        sq = dot64(e1) + dot64(e2) + dot64(e3) + dot64(e4) + dot64(e5) + dot64(e6)
-    e1, e2, e3, e4, e5, e6 = project_lanes(group, nu, e1, e2, e3, e4, e5, e6)
+    """The projected η of :func:`eta_and_coeffs` and its Σ‖η‖², without a."""
+    e1, e2, e3, e4, e5, e6, sq, a1, a2, a3, a4, a5, a6 = eta_and_coeffs(Ht, Z, y2, offsets, nbrs, regular, sigma,
+                                                                          nu, wodd, group, v, b)
     return e1, e2, e3, e4, e5, e6, sq
 
 
@@ -685,9 +705,13 @@ def pd_dual(
     it: int,
     group: int,
     cb: wp.array3d(dtype=Any),
+    check: int,
+    gap_v: wp.array(dtype=wp.float64),
+    energy_v: wp.array(dtype=wp.float64),
 ):
-    """y2 ← P_ν(y2 − σ_k D W_high (S̃ + X̄)), and cb ← the per-vertex columns of (D W_high)ᵀ y2 (as in
-    prox_cols)."""
+    """y2 ← P_ν(y2 − σ_k a), a = D W_high (S̃ + X̄), and cb ← the per-vertex columns of (D W_high)ᵀ y2
+    (as in prox_cols). With ``check``, also the group half of the certificate of (X̄, the new y2),
+    ν‖a‖ + ⟨y2, a⟩, into gap_v and ν‖a‖ into energy_v (pd_primal adds the entry half)."""
     v = wp.tid()
     if v >= n:
         return
@@ -698,8 +722,12 @@ def pd_dual(
     deg = offsets[v + 1] - start
     reg = regular[v]
     total = wp.float64(0.0)
+    norms = wp.float64(0.0)
+    asq = wp.float64(0.0)
+    cross = wp.float64(0.0)
     for b in range(q):
-        e1, e2, e3, e4, e5, e6, sq = projected_eta(Ht, Xb, y2, offsets, nbrs, regular, sigma, nu, wodd, group, v, b)
+        e1, e2, e3, e4, e5, e6, sq, a1, a2, a3, a4, a5, a6 = eta_and_coeffs(Ht, Xb, y2, offsets, nbrs, regular, sigma,
+                                                                              nu, wodd, group, v, b)
         total += sq
         y2[v, b, 0] = e1
         y2[v, b, 1] = e2
@@ -708,6 +736,12 @@ def pd_dual(
         y2[v, b, 4] = e5
         y2[v, b, 5] = e6
         store_columns(cb, v, b, reg, deg, wodd, e1, e2, e3, e4, e5, e6)
+        if check != 0:
+            rb, sb = group_norms(group, a1, a2, a3, a4, a5, a6)
+            norms += rb
+            asq += sb
+            cross += lane_dot64(e1, a1) + lane_dot64(e2, a2) + lane_dot64(e3, a3)
+            cross += lane_dot64(e4, a4) + lane_dot64(e5, a5) + lane_dot64(e6, a6)
     if group == GROUP_VERTEX:
         fv = ball_factor(total, nu)
         if fv < type(nu)(1.0):
@@ -715,6 +749,12 @@ def pd_dual(
             for b in range(q):
                 for r in range(6):
                     y2[v, b, r] = fv * y2[v, b, r]
+            cross = cross * wp.float64(fv)
+        norms = wp.sqrt(asq)
+    if check != 0:
+        e = wp.float64(nu) * norms
+        gap_v[v] = e + cross
+        energy_v[v] = e
 
 
 @wp.kernel
@@ -730,9 +770,16 @@ def pd_primal(
     it: int,
     X: wp.array2d(dtype=Any),
     Xb: wp.array2d(dtype=Any),
+    check: int,
+    gap_v: wp.array(dtype=wp.float64),
+    energy_v: wp.array(dtype=wp.float64),
+    Xc: wp.array2d(dtype=Any),
 ):
     """X⁺ = prox_{τG}(X − τ Kᵀy) in closed form, X̄ = X⁺ + θ(X⁺ − X), for the displacement X
-    (G(X) = w1|X| + λ/2 X²); Kᵀy = −(D W_high)ᵀ y2 is gathered from the columns of pd_dual."""
+    (G(X) = w1|X| + λ/2 X²); Kᵀy = −(D W_high)ᵀ y2 is gathered from the columns of pd_dual. With
+    ``check``, before X̄ is overwritten: Xc ← X̄, and the entry half of the certificate of (X̄, y2),
+    g(z) + g*(w) − w·z with z = X̄ and w = (D W_high)ᵀ y2 (as in pd_gap), added to gap_v, and
+    g(z) to energy_v."""
     v = wp.tid()
     if v >= n:
         return
@@ -742,12 +789,25 @@ def pd_primal(
     w1 = params[P_W1]
     one = type(tau)(1.0)
     shrink = one / (one + tau * lam)
+    fid = wp.float64(0.0)
+    rest = wp.float64(0.0)
     for b in range(q):
         wt = gather_columns(cb, offsets, nbrs, rcode, v, b)
         x = X[v, b]
+        if check != 0:
+            z = Xb[v, b]
+            Xc[v, b] = z
+            over = wp.vec3d(wp.float64(wp.max(wp.abs(wt[0]) - w1, type(w1)(0.0))),
+                            wp.float64(wp.max(wp.abs(wt[1]) - w1, type(w1)(0.0))),
+                            wp.float64(wp.max(wp.abs(wt[2]) - w1, type(w1)(0.0))))
+            fid += wp.float64(w1) * lane_abs_sum(z) + wp.float64(0.5) * wp.float64(lam) * dot64(z)
+            rest += wp.dot(over, over) / (wp.float64(2.0) * wp.float64(lam)) - lane_dot64(wt, z)
         xn = lane_soft(shrink * (x + tau * wt), tau * w1 * shrink)
         Xb[v, b] = xn + theta * (xn - x)
         X[v, b] = xn
+    if check != 0:
+        gap_v[v] = gap_v[v] + fid + rest
+        energy_v[v] = energy_v[v] + fid
 
 
 @wp.kernel
@@ -932,7 +992,7 @@ def _declare_overloads():
         wp.overload(prox_cols, {"Ht": v3, "Yb": v2, "y2": v3, "params": a1, "cb": v3})
         wp.overload(apg_step_cols, {"cb": v3, "y1": v2, "params": a1, "momentum": a1, "X": v2, "Yb": v2})
         wp.overload(pd_dual, {"Ht": v3, "Xb": v2, "y2": v3, "params": a1, "steps": a1, "cb": v3})
-        wp.overload(pd_primal, {"cb": v3, "params": a1, "steps": a1, "X": v2, "Xb": v2})
+        wp.overload(pd_primal, {"cb": v3, "params": a1, "steps": a1, "X": v2, "Xb": v2, "Xc": v2})
         wp.overload(pd_gap, {"Ht": v3, "X": v2, "cb": v3, "y2": v3, "params": a1})
         wp.overload(refine_start, {"St": v2, "X": v2, "P": v2})
         wp.overload(vertex_normals, {"P": v2, "N": v2})

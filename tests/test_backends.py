@@ -305,6 +305,50 @@ def test_primal_dual_steps_and_gap_match_oracle(mixed, backend, device, group, o
 
 
 @pytest.mark.parametrize("backend, device", BACKENDS, ids=IDS)
+@pytest.mark.parametrize("group, odd, fidelity", [("coordinate", 0.0, "l1+l2"), ("vertex", 1.0, "l1+l2"),
+                                                  ("none", 0.4, "l1+l2"), ("coordinate", 1.0, "l2")])
+def test_a_certifying_block_certifies_the_extrapolation_its_last_dual_step_read(mixed, backend, device, group, odd,
+                                                                                 fidelity):
+    # the last iteration of a certifying block forms the gap of (X̄_{k-1}, y2_k) with no operator
+    # application of its own; the solution is then that X̄: against the oracle, and the oracle
+    # against the primal and dual objectives recomputed from scratch
+    _skip_no_fp64(backend, device, np.float64)
+    V, F = mixed
+    topo = build_topology(F, len(V))
+    noisy = V + 0.05 * np.random.default_rng(4).standard_normal(V.shape)
+    w1, lam = fidelity_weights(fidelity, 30.0)
+    kw = dict(lam=lam, nu=3.0, w1=w1, group=group, odd_weight=odd)
+    steps = pd_steps(0.02, 1.2, lam, 7)
+    states = [warpframe.backends.get(b).solver(warpframe.backends.get(b).mesh(topo, device=dv, dtype=np.float64),
+                                               noisy, **kw) for b, dv in ((backend, device), ("numpy", None))]
+    before = warpframe.backends.get("numpy").solver(FrameOps(topo), noisy, **kw)
+    before.pd_iterations(steps[:3])
+    before.pd_iterations(steps[3:-1])
+    for st in states:
+        with pytest.raises(RuntimeError):
+            st.certificate()
+        st.pd_iterations(steps[:3], certify=True)
+        st.pd_iterations(steps[3:], certify=True)
+    got, ref = states
+    (g, e), (g_ref, e_ref) = got.certificate(), ref.certificate()
+    assert e == pytest.approx(e_ref, rel=1e-10) and g == pytest.approx(g_ref, rel=1e-8)
+    assert rel(got.result(), ref.result()) < 1e-10 and rel(got.dual()[1], ref.dual()[1]) < 1e-10
+    np.testing.assert_allclose(ref.result(), before.Xb, rtol=0, atol=1e-14)  # X̄ after 6 of the 7 iterations
+    Xc, y2 = ref.result(), ref.dual()[1]
+    assert e_ref == pytest.approx(energy_terms(Xc, noisy, topo, lam=lam, nu=3.0, fidelity=fidelity, group=group,
+                                               odd_weight=odd)["total"], rel=1e-12)
+    w = FrameOps(topo).high_adjoint(odd_weights(odd) * y2)  # −Kᵀy with y = −y2
+    dual = -(np.sum(w * noisy) + np.sum(np.maximum(np.abs(w) - w1, 0) ** 2) / (2 * lam))
+    assert g_ref == pytest.approx(e_ref - dual, rel=1e-9) and g_ref > 1e-6 * e_ref
+    # an iteration without a certificate leaves none to read, and the solution is the iterate again
+    for st in states:
+        st.pd_iterations(steps[:1])
+        with pytest.raises(RuntimeError):
+            st.certificate()
+    assert rel(got.result(), ref.result()) < 1e-10 and rel(ref.result(), ref.X) == 0
+
+
+@pytest.mark.parametrize("backend, device", BACKENDS, ids=IDS)
 def test_retarget_goes_on_from_the_iterate_with_the_dual_in_the_new_ball(mixed, backend, device):
     # the whiteness guard's warm start: new λ and ν, the same X, y2 scaled into the ν-ball, X̄
     # restarted at X; against the oracle step by step, and the oracle against its definition

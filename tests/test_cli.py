@@ -504,8 +504,8 @@ def test_unconverged_run_says_so_in_one_line_and_json_counts_operators(work, tmp
     stats = _strict_json(p.stdout)
     assert stats["converged"] and stats["schedule"] == "primal-dual"
     assert all("of the output fold" in ln for ln in p.stderr.splitlines())  # no line but a fold notice
-    # one pair per iteration plus one per gap check (10 iterations per outer iteration)
-    assert stats["operator_applications"] == 11 * stats["outer_iterations"]
+    # one pair per iteration (10 per outer iteration); the gap check is part of the last one
+    assert stats["operator_applications"] == 10 * stats["outer_iterations"]
     assert 0 < stats["final_gap"] <= stats["tol"] == 1e-4
 
 

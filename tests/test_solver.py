@@ -117,8 +117,8 @@ def test_paper_and_default_schedules_agree(small_noisy):
     assert a.energy[-1] == pytest.approx(b.energy[-1], rel=2e-6)
     assert c.energy[-1] == pytest.approx(b.energy[-1], rel=2e-6)
     assert b.operator_applications < c.operator_applications < a.operator_applications
-    # one pair per iteration and one per gap check
-    assert c.operator_applications == 6 * c.outer_iterations and b.operator_applications == 11 * b.outer_iterations
+    # ALM: one pair per iteration and one per gap check; primal-dual: the check is part of a block's last iteration
+    assert c.operator_applications == 6 * c.outer_iterations and b.operator_applications == 10 * b.outer_iterations
     # the energy is only weakly convex (λ small in the normalised frame), so positions at equal
     # energy may still differ a little: check them loosely, the energies tightly
     np.testing.assert_allclose(a.vertices, b.vertices, atol=1e-2 * np.ptp(noisy))

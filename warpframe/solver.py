@@ -239,9 +239,10 @@ class _AlmBlocks:
 
 class _PrimalDualBlocks:
     """The accelerated primal-dual iteration (docs/design.md §3b): ``inner_iters`` iterations per
-    block, then the duality-gap check (one operator pair)."""
+    block, the last of which also forms the duality-gap certificate of the pair it holds (no
+    operator pair of its own)."""
 
-    check_pairs = 1
+    check_pairs = 0
 
     def __init__(self, state, opts: Options, lipschitz_w: float, mean_group_norm: float, step=None):
         self.state, self.sched = state, opts.schedule
@@ -259,8 +260,8 @@ class _PrimalDualBlocks:
         rows = pd_steps(self.tau, self.lipschitz_w, self.gamma, self.sched.inner_iters, self.sigma)
         sigma, tau, theta = rows[-1]
         self.tau, self.sigma = tau * theta, sigma / theta
-        self.state.pd_iterations(rows)
-        gap, E = self.state.gap()
+        self.state.pd_iterations(rows, certify=True)
+        gap, E = self.state.certificate()
         return E, gap, None
 
 

@@ -95,7 +95,9 @@ class SolverState(Protocol):
 
     def dual_update(self, sigma: float) -> tuple[float, float]: ...  # (Σ residual², energy)
 
-    def pd_iterations(self, steps: np.ndarray) -> None: ...  # primal-dual iterations, one row (σ, τ, θ) each
+    def pd_iterations(self, steps: np.ndarray, certify: bool = False) -> None: ...  # one row (σ, τ, θ) each
+
+    def certificate(self) -> tuple[float, float]: ...  # (duality gap, energy) of the certified pair (X̄, y2)
 
     def gap(self) -> tuple[float, float]: ...  # (duality gap, energy) of the current iterate and y2
 
@@ -388,6 +390,8 @@ class DeviceSolver:
         self._xbar_from_x = True  # the next primal-dual block starts X̄ at X
         self._refine_input = None  # S̃ for the refine stages, uploaded on first use
         self._columns_of_y2 = False  # whether cb holds the columns of y2 itself (after pd_dual, dual_step)
+        self.Xc = None  # the primal point of the last certified block (X̄ before its last iteration)
+        self._certified = False  # whether the last block certified Xc: the solution is then Xc, not X
         self._bind_launches()
 
     @staticmethod
@@ -436,6 +440,7 @@ class DeviceSolver:
         self._set_params(sigma, tau)
         self.dev.copy(self.Yb, self.X)
         self._columns_of_y2 = False
+        self._certified = False
         self.dev.captured(self._graphs, ("apg", iters, self._momentum_len), lambda: self._inner_launches(iters))
 
     def _inner_launches(self, iters: int) -> None:
@@ -459,14 +464,21 @@ class DeviceSolver:
         m, n, q, dev = self.mesh, self.n, self.q, self.dev
         self._steps = dev.array(np.zeros(k * len(STEPS), dtype=dev.real))
         self._steps_len = k
+        if self.Xc is None:
+            self.Xc = dev.zeros((n, q), dev.real, lanes=True)
         self.pd_dual = dev.bind("pd_dual", n, [n, q, self.Ht, self.Yb, self.y2, m.offsets, m.nbrs, m.regular,
-                                               self.params, self._steps, 0, self.group, self.cb])
+                                               self.params, self._steps, 0, self.group, self.cb, 0, self.res_v,
+                                               self.energy_v])
         self.pd_primal = dev.bind("pd_primal", n, [n, q, self.cb, m.offsets, m.nbrs, m.rcode, self.params,
-                                                   self._steps, 0, self.X, self.Yb])
+                                                   self._steps, 0, self.X, self.Yb, 0, self.res_v, self.energy_v,
+                                                   self.Xc])
 
-    def pd_iterations(self, steps: np.ndarray) -> None:
+    def pd_iterations(self, steps: np.ndarray, certify: bool = False) -> None:
         """One primal-dual iteration per row (σ_k, τ_k, θ_k) of ``steps``; X̄ starts at X on the
-        first call (and the first after :meth:`retarget`)."""
+        first call (and the first after :meth:`retarget`). ``certify``: the last iteration also
+        forms the duality-gap certificate of the pair it holds, the X̄ its dual step reads and
+        the y2 it writes (:meth:`certificate`), at no extra operator application; that X̄ is
+        then the solution (:meth:`result`) (docs/design.md §3b)."""
         k = len(steps)
         if self._xbar_from_x:
             self.dev.copy(self.Yb, self.X)
@@ -474,17 +486,29 @@ class DeviceSolver:
         if self._steps is None or self._steps_len != k:
             self._bind_steps(k)
         self.dev.write(self._steps, np.ascontiguousarray(steps, dtype=self.dev.real).ravel())
-        self.dev.captured(self._graphs, ("pd", k, id(self._steps)), lambda: self._pd_launches(k))
+        certify = bool(certify)
+        self.dev.captured(self._graphs, ("pd", k, id(self._steps), certify), lambda: self._pd_launches(k, certify))
         self._columns_of_y2 = True
+        self._certified = certify
 
-    def _pd_launches(self, k: int) -> None:
-        # positions of `it` in the parameter lists of pd_dual and pd_primal
-        dual_it, primal_it = 10, 8
+    def _pd_launches(self, k: int, certify: bool) -> None:
+        # positions of `it` and `check` in the parameter lists of pd_dual and pd_primal
+        dual_it, primal_it, dual_check, primal_check = 10, 8, 13, 11
         for it in range(k):
+            check = int(certify and it == k - 1)
             self.pd_dual.set(dual_it, it)
+            self.pd_dual.set(dual_check, check)
             self.pd_dual.run()
             self.pd_primal.set(primal_it, it)
+            self.pd_primal.set(primal_check, check)
             self.pd_primal.run()
+
+    def certificate(self) -> tuple[float, float]:
+        """(duality gap, E) of the pair the last certifying block formed (:meth:`pd_iterations`)."""
+        if not self._certified:
+            raise RuntimeError("certificate() needs a block of pd_iterations run with certify=True, and no "
+                               "iteration since.")
+        return self.reduce(self.res_v), self.reduce(self.energy_v)
 
     def gap(self) -> tuple[float, float]:
         """(duality gap, E(X)) of the current X and y2 (docs/design.md §3b), from the columns of
@@ -501,14 +525,20 @@ class DeviceSolver:
         self.gap_step.run()
         return self.reduce(self.energy_v)
 
+    @property
+    def _solution(self):
+        """The device iterate that :meth:`result` returns: the certified X̄ after a certifying block."""
+        return self.Xc if self._certified else self.X
+
     def result(self) -> np.ndarray:
-        """S̃ + X in float64 and the caller's order."""
-        return self.S_noisy + self.mesh.download(self.X, self.d)
+        """S̃ + X (or the certified X̄, :meth:`pd_iterations`) in float64 and the caller's order."""
+        return self.S_noisy + self.mesh.download(self._solution, self.d)
 
     def refined(self, *, polish: int, sharpness: float, displacement: str, pin_boundary: bool, lam: float,
                 mu: float) -> np.ndarray:
         """The refine stages of :func:`warpframe.refine.refine` (their float64 oracle), without
-        the fold guard, on the device from S̃ + X: the (n, 3) float64 displacement of the refined
+        the fold guard, on the device from the solution S̃ + X (:meth:`result`'s: the certified X̄
+        after a certifying block): the (n, 3) float64 displacement of the refined
         positions from S̃, in the caller's order. The stages work on positions in the working
         precision; the displacement is their difference from S̃ in that precision, which is
         exact, so a vertex that no stage moves from S̃ gets 0. The state itself is left as it
@@ -531,7 +561,7 @@ class DeviceSolver:
             dev.bind("normal_displacement", n, [n, St, P, N, Q]).run()
             return Q, P
 
-        dev.bind("refine_start", n, [n, St, self.X, fixed, P]).run()
+        dev.bind("refine_start", n, [n, St, self._solution, fixed, P]).run()
         if displacement == "normal":
             P, Q = along_normals(P, Q)
         if polish > 0:
@@ -586,6 +616,7 @@ class DeviceSolver:
 
     def device_bytes(self) -> int:
         arrays = [self.Ht, self.X, self.Yb, self.y1, self.y2, self.cb, self.res_v, self.energy_v, self.reduce.partial]
+        arrays += [self.Xc] if self.Xc is not None else []  # the certified point (primal-dual)
         arrays += [self._refine_input[1]] if self._refine_input is not None else []  # S̃ for the refine stages
         return self.mesh.nbytes() + sum(self.dev.nbytes(a) for a in arrays)
 

@@ -42,6 +42,8 @@ class SolverState:
         self.lam, self.nu, self.w1, self.group = float(lam), float(nu), float(w1), group
         self._high = None
         self.Xb = None  # the primal-dual extrapolation X̄, from the first pd_iterations
+        self.Xc, self._cert = None, None  # the certified X̄ of the last certifying block, and its (gap, E)
+        self._certified = False
 
     def op_norm_sq(self, steps: int = 15, seed: int = 0) -> float:
         return op_norm_sq(self.ops, steps, seed)
@@ -61,6 +63,7 @@ class SolverState:
             X_prev, X = X, Yb - tau * self.grad(Yb, sigma)
             t_prev, t = t, (1.0 + np.sqrt(1.0 + 4.0 * t * t)) / 2.0
         self.X = X
+        self._certified = False
 
     def dual_update(self, sigma: float) -> tuple[float, float]:
         """y ← y + σ(C − AS − Z) = P_β(η). Returns (Σ residual², energy of S)."""
@@ -71,26 +74,41 @@ class SolverState:
         self.y1, self.y2 = y1, y2
         return res, self._energy(self.X - self.St, high)
 
-    def pd_iterations(self, steps: np.ndarray) -> None:
+    def pd_iterations(self, steps: np.ndarray, certify: bool = False) -> None:
         """Primal-dual iterations (docs/design.md §3b), one per row (σ, τ, θ); the dual is
-        stored as y2 = −y, like ALM's."""
+        stored as y2 = −y, like ALM's. ``certify``: the last iteration also forms the certificate
+        of the X̄ its dual step reads and the y2 it writes, and that X̄ becomes the solution."""
         if self.Xb is None:
             self.Xb = self.X.copy()
-        for sigma, tau, theta in np.asarray(steps, dtype=FLOAT):
-            self.y2 = project(self.y2 - sigma * self.D * self.ops.high(self.Xb), self.nu, self.group)
+        rows = np.asarray(steps, dtype=FLOAT)
+        for i, (sigma, tau, theta) in enumerate(rows):
+            high = self.D * self.ops.high(self.Xb)
+            self.y2 = project(self.y2 - sigma * high, self.nu, self.group)
             w = self.ops.high_adjoint(self.D * self.y2)
+            if certify and i == len(rows) - 1:
+                self.Xc, self._cert = self.Xb.copy(), self._pair_gap(self.Xb, high, w)
             shrink = 1.0 / (1.0 + tau * self.lam)
             u = shrink * (self.X + tau * w - self.St)
             X = self.St + u - np.clip(u, -tau * self.w1 * shrink, tau * self.w1 * shrink)
             self.Xb = X + theta * (X - self.X)
             self.X = X
+        self._certified = bool(certify) and len(rows) > 0
+
+    def certificate(self) -> tuple[float, float]:
+        """(duality gap, E) of the pair the last certifying block formed."""
+        if not self._certified:
+            raise RuntimeError("certificate() needs a block of pd_iterations run with certify=True, and no "
+                               "iteration since.")
+        return self._cert
 
     def gap(self) -> tuple[float, float]:
         """(duality gap, E(X)) of X and the dual y = −y2: G(X) + F(KX) + G*(−Kᵀy) with K = D W_high,
         G the fidelity about S̃ and F* the indicator of the (feasible) ν-balls."""
-        z = self.X - self.St
-        w = self.ops.high_adjoint(self.D * self.y2)  # −Kᵀy
-        high = self.D * self.ops.high(self.X)
+        return self._pair_gap(self.X, self.D * self.ops.high(self.X), self.ops.high_adjoint(self.D * self.y2))
+
+    def _pair_gap(self, X: np.ndarray, high: np.ndarray, w: np.ndarray) -> tuple[float, float]:
+        """(duality gap, E(X)) of X and y2, given high = D W_high X and w = −Kᵀy = (D W_high)ᵀ y2."""
+        z = X - self.St
         conj = np.maximum(np.abs(w) - self.w1, 0.0) ** 2 / (2.0 * self.lam)
         energy = self._energy(z, high)
         return energy + float(np.sum(conj) - np.sum(w * z) + np.sum(self.y2 * high)), energy
@@ -104,7 +122,7 @@ class SolverState:
         return fid + self.nu * group_norm_sum(high, self.group)
 
     def result(self) -> np.ndarray:
-        return self.X.copy()
+        return (self.Xc if self._certified else self.X).copy()
 
     def dual(self) -> tuple[np.ndarray, np.ndarray]:
         return self.y1.copy(), self.y2.copy()
