@@ -225,15 +225,6 @@ static inline ACC eta_and_coeffs(__global const REAL *Ht, __global const REAL *Z
     return sq;
 }
 
-/* The projected eta of eta_and_coeffs and its sum |eta|^2, without a. */
-static inline ACC projected_eta(__global const REAL *Ht, __global const REAL *Z, int q, __global const REAL *y2,
-                                __global const int *offsets, __global const int *nbrs,
-                                __global const int *regular, REAL sigma, REAL nu, REAL wodd, int group,
-                                int v, int b, real3 *h) {
-    real3 a[6];
-    return eta_and_coeffs(Ht, Z, q, y2, offsets, nbrs, regular, sigma, nu, wodd, group, v, b, h, a);
-}
-
 /* (column, factor) for a neighbour: code is m's slot in k's ring when k is regular (column
  * slot + 1, factor 1), else -deg(k) (column 7, the ring-mean weight, / deg(k)). */
 static inline int column_weight(int code, REAL *f) {
@@ -401,8 +392,8 @@ __kernel void prox_cols(int n, int q, __global const REAL *Ht, __global const RE
     int reg = regular[v];
     ACC total = 0;
     for (int b = 0; b < q; ++b) {
-        real3 h[6];
-        total += projected_eta(Ht, Yb, q, y2, offsets, nbrs, regular, sigma, nu, wodd, group, v, b, h);
+        real3 h[6], a[6];
+        total += eta_and_coeffs(Ht, Yb, q, y2, offsets, nbrs, regular, sigma, nu, wodd, group, v, b, h, a);
         store_columns(cb, q, v, b, reg, deg, wodd, h);
     }
     if (group == GROUP_VERTEX) {
@@ -462,8 +453,8 @@ __kernel void dual_step(int n, int q, __global const REAL *Ht, __global const RE
         size_t i = LANE(v, b);
         real3 o[6];
         for (int r = 0; r < 6; ++r) o[r] = LOAD(y2, i * 6 + r);
-        real3 h[6];
-        projected_eta(Ht, X, q, y2, offsets, nbrs, regular, sigma, nu, wodd, group, v, b, h);
+        real3 h[6], a[6];
+        eta_and_coeffs(Ht, X, q, y2, offsets, nbrs, regular, sigma, nu, wodd, group, v, b, h, a);
         if (group == GROUP_VERTEX)
             for (int r = 0; r < 6; ++r) h[r] *= fvert;
         for (int r = 0; r < 6; ++r) {

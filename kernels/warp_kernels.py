@@ -293,27 +293,6 @@ def eta_and_coeffs(
 
 
 @wp.func
-def projected_eta(
-    Ht: wp.array3d(dtype=Any),
-    Z: wp.array2d(dtype=Any),
-    y2: wp.array3d(dtype=Any),
-    offsets: IntArray,
-    nbrs: IntArray,
-    regular: IntArray,
-    sigma: Any,
-    nu: Any,
-    wodd: Any,
-    group: int,
-    v: int,
-    b: int,
-):
-    """The projected η of :func:`eta_and_coeffs` and its Σ‖η‖², without a."""
-    e1, e2, e3, e4, e5, e6, sq, a1, a2, a3, a4, a5, a6 = eta_and_coeffs(Ht, Z, y2, offsets, nbrs, regular, sigma,
-                                                                          nu, wodd, group, v, b)
-    return e1, e2, e3, e4, e5, e6, sq
-
-
-@wp.func
 def fcol(j: int, e1: Any, e2: Any, e3: Any, e4: Any, e5: Any, e6: Any):
     """Σ_{r=1..6} M[r, j] e_r: data-column j of the high-pass adjoint at one vertex."""
     return (
@@ -554,7 +533,8 @@ def prox_cols(
     reg = regular[v]
     total = wp.float64(0.0)
     for b in range(q):
-        e1, e2, e3, e4, e5, e6, sq = projected_eta(Ht, Yb, y2, offsets, nbrs, regular, sigma, nu, wodd, group, v, b)
+        e1, e2, e3, e4, e5, e6, sq, a1, a2, a3, a4, a5, a6 = eta_and_coeffs(Ht, Yb, y2, offsets, nbrs, regular, sigma,
+                                                                              nu, wodd, group, v, b)
         total += sq
         store_columns(cb, v, b, reg, deg, wodd, e1, e2, e3, e4, e5, e6)
     if group == GROUP_VERTEX:
@@ -655,7 +635,8 @@ def dual_step(
         o4 = y2[v, b, 3]
         o5 = y2[v, b, 4]
         o6 = y2[v, b, 5]
-        e1, e2, e3, e4, e5, e6, sq = projected_eta(Ht, X, y2, offsets, nbrs, regular, sigma, nu, wodd, group, v, b)
+        e1, e2, e3, e4, e5, e6, sq, a1, a2, a3, a4, a5, a6 = eta_and_coeffs(Ht, X, y2, offsets, nbrs, regular, sigma,
+                                                                              nu, wodd, group, v, b)
         if group == GROUP_VERTEX:
             e1 = fvert * e1
             e2 = fvert * e2

@@ -270,21 +270,28 @@ def test_auto_picks_the_cpu_backend_the_committed_measurements_favour():
     assert warpframe.backends.resolve("auto", "cpu") == "warp"
 
 
+def _pd_states(mixed, backend, device, group, odd, fidelity, seed):
+    """(topology, noisy input, model keywords, 7 step rows, [the backend's state, the oracle's]) of
+    a primal-dual solve in float64 on the mixed mesh."""
+    _skip_no_fp64(backend, device, np.float64)
+    V, F = mixed
+    topo = build_topology(F, len(V))
+    noisy = V + 0.05 * np.random.default_rng(seed).standard_normal(V.shape)
+    w1, lam = fidelity_weights(fidelity, 30.0)
+    kw = dict(lam=lam, nu=3.0, w1=w1, group=group, odd_weight=odd)
+    states = [warpframe.backends.get(b).solver(warpframe.backends.get(b).mesh(topo, device=dv, dtype=np.float64),
+                                               noisy, **kw) for b, dv in ((backend, device), ("numpy", None))]
+    return topo, noisy, kw, pd_steps(0.02, 1.2, lam, 7), states
+
+
 @pytest.mark.parametrize("backend, device", BACKENDS, ids=IDS)
 @pytest.mark.parametrize("group, odd, fidelity", [("coordinate", 0.0, "l1+l2"), ("vertex", 1.0, "l1+l2"),
                                                   ("none", 0.4, "l1+l2"), ("coordinate", 1.0, "l2")])
 def test_primal_dual_steps_and_gap_match_oracle(mixed, backend, device, group, odd, fidelity):
     # pd_dual, pd_primal and pd_gap against the oracle's float64 iteration, step by step, on a
     # mesh with boundary, irregular, non-manifold and isolated vertices; float64 on the device
-    _skip_no_fp64(backend, device, np.float64)
-    V, F = mixed
-    topo = build_topology(F, len(V))
-    noisy = V + 0.05 * np.random.default_rng(3).standard_normal(V.shape)
-    w1, lam = fidelity_weights(fidelity, 30.0)
-    kw = dict(lam=lam, nu=3.0, w1=w1, group=group, odd_weight=odd)
-    steps = pd_steps(0.02, 1.2, lam, 7)
-    states = [warpframe.backends.get(b).solver(warpframe.backends.get(b).mesh(topo, device=dv, dtype=np.float64),
-                                               noisy, **kw) for b, dv in ((backend, device), ("numpy", None))]
+    topo, noisy, kw, steps, states = _pd_states(mixed, backend, device, group, odd, fidelity, 3)
+    w1, lam = kw["w1"], kw["lam"]
     for block in (steps[:3], steps[3:]):
         for st in states:
             st.pd_iterations(block)
@@ -312,15 +319,8 @@ def test_a_certifying_block_certifies_the_extrapolation_its_last_dual_step_read(
     # the last iteration of a certifying block forms the gap of (X̄_{k-1}, y2_k) with no operator
     # application of its own; the solution is then that X̄: against the oracle, and the oracle
     # against the primal and dual objectives recomputed from scratch
-    _skip_no_fp64(backend, device, np.float64)
-    V, F = mixed
-    topo = build_topology(F, len(V))
-    noisy = V + 0.05 * np.random.default_rng(4).standard_normal(V.shape)
-    w1, lam = fidelity_weights(fidelity, 30.0)
-    kw = dict(lam=lam, nu=3.0, w1=w1, group=group, odd_weight=odd)
-    steps = pd_steps(0.02, 1.2, lam, 7)
-    states = [warpframe.backends.get(b).solver(warpframe.backends.get(b).mesh(topo, device=dv, dtype=np.float64),
-                                               noisy, **kw) for b, dv in ((backend, device), ("numpy", None))]
+    topo, noisy, kw, steps, states = _pd_states(mixed, backend, device, group, odd, fidelity, 4)
+    w1, lam = kw["w1"], kw["lam"]
     before = warpframe.backends.get("numpy").solver(FrameOps(topo), noisy, **kw)
     before.pd_iterations(steps[:3])
     before.pd_iterations(steps[3:-1])
