@@ -329,6 +329,7 @@ def test_a_certifying_block_certifies_the_extrapolation_its_last_dual_step_read(
             st.certificate()
         st.pd_iterations(steps[:3], certify=True)
         st.pd_iterations(steps[3:], certify=True)
+        st.energy(), st.gap()  # other reads of the per-vertex sums leave the certificate as it was
     got, ref = states
     (g, e), (g_ref, e_ref) = got.certificate(), ref.certificate()
     assert e == pytest.approx(e_ref, rel=1e-10) and g == pytest.approx(g_ref, rel=1e-8)

@@ -392,6 +392,7 @@ class DeviceSolver:
         self._columns_of_y2 = False  # whether cb holds the columns of y2 itself (after pd_dual, dual_step)
         self.Xc = None  # the primal point of the last certified block (X̄ before its last iteration)
         self._certified = False  # whether the last block certified Xc: the solution is then Xc, not X
+        self._cert = None  # that block's (gap, E)
         self._bind_launches()
 
     @staticmethod
@@ -486,10 +487,12 @@ class DeviceSolver:
         if self._steps is None or self._steps_len != k:
             self._bind_steps(k)
         self.dev.write(self._steps, np.ascontiguousarray(steps, dtype=self.dev.real).ravel())
-        certify = bool(certify)
+        certify = bool(certify) and k > 0
         self.dev.captured(self._graphs, ("pd", k, id(self._steps), certify), lambda: self._pd_launches(k, certify))
         self._columns_of_y2 = True
         self._certified = certify
+        if certify:  # read now: energy(), gap() and dual_update() reuse the per-vertex sums
+            self._cert = (self.reduce(self.res_v), self.reduce(self.energy_v))
 
     def _pd_launches(self, k: int, certify: bool) -> None:
         # positions of `it` and `check` in the parameter lists of pd_dual and pd_primal
@@ -508,7 +511,7 @@ class DeviceSolver:
         if not self._certified:
             raise RuntimeError("certificate() needs a block of pd_iterations run with certify=True, and no "
                                "iteration since.")
-        return self.reduce(self.res_v), self.reduce(self.energy_v)
+        return self._cert
 
     def gap(self) -> tuple[float, float]:
         """(duality gap, E(X)) of the current X and y2 (docs/design.md §3b), from the columns of
