@@ -109,6 +109,14 @@ static inline ACC group_norms(int group, const real3 *h, ACC *sq) {
     return reg;
 }
 
+/* The certificate's entry half at one lane (docs/design.md §3b): returns g(z) = w1|z| + lam z^2/2
+ * and adds g*(w) - w z, with g*(w) = max(|w| - w1, 0)^2 / (2 lam), to *rest; the sum is >= 0. */
+static inline ACC entry_terms(real3 z, real3 w, REAL w1, ACC lam, ACC *rest) {
+    real3 over = fmax(fabs(w) - w1, (real3)(0));
+    *rest += dot64(over) / ((ACC)2 * lam) - lane_dot64(w, z);
+    return (ACC)w1 * lane_abs_sum(z) + (ACC)0.5 * lam * dot64(z);
+}
+
 /* ------------------------------------------------------------------ the neighbour table */
 /* Entry j (0 <= j < deg) of vertex v sits at position entry_at(v, j, row) of nbrs and rcode, with
  * row = row_of(offsets, nbrs, v) read once per vertex; deg = offsets[v + 1] - offsets[v] in both
@@ -548,9 +556,7 @@ __kernel void pd_primal(int n, int q, __global const REAL *cb, __global const in
         if (check) {
             real3 z = LOAD(Xb, i);
             STORE(z, Xc, i);
-            real3 over = fmax(fabs(wt) - w1, (real3)(0));
-            fid += (ACC)w1 * lane_abs_sum(z) + (ACC)0.5 * (ACC)lam * dot64(z);
-            rest += dot64(over) / ((ACC)2 * (ACC)lam) - lane_dot64(wt, z);
+            fid += entry_terms(z, wt, w1, (ACC)lam, &rest);
         }
         real3 xn = lane_soft(shrink * (x + tau * wt), tau * w1 * shrink);
         STORE(xn + theta * (xn - x), Xb, i);
@@ -575,18 +581,13 @@ __kernel void pd_gap(int n, int q, __global const REAL *Ht, __global const REAL 
     ACC fid = 0, conj = 0, cross = 0, reg = 0, hsq = 0;
     for (int b = 0; b < q; ++b) {
         size_t i = LANE(v, b);
-        real3 z = LOAD(X, i);
-        real3 w = gather_columns(cb, q, offsets, nbrs, rcode, v, b);
-        real3 over = fmax(fabs(w) - w1, (real3)(0));
-        fid += (ACC)w1 * lane_abs_sum(z) + (ACC)0.5 * lam * dot64(z);
-        conj += dot64(over) / ((ACC)2 * lam);
+        fid += entry_terms(LOAD(X, i), gather_columns(cb, q, offsets, nbrs, rcode, v, b), w1, lam, &conj);
         real3 h[6];
         weighted_high_coeffs(Ht, X, q, offsets, nbrs, regular, wodd, v, b, h);
         ACC sb;
         reg += group_norms(group, h, &sb);
         hsq += sb;
         for (int r = 0; r < 6; ++r) cross += lane_dot64(LOAD(y2, i * 6 + r), h[r]);
-        cross -= lane_dot64(w, z);
     }
     if (group == GROUP_VERTEX) reg = sqrt(hsq);
     ACC e = fid + (ACC)nu * reg;

@@ -151,6 +151,17 @@ def group_norms(group: int, h1: Any, h2: Any, h3: Any, h4: Any, h5: Any, h6: Any
     return reg, sq
 
 
+@wp.func
+def entry_terms(z: Any, w: Any, w1: Any, lam: wp.float64):
+    """The certificate's entry half at one lane, in float64 (docs/design.md §3b): (g(z), g*(w) − w·z)
+    with g(z) = w1|z| + λz²/2 and g*(w) = max(|w| − w1, 0)²/(2λ); their sum is ≥ 0 (Fenchel–Young)."""
+    over = wp.vec3d(wp.float64(wp.max(wp.abs(w[0]) - w1, type(w1)(0.0))),
+                    wp.float64(wp.max(wp.abs(w[1]) - w1, type(w1)(0.0))),
+                    wp.float64(wp.max(wp.abs(w[2]) - w1, type(w1)(0.0))))
+    fid = wp.float64(w1) * lane_abs_sum(z) + wp.float64(0.5) * lam * dot64(z)
+    return fid, wp.dot(over, over) / (wp.float64(2.0) * lam) - lane_dot64(w, z)
+
+
 # ----------------------------------------------------------------------------- the neighbour table
 
 
@@ -778,11 +789,9 @@ def pd_primal(
         if check != 0:
             z = Xb[v, b]
             Xc[v, b] = z
-            over = wp.vec3d(wp.float64(wp.max(wp.abs(wt[0]) - w1, type(w1)(0.0))),
-                            wp.float64(wp.max(wp.abs(wt[1]) - w1, type(w1)(0.0))),
-                            wp.float64(wp.max(wp.abs(wt[2]) - w1, type(w1)(0.0))))
-            fid += wp.float64(w1) * lane_abs_sum(z) + wp.float64(0.5) * wp.float64(lam) * dot64(z)
-            rest += wp.dot(over, over) / (wp.float64(2.0) * wp.float64(lam)) - lane_dot64(wt, z)
+            fz, rz = entry_terms(z, wt, w1, wp.float64(lam))
+            fid += fz
+            rest += rz
         xn = lane_soft(shrink * (x + tau * wt), tau * w1 * shrink)
         Xb[v, b] = xn + theta * (xn - x)
         X[v, b] = xn
@@ -825,20 +834,15 @@ def pd_gap(
     reg = wp.float64(0.0)
     hsq = wp.float64(0.0)
     for b in range(q):
-        z = X[v, b]
-        w = gather_columns(cb, offsets, nbrs, rcode, v, b)
-        over = wp.vec3d(wp.float64(wp.max(wp.abs(w[0]) - w1, type(w1)(0.0))),
-                        wp.float64(wp.max(wp.abs(w[1]) - w1, type(w1)(0.0))),
-                        wp.float64(wp.max(wp.abs(w[2]) - w1, type(w1)(0.0))))
-        fid += wp.float64(w1) * lane_abs_sum(z) + wp.float64(0.5) * lam * dot64(z)
-        conj += wp.dot(over, over) / (wp.float64(2.0) * lam)
+        fz, rz = entry_terms(X[v, b], gather_columns(cb, offsets, nbrs, rcode, v, b), w1, lam)
+        fid += fz
+        conj += rz  # g*(w) − w·z
         h1, h2, h3, h4, h5, h6 = weighted_high_coeffs(Ht, X, offsets, nbrs, regular, wodd, v, b)
         rb, sb = group_norms(group, h1, h2, h3, h4, h5, h6)
         reg += rb
         hsq += sb
         cross += lane_dot64(y2[v, b, 0], h1) + lane_dot64(y2[v, b, 1], h2) + lane_dot64(y2[v, b, 2], h3)
         cross += lane_dot64(y2[v, b, 3], h4) + lane_dot64(y2[v, b, 4], h5) + lane_dot64(y2[v, b, 5], h6)
-        cross -= lane_dot64(w, z)
     if group == GROUP_VERTEX:
         reg = wp.sqrt(hsq)
     e = fid + wp.float64(nu) * reg
