@@ -391,8 +391,7 @@ class DeviceSolver:
         self._refine_input = None  # S̃ for the refine stages, uploaded on first use
         self._columns_of_y2 = False  # whether cb holds the columns of y2 itself (after pd_dual, dual_step)
         self.Xc = None  # the primal point of the last certified block (X̄ before its last iteration)
-        self._certified = False  # whether the last block certified Xc: the solution is then Xc, not X
-        self._cert = None  # that block's (gap, E)
+        self._cert = None  # (gap, E) of Xc when the last block certified it: the solution is then Xc, not X
         self._bind_launches()
 
     @staticmethod
@@ -441,7 +440,7 @@ class DeviceSolver:
         self._set_params(sigma, tau)
         self.dev.copy(self.Yb, self.X)
         self._columns_of_y2 = False
-        self._certified = False
+        self._cert = None
         self.dev.captured(self._graphs, ("apg", iters, self._momentum_len), lambda: self._inner_launches(iters))
 
     def _inner_launches(self, iters: int) -> None:
@@ -490,9 +489,8 @@ class DeviceSolver:
         certify = bool(certify) and k > 0
         self.dev.captured(self._graphs, ("pd", k, id(self._steps), certify), lambda: self._pd_launches(k, certify))
         self._columns_of_y2 = True
-        self._certified = certify
-        if certify:  # read now: energy(), gap() and dual_update() reuse the per-vertex sums
-            self._cert = (self.reduce(self.res_v), self.reduce(self.energy_v))
+        # read now: energy(), gap() and dual_update() reuse the per-vertex sums
+        self._cert = (self.reduce(self.res_v), self.reduce(self.energy_v)) if certify else None
 
     def _pd_launches(self, k: int, certify: bool) -> None:
         # positions of `it` and `check` in the parameter lists of pd_dual and pd_primal
@@ -508,7 +506,7 @@ class DeviceSolver:
 
     def certificate(self) -> tuple[float, float]:
         """(duality gap, E) of the pair the last certifying block formed (:meth:`pd_iterations`)."""
-        if not self._certified:
+        if self._cert is None:
             raise RuntimeError("certificate() needs a block of pd_iterations run with certify=True, and no "
                                "iteration since.")
         return self._cert
@@ -531,7 +529,7 @@ class DeviceSolver:
     @property
     def _solution(self):
         """The device iterate that :meth:`result` returns: the certified X̄ after a certifying block."""
-        return self.Xc if self._certified else self.X
+        return self.X if self._cert is None else self.Xc
 
     def result(self) -> np.ndarray:
         """S̃ + X (or the certified X̄, :meth:`pd_iterations`) in float64 and the caller's order."""

@@ -43,7 +43,6 @@ class SolverState:
         self._high = None
         self.Xb = None  # the primal-dual extrapolation X̄, from the first pd_iterations
         self.Xc, self._cert = None, None  # the certified X̄ of the last certifying block, and its (gap, E)
-        self._certified = False
 
     def op_norm_sq(self, steps: int = 15, seed: int = 0) -> float:
         return op_norm_sq(self.ops, steps, seed)
@@ -63,7 +62,7 @@ class SolverState:
             X_prev, X = X, Yb - tau * self.grad(Yb, sigma)
             t_prev, t = t, (1.0 + np.sqrt(1.0 + 4.0 * t * t)) / 2.0
         self.X = X
-        self._certified = False
+        self._cert = None
 
     def dual_update(self, sigma: float) -> tuple[float, float]:
         """y ← y + σ(C − AS − Z) = P_β(η). Returns (Σ residual², energy of S)."""
@@ -81,6 +80,7 @@ class SolverState:
         if self.Xb is None:
             self.Xb = self.X.copy()
         rows = np.asarray(steps, dtype=FLOAT)
+        self._cert = None
         for i, (sigma, tau, theta) in enumerate(rows):
             high = self.D * self.ops.high(self.Xb)
             self.y2 = project(self.y2 - sigma * high, self.nu, self.group)
@@ -92,11 +92,10 @@ class SolverState:
             X = self.St + u - np.clip(u, -tau * self.w1 * shrink, tau * self.w1 * shrink)
             self.Xb = X + theta * (X - self.X)
             self.X = X
-        self._certified = bool(certify) and len(rows) > 0
 
     def certificate(self) -> tuple[float, float]:
         """(duality gap, E) of the pair the last certifying block formed."""
-        if not self._certified:
+        if self._cert is None:
             raise RuntimeError("certificate() needs a block of pd_iterations run with certify=True, and no "
                                "iteration since.")
         return self._cert
@@ -122,7 +121,7 @@ class SolverState:
         return fid + self.nu * group_norm_sum(high, self.group)
 
     def result(self) -> np.ndarray:
-        return (self.Xc if self._certified else self.X).copy()
+        return (self.X if self._cert is None else self.Xc).copy()
 
     def dual(self) -> tuple[np.ndarray, np.ndarray]:
         return self.y1.copy(), self.y2.copy()
