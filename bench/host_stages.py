@@ -57,9 +57,8 @@ WRAPPED = (
 )
 
 
-#: The stage clock of this process, and whether its timers are installed.
+#: The stage clock of this process (main installs its timers once).
 CLOCK: dict = {}
-TIMED: list = []
 
 
 def install_timers(clock: dict):
@@ -91,9 +90,6 @@ def measure(sizes: list[int], mesh_dir: str | None = None) -> list[dict]:
     import warpframe as wf
 
     clock = CLOCK
-    if not TIMED:  # once per process: measure() runs once per mesh
-        install_timers(clock)
-        TIMED.append(True)
     wf.denoise(np.eye(3), np.array([[0, 1, 2]]))  # load the kernel modules before timing
     out = []
     for n in sizes:
@@ -162,6 +158,7 @@ def main():
     ap.add_argument("--mesh-dir", help=argparse.SUPPRESS)
     a = ap.parse_args()
     sizes = [int(s) for s in a.sizes.split(",")]
+    install_timers(CLOCK)  # before the first measure(), which runs once per mesh
     if a.child:
         measure(sizes, a.mesh_dir)
         return
