@@ -538,11 +538,13 @@ __kernel void pd_dual(int n, int q, __global const REAL *Ht, __global const REAL
 /* X+ = prox_{tau G}(X - tau K^T y) in closed form for the displacement X (G(X) = w1|X| + lam/2 X^2),
  * Xbar = X+ + theta (X+ - X); K^T y is gathered. With check, before Xbar is overwritten: Xc <- Xbar,
  * and the entry half of the certificate of (Xbar, y2), g(z) + g*(w) - w z with z = Xbar and
- * w = (D W_high)^T y2 (as in pd_gap), added to gap_v, and g(z) to energy_v. */
+ * w = (D W_high)^T y2 (as in pd_gap), added to gap_v and written to entry_v (the solver balances the
+ * steps by the two halves), and g(z) added to energy_v. */
 __kernel void pd_primal(int n, int q, __global const REAL *cb, __global const int *offsets,
                         __global const int *nbrs, __global const int *rcode, __global const REAL *params,
                         __global const REAL *steps, int it, __global REAL *X, __global REAL *Xb, int check,
-                        __global ACC *gap_v, __global ACC *energy_v, __global REAL *Xc) {
+                        __global ACC *gap_v, __global ACC *energy_v, __global REAL *Xc,
+                        __global ACC *entry_v) {
     int v = get_global_id(0);
     if (v >= n) return;
     REAL tau = steps[it * N_STEPS + S_TAU], theta = steps[it * N_STEPS + S_THETA];
@@ -563,6 +565,7 @@ __kernel void pd_primal(int n, int q, __global const REAL *cb, __global const in
         STORE(xn, X, i);
     }
     if (check) {
+        entry_v[v] = fid + rest;
         gap_v[v] += fid + rest;
         energy_v[v] += fid;
     }

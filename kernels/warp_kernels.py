@@ -766,12 +766,13 @@ def pd_primal(
     gap_v: wp.array(dtype=wp.float64),
     energy_v: wp.array(dtype=wp.float64),
     Xc: wp.array2d(dtype=Any),
+    entry_v: wp.array(dtype=wp.float64),
 ):
     """X⁺ = prox_{τG}(X − τ Kᵀy) in closed form, X̄ = X⁺ + θ(X⁺ − X), for the displacement X
     (G(X) = w1|X| + λ/2 X²); Kᵀy = −(D W_high)ᵀ y2 is gathered from the columns of pd_dual. With
     ``check``, before X̄ is overwritten: Xc ← X̄, and the entry half of the certificate of (X̄, y2),
-    g(z) + g*(w) − w·z with z = X̄ and w = (D W_high)ᵀ y2 (as in pd_gap), added to gap_v, and
-    g(z) to energy_v."""
+    g(z) + g*(w) − w·z with z = X̄ and w = (D W_high)ᵀ y2 (as in pd_gap), added to gap_v and
+    written to entry_v (the solver balances the steps by the two halves), and g(z) added to energy_v."""
     v = wp.tid()
     if v >= n:
         return
@@ -796,6 +797,7 @@ def pd_primal(
         Xb[v, b] = xn + theta * (xn - x)
         X[v, b] = xn
     if check != 0:
+        entry_v[v] = fid + rest
         gap_v[v] = gap_v[v] + fid + rest
         energy_v[v] = energy_v[v] + fid
 

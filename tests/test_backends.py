@@ -331,16 +331,22 @@ def test_a_certifying_block_certifies_the_extrapolation_its_last_dual_step_read(
         st.pd_iterations(steps[3:], certify=True)
         st.energy(), st.gap()  # other reads of the per-vertex sums leave the certificate as it was
     got, ref = states
-    (g, e), (g_ref, e_ref) = got.certificate(), ref.certificate()
+    (g, e, h), (g_ref, e_ref, h_ref) = got.certificate(), ref.certificate()
     assert e == pytest.approx(e_ref, rel=1e-10) and g == pytest.approx(g_ref, rel=1e-8)
+    assert h == pytest.approx(h_ref, rel=1e-8)
     assert rel(got.result(), ref.result()) < 1e-10 and rel(got.dual()[1], ref.dual()[1]) < 1e-10
     np.testing.assert_allclose(ref.result(), before.Xb, rtol=0, atol=1e-14)  # X̄ after 6 of the 7 iterations
     Xc, y2 = ref.result(), ref.dual()[1]
     assert e_ref == pytest.approx(energy_terms(Xc, noisy, topo, lam=lam, nu=3.0, fidelity=fidelity, group=group,
                                                odd_weight=odd)["total"], rel=1e-12)
     w = FrameOps(topo).high_adjoint(odd_weights(odd) * y2)  # −Kᵀy with y = −y2
-    dual = -(np.sum(w * noisy) + np.sum(np.maximum(np.abs(w) - w1, 0) ** 2) / (2 * lam))
+    conj = np.maximum(np.abs(w) - w1, 0) ** 2 / (2 * lam)
+    dual = -(np.sum(w * noisy) + np.sum(conj))
     assert g_ref == pytest.approx(e_ref - dual, rel=1e-9) and g_ref > 1e-6 * e_ref
+    # the entry half, Σ g(z) + g*(w) − w·z at z = X̄ − S̃; the group half (the rest) is ≥ 0 too
+    z = Xc - noisy
+    entry = np.sum(w1 * np.abs(z) + 0.5 * lam * z * z + conj - w * z)
+    assert h_ref == pytest.approx(entry, rel=1e-9) and 0 < h_ref < g_ref
     # an iteration without a certificate leaves none to read, and the solution is the iterate again
     for st in states:
         st.pd_iterations(steps[:1])

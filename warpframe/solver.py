@@ -261,7 +261,7 @@ class _PrimalDualBlocks:
         sigma, tau, theta = rows[-1]
         self.tau, self.sigma = tau * theta, sigma / theta
         self.state.pd_iterations(rows, certify=True)
-        gap, E = self.state.certificate()
+        gap, E, _ = self.state.certificate()
         return E, gap, None
 
 

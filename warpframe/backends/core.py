@@ -97,7 +97,7 @@ class SolverState(Protocol):
 
     def pd_iterations(self, steps: np.ndarray, certify: bool = False) -> None: ...  # one row (σ, τ, θ) each
 
-    def certificate(self) -> tuple[float, float]: ...  # (duality gap, energy) of the certified pair (X̄, y2)
+    def certificate(self) -> tuple[float, float, float]: ...  # (gap, energy, gap's entry half) of the pair (X̄, y2)
 
     def gap(self) -> tuple[float, float]: ...  # (duality gap, energy) of the current iterate and y2
 
@@ -390,8 +390,8 @@ class DeviceSolver:
         self._xbar_from_x = True  # the next primal-dual block starts X̄ at X
         self._refine_input = None  # S̃ for the refine stages, uploaded on first use
         self._columns_of_y2 = False  # whether cb holds the columns of y2 itself (after pd_dual, dual_step)
-        self.Xc = None  # the primal point of the last certified block (X̄ before its last iteration)
-        self._cert = None  # (gap, E) of Xc when the last block certified it: the solution is then Xc, not X
+        self.Xc = self.entry_v = None  # the last certified block's X̄ (before its last iteration), gap's entry half
+        self._cert = None  # (gap, E, entry half) of Xc when the last block certified it: the solution is then Xc, not X
         self._bind_launches()
 
     @staticmethod
@@ -466,12 +466,13 @@ class DeviceSolver:
         self._steps_len = k
         if self.Xc is None:
             self.Xc = dev.zeros((n, q), dev.real, lanes=True)
+            self.entry_v = dev.zeros(n, dev.acc)
         self.pd_dual = dev.bind("pd_dual", n, [n, q, self.Ht, self.Yb, self.y2, m.offsets, m.nbrs, m.regular,
                                                self.params, self._steps, 0, self.group, self.cb, 0, self.res_v,
                                                self.energy_v])
         self.pd_primal = dev.bind("pd_primal", n, [n, q, self.cb, m.offsets, m.nbrs, m.rcode, self.params,
                                                    self._steps, 0, self.X, self.Yb, 0, self.res_v, self.energy_v,
-                                                   self.Xc])
+                                                   self.Xc, self.entry_v])
 
     def pd_iterations(self, steps: np.ndarray, certify: bool = False) -> None:
         """One primal-dual iteration per row (σ_k, τ_k, θ_k) of ``steps``; X̄ starts at X on the
@@ -490,7 +491,8 @@ class DeviceSolver:
         self.dev.captured(self._graphs, ("pd", k, id(self._steps), certify), lambda: self._pd_launches(k, certify))
         self._columns_of_y2 = True
         # read now: energy(), gap() and dual_update() reuse the per-vertex sums
-        self._cert = (self.reduce(self.res_v), self.reduce(self.energy_v)) if certify else None
+        self._cert = ((self.reduce(self.res_v), self.reduce(self.energy_v), self.reduce(self.entry_v)) if certify
+                      else None)
 
     def _pd_launches(self, k: int, certify: bool) -> None:
         # positions of `it` and `check` in the parameter lists of pd_dual and pd_primal
@@ -504,8 +506,9 @@ class DeviceSolver:
             self.pd_primal.set(primal_check, check)
             self.pd_primal.run()
 
-    def certificate(self) -> tuple[float, float]:
-        """(duality gap, E) of the pair the last certifying block formed (:meth:`pd_iterations`)."""
+    def certificate(self) -> tuple[float, float, float]:
+        """(duality gap, E, the gap's entry half) of the pair the last certifying block formed
+        (:meth:`pd_iterations`); the group half is the gap less the entry half."""
         if self._cert is None:
             raise RuntimeError("certificate() needs a block of pd_iterations run with certify=True, and no "
                                "iteration since.")
@@ -617,7 +620,7 @@ class DeviceSolver:
 
     def device_bytes(self) -> int:
         arrays = [self.Ht, self.X, self.Yb, self.y1, self.y2, self.cb, self.res_v, self.energy_v, self.reduce.partial]
-        arrays += [self.Xc] if self.Xc is not None else []  # the certified point (primal-dual)
+        arrays += [self.Xc, self.entry_v] if self.Xc is not None else []  # the certified point (primal-dual)
         arrays += [self._refine_input[1]] if self._refine_input is not None else []  # S̃ for the refine stages
         return self.mesh.nbytes() + sum(self.dev.nbytes(a) for a in arrays)
 

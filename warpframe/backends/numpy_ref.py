@@ -42,7 +42,7 @@ class SolverState:
         self.lam, self.nu, self.w1, self.group = float(lam), float(nu), float(w1), group
         self._high = None
         self.Xb = None  # the primal-dual extrapolation X̄, from the first pd_iterations
-        self.Xc, self._cert = None, None  # the certified X̄ of the last certifying block, and its (gap, E)
+        self.Xc, self._cert = None, None  # the certified X̄ of the last certifying block, its (gap, E, entry half)
 
     def op_norm_sq(self, steps: int = 15, seed: int = 0) -> float:
         return op_norm_sq(self.ops, steps, seed)
@@ -86,15 +86,15 @@ class SolverState:
             self.y2 = project(self.y2 - sigma * high, self.nu, self.group)
             w = self.ops.high_adjoint(self.D * self.y2)
             if certify and i == len(rows) - 1:
-                self.Xc, self._cert = self.Xb.copy(), self._pair_gap(self.Xb, high, w)
+                self.Xc, self._cert = self.Xb.copy(), self._pair_gap(self.Xb, high, w, halves=True)
             shrink = 1.0 / (1.0 + tau * self.lam)
             u = shrink * (self.X + tau * w - self.St)
             X = self.St + u - np.clip(u, -tau * self.w1 * shrink, tau * self.w1 * shrink)
             self.Xb = X + theta * (X - self.X)
             self.X = X
 
-    def certificate(self) -> tuple[float, float]:
-        """(duality gap, E) of the pair the last certifying block formed."""
+    def certificate(self) -> tuple[float, float, float]:
+        """(duality gap, E, the gap's entry half) of the pair the last certifying block formed."""
         if self._cert is None:
             raise RuntimeError("certificate() needs a block of pd_iterations run with certify=True, and no "
                                "iteration since.")
@@ -105,20 +105,25 @@ class SolverState:
         G the fidelity about S̃ and F* the indicator of the (feasible) ν-balls."""
         return self._pair_gap(self.X, self.D * self.ops.high(self.X), self.ops.high_adjoint(self.D * self.y2))
 
-    def _pair_gap(self, X: np.ndarray, high: np.ndarray, w: np.ndarray) -> tuple[float, float]:
-        """(duality gap, E(X)) of X and y2, given high = D W_high X and w = −Kᵀy = (D W_high)ᵀ y2."""
+    def _pair_gap(self, X: np.ndarray, high: np.ndarray, w: np.ndarray, halves: bool = False) -> tuple:
+        """(duality gap, E(X)) of X and y2, given high = D W_high X and w = −Kᵀy = (D W_high)ᵀ y2;
+        ``halves``: also the entry half of the gap, Σ g(z) + g*(w) − w·z."""
         z = X - self.St
         conj = np.maximum(np.abs(w) - self.w1, 0.0) ** 2 / (2.0 * self.lam)
-        energy = self._energy(z, high)
-        return energy + float(np.sum(conj) - np.sum(w * z) + np.sum(self.y2 * high)), energy
+        fid, energy = self._fidelity(z), self._energy(z, high)
+        entry = fid + float(np.sum(conj) - np.sum(w * z))
+        gap = entry + energy - fid + float(np.sum(self.y2 * high))
+        return (gap, energy, entry) if halves else (gap, energy)
 
     def energy(self) -> float:
         """E(X) of the current iterate."""
         return self._energy(self.X - self.St, self.D * self.ops.high(self.X))
 
+    def _fidelity(self, z: np.ndarray) -> float:
+        return self.w1 * float(np.sum(np.abs(z))) + 0.5 * self.lam * float(np.sum(z * z))
+
     def _energy(self, z: np.ndarray, high: np.ndarray) -> float:
-        fid = self.w1 * float(np.sum(np.abs(z))) + 0.5 * self.lam * float(np.sum(z * z))
-        return fid + self.nu * group_norm_sum(high, self.group)
+        return self._fidelity(z) + self.nu * group_norm_sum(high, self.group)
 
     def result(self) -> np.ndarray:
         return (self.X if self._cert is None else self.Xc).copy()
