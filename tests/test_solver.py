@@ -194,6 +194,8 @@ def test_denoise_field_shapes():
         ({"odd_weight": -0.1}, ValueError, "odd_weight"),
         ({"odd_weight": 1.5}, ValueError, "odd_weight"),
         ({"odd_weight": "even"}, TypeError, "odd_weight"),
+        ({"schedule": dataclasses.replace(SCHEDULES["primal-dual"], balance=(0.7, 0.3))}, ValueError, "balance"),
+        ({"schedule": dataclasses.replace(SCHEDULES["primal-dual"], balance_decay=0.0)}, ValueError, "balance"),
     ],
 )
 def test_parameter_validation(small_noisy, kw, exc, match):
@@ -273,3 +275,32 @@ def test_first_step_follows_the_fitted_rule_below_the_balanced_step():
     # capped at the balanced step, which an input that is already a minimiser (ḡ = 0) takes
     opts = Options(lam=1e4, nu=1.0).resolve("surface")
     assert first_step(opts, L, 10.0) == first_step(opts, L, 0.0) == pytest.approx(1 / np.sqrt(L))
+
+
+def test_the_step_ratio_follows_the_certificate_halves_by_a_bounded_total():
+    from warpframe.solver import rebalanced
+
+    sched = SCHEDULES["primal-dual"]
+    lo, hi = sched.balance
+    f = sched.balance_factor
+    # a group share above the band: the dual lags, so a shorter primal step; below: a longer one
+    assert rebalanced(sched, 1.0, 1.0 - (hi + 1.0) / 2, 0) == pytest.approx(1 / f)
+    assert rebalanced(sched, 1.0, 1.0 - lo / 2, 0) == pytest.approx(f)
+    assert rebalanced(sched, 1.0, 1.0 - (lo + hi) / 2, 0) == 1.0
+    assert rebalanced(dataclasses.replace(sched, balance=None), 1.0, 0.0, 0) == 1.0
+    assert rebalanced(sched, 0.0, 0.0, 0) == 1.0  # a zero gap: at the minimum already
+    # the exponent decays with each change, so all changes together stay within f^(1/(1 − decay))
+    total = np.prod([rebalanced(sched, 1.0, 1.0, j) for j in range(2000)])
+    assert 1 < total < f ** (1 / (1 - sched.balance_decay)) * (1 + 1e-9)
+    assert 1 < rebalanced(sched, 1.0, 1.0, 60) < f**0.05
+
+
+def test_balanced_steps_reach_the_certified_gap_in_fewer_pairs_on_a_regular_sphere():
+    # a fine regular sphere under mixed noise is where the dual lags (its group share climbs to
+    # 0.9 and more), docs/design.md §3b; both runs are certified to the same tolerance
+    V, F = icosphere(5)
+    noisy, _ = wf.add_mixed_noise(V, F, impulse_ratio=0.2, sigma=0.2, amplitude=1.0, seed=2)
+    plain = dataclasses.replace(SCHEDULES["primal-dual"], balance=None)
+    runs = [wf.denoise(noisy, F, schedule=s, strength=1.0) for s in (plain, "primal-dual")]
+    assert all(r.converged and r.gap[-1] <= 1e-4 for r in runs)
+    assert runs[1].operator_applications < 0.95 * runs[0].operator_applications

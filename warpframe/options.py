@@ -68,8 +68,9 @@ class Schedule:
     ``sigma_max``) and ``inner_iters`` APG iterations per outer iteration.
     ``method="primal-dual"``: the accelerated primal-dual iteration with the first step
     ``τ₀ = tau_scale · (ḡ/ν) · (λḡ/ν)^tau_power`` (``solver.first_step``), ``inner_iters``
-    iterations between two duality-gap checks (one "outer iteration"); ``sigma0``, ``growth``
-    and ``step`` are unused.
+    iterations between two duality-gap checks (one "outer iteration"), and after each check the
+    step ratio rebalanced by the certificate's two halves (``balance``, ``solver.rebalanced``);
+    ``sigma0``, ``growth`` and ``step`` are unused.
     """
 
     name: str
@@ -86,6 +87,13 @@ class Schedule:
     #: and reported on other models and another seed in bench/results/first_step.md.
     tau_scale: float = 150.0
     tau_power: float = 1.0
+    #: Primal-dual only: the band (lo, hi) of the certificate's group share that leaves the steps as
+    #: they are; outside it τ is divided (above) or multiplied (below) by balance_factor, whose
+    #: exponent shrinks by balance_decay with each change (solver.rebalanced). None: never rebalanced.
+    #: Band and factor fitted on the first step's training split in bench/results/step_balance.md.
+    balance: tuple[float, float] | None = (0.3, 0.7)
+    balance_factor: float = 2.0
+    balance_decay: float = 0.95
 
     def next(self, sigma: float) -> float:
         return min(sigma * self.growth + self.step, self.sigma_max)
@@ -173,6 +181,12 @@ def check_schedule(schedule, inner_iters=None, fidelity: str = "l1+l2") -> Sched
     if schedule.method == "primal-dual" and fidelity == "l1":
         raise ValueError("The primal-dual schedule needs a strongly convex fidelity (λ > 0): use fidelity "
                          "'l1+l2' or 'l2', or schedule 'fast' or 'paper' with 'l1'.")
+    if schedule.method == "primal-dual" and schedule.balance is not None:
+        lo, hi = schedule.balance
+        if not (0.0 <= lo <= hi <= 1.0 and schedule.balance_factor >= 1.0 and 0.0 < schedule.balance_decay <= 1.0):
+            raise ValueError(f"A schedule's balance must be a band 0 <= lo <= hi <= 1 with balance_factor >= 1 and "
+                             f"0 < balance_decay <= 1, got {schedule.balance!r}, {schedule.balance_factor!r}, "
+                             f"{schedule.balance_decay!r}.")
     if inner_iters is not None:
         schedule = dataclasses.replace(schedule, inner_iters=check_count(inner_iters, "inner_iters"))
     return schedule

@@ -209,6 +209,25 @@ def first_step(opts: Options, lipschitz_w: float, mean_group_norm: float) -> flo
     return min(sched.tau_scale * reach * ratio ** sched.tau_power, balanced)
 
 
+def rebalanced(sched: Schedule, gap: float, entry: float, changes: int) -> float:
+    """The factor for τ (and its inverse for σ, so that στL stays 1) after a certificate whose
+    gap has the entry half ``entry`` and the group half ``gap − entry`` (docs/design.md §3b).
+
+    The entry half, Σ g(z) + g*(w) − w·z, is zero when X̄ is the proximal point of the dual's
+    Kᵀy: it measures the primal's lag behind the dual. The group half, Σ ν‖a_g‖ + ⟨y2_g, a_g⟩,
+    is zero when y2 is optimal for X̄'s coefficients: the dual's lag. A group share above the
+    band asks for a longer dual step (τ divided by the factor), below it a longer primal one, as
+    residual balancing does for ADMM (Boyd et al. 2011, §3.4.1) and adaptive primal-dual steps
+    (Goldstein et al. 2015); the factor's exponent decays by ``balance_decay`` with each change,
+    so the ratio changes by a bounded total and the iteration ends as Chambolle & Pock's."""
+    if sched.balance is None or not gap > 0:
+        return 1.0
+    lo, hi = sched.balance
+    share = (gap - entry) / gap
+    step = sched.balance_factor ** (sched.balance_decay**changes)
+    return 1.0 / step if share > hi else step if share < lo else 1.0
+
+
 class _AlmBlocks:
     """ALM-APG, one outer iteration per block: APG steps at penalty σ, the dual update (which
     also writes the columns of the new y2), then the duality-gap check (one operator pair)."""
@@ -249,6 +268,7 @@ class _PrimalDualBlocks:
         _, self.gamma = fidelity_weights(opts.fidelity, opts.lam)
         self.lipschitz_w = lipschitz_w
         self.tau, self.sigma = (first_step(opts, lipschitz_w, mean_group_norm), None) if step is None else step
+        self.changes = 0  # step-ratio changes so far (rebalanced)
 
     @property
     def step(self) -> tuple:
@@ -261,7 +281,10 @@ class _PrimalDualBlocks:
         sigma, tau, theta = rows[-1]
         self.tau, self.sigma = tau * theta, sigma / theta
         self.state.pd_iterations(rows, certify=True)
-        gap, E, _ = self.state.certificate()
+        gap, E, entry = self.state.certificate()
+        factor = rebalanced(self.sched, gap, entry, self.changes)
+        if factor != 1.0:
+            self.tau, self.sigma, self.changes = self.tau * factor, self.sigma / factor, self.changes + 1
         return E, gap, None
 
 
