@@ -66,68 +66,70 @@ def noisy(V, F, family: str, seed: int) -> np.ndarray:
     return V + mean_edge_length(V, F) * (0.3 * tangential + 0.05 * rng.standard_normal((len(V), 1)) * N)
 
 
-def pairs(V_noisy, F, candidate) -> tuple[int, bool]:
-    sched = dataclasses.replace(SCHEDULES["primal-dual"], tau_scale=candidate[0], tau_power=candidate[1])
+def schedule(candidate) -> tuple[str, wf.Schedule]:
+    """The label and the default schedule with a candidate (tau_scale, tau_power)."""
+    label = "balanced" if candidate[0] == math.inf else f"{candidate[0]:g}, {candidate[1]:g}"
+    return label, dataclasses.replace(SCHEDULES["primal-dual"], tau_scale=candidate[0], tau_power=candidate[1])
+
+
+def pairs(V_noisy, F, sched) -> tuple[int, bool]:
     r = wf.denoise(V_noisy, F, schedule=sched, max_outer=MAX_OUTER, strength=1.0)  # one solve: no guard
     return r.operator_applications, bool(r.converged)
 
 
-def sweep(cases, candidates, seed: int) -> list[dict]:
+def sweep(cases, candidates: dict, seed: int) -> list[dict]:
+    """The pairs of every candidate schedule ({label: Schedule}) on every case and noise family."""
     recs = []
     for name, V, F in cases:
         for fam in FAMILIES:
             Vn = noisy(V, F, fam, seed)
             row = {"mesh": name, "n": len(V), "family": fam, "pairs": {}, "converged": {}}
-            for c in candidates:
-                p, ok = pairs(Vn, F, c)
-                row["pairs"][key(c)], row["converged"][key(c)] = p, ok
+            for label, sched in candidates.items():
+                row["pairs"][label], row["converged"][label] = pairs(Vn, F, sched)
             print(row, flush=True)
             recs.append(row)
     return recs
 
 
-def key(c) -> str:
-    return "balanced" if c[0] == math.inf else f"{c[0]:g}, {c[1]:g}"
+def worst_ratio(recs, label: str) -> float:
+    return max(r["pairs"][label] / min(r["pairs"].values()) for r in recs)
 
 
-def worst_ratio(recs, c) -> float:
-    return max(r["pairs"][key(c)] / min(r["pairs"].values()) for r in recs)
-
-
-def table(recs, candidates) -> str:
+def table(recs, labels) -> str:
     rows = []
     for r in recs:
         best = min(r["pairs"].values())
         rows.append([r["mesh"], r["n"], r["family"]] + [
-            f"{'**' if r['pairs'][key(c)] == best else ''}{r['pairs'][key(c)]}{'' if r['converged'][key(c)] else '+'}"
-            f"{'**' if r['pairs'][key(c)] == best else ''}" for c in candidates])
-    rows.append(["worst ratio to the best", "", ""] + [f"{worst_ratio(recs, c):.2f}" for c in candidates])
-    rows.append(["most pairs", "", ""] + [str(max(r["pairs"][key(c)] for r in recs)) for c in candidates])
-    return md_table(["mesh", "n", "noise"] + [key(c) for c in candidates], rows)
+            f"{'**' if r['pairs'][c] == best else ''}{r['pairs'][c]}{'' if r['converged'][c] else '+'}"
+            f"{'**' if r['pairs'][c] == best else ''}" for c in labels])
+    rows.append(["worst ratio to the best", "", ""] + [f"{worst_ratio(recs, c):.2f}" for c in labels])
+    rows.append(["most pairs", "", ""] + [str(max(r["pairs"][c] for r in recs)) for c in labels])
+    return md_table(["mesh", "n", "noise"] + list(labels), rows)
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="training meshes up to 41k only")
     a = ap.parse_args()
-    train = sweep(training_meshes(a.quick), CANDIDATES, seed=0)
-    fitted = min(CANDIDATES, key=lambda c: (worst_ratio(train, c), max(r["pairs"][key(c)] for r in train)))
-    report_meshes = shared(REPORT)
-    shown = [BEFORE, fitted, CANDIDATES[-1]] if fitted not in (BEFORE, CANDIDATES[-1]) else [BEFORE, CANDIDATES[-1]]
-    report = sweep(report_meshes, shown, seed=1)
+    candidates = dict(map(schedule, CANDIDATES))
+    train = sweep(training_meshes(a.quick), candidates, seed=0)
+    fitted = min(candidates, key=lambda c: (worst_ratio(train, c), max(r["pairs"][c] for r in train)))
+    before, balanced = schedule(BEFORE)[0], schedule(CANDIDATES[-1])[0]
+    shown = list(dict.fromkeys([before, fitted, balanced]))
+    report = sweep(shared(REPORT), {c: candidates[c] for c in shown}, seed=1)
     lines = [f"Command: `python bench/first_step.py{' --quick' if a.quick else ''}`"
              f"{' (training meshes up to 41k vertices)' if a.quick else ''}.", "",
-             f"Fitted on the training split: **tau_scale, tau_power = {key(fitted)}** (the smallest worst ratio to "
-             f"the best candidate, then the fewest pairs). {key(BEFORE)} (τ₀ = 3 ḡ/ν) was the rule before, fitted "
+             f"Fitted on the training split: **tau_scale, tau_power = {fitted}** (the smallest worst ratio to "
+             f"the best candidate, then the fewest pairs). {before} (τ₀ = 3 ḡ/ν) was the rule before, fitted "
              "the same way under the fixed defaults.", "",
              "Candidates: tau_scale, tau_power.", "",
              "W/Wᵀ pairs to the certified relative gap 1e-4 (bold: the case's best; +: not reached within "
              f"{MAX_OUTER} checks). Backend auto (OpenCL here), float32, automatic parameters at strength 1.", "",
-             "## Training split (procedural meshes and three shared models, seed 0)", "", table(train, CANDIDATES), "",
+             "## Training split (procedural meshes and three shared models, seed 0)", "", table(train, list(candidates)), "",
              "## Report split (the other shared models, seed 1)", "",
              "The ratios here are to the best of the three candidates shown.", "", table(report, shown)]
     write_report("first_step.md", "The primal-dual first step: fitted on a training split", lines)
-    write_json("first_step.json", {"fitted": key(fitted), "train": train, "report": report})
+    write_json("first_step.json", {"fitted": fitted, "train": train, "report": report})
 
 
 if __name__ == "__main__":
