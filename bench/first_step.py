@@ -67,9 +67,11 @@ def noisy(V, F, family: str, seed: int) -> np.ndarray:
 
 
 def schedule(candidate) -> tuple[str, wf.Schedule]:
-    """The label and the default schedule with a candidate (tau_scale, tau_power)."""
+    """The label and the default schedule with a candidate (tau_scale, tau_power), at the fixed step
+    ratio the first step was fitted with (the rebalancing is fitted on top: bench/step_balance.py)."""
     label = "balanced" if candidate[0] == math.inf else f"{candidate[0]:g}, {candidate[1]:g}"
-    return label, dataclasses.replace(SCHEDULES["primal-dual"], tau_scale=candidate[0], tau_power=candidate[1])
+    return label, dataclasses.replace(SCHEDULES["primal-dual"], tau_scale=candidate[0], tau_power=candidate[1],
+                                      balance=None)
 
 
 def pairs(V_noisy, F, sched) -> tuple[int, bool]:

@@ -196,6 +196,11 @@ def test_denoise_field_shapes():
         ({"odd_weight": "even"}, TypeError, "odd_weight"),
         ({"schedule": dataclasses.replace(SCHEDULES["primal-dual"], balance=(0.7, 0.3))}, ValueError, "balance"),
         ({"schedule": dataclasses.replace(SCHEDULES["primal-dual"], balance_decay=0.0)}, ValueError, "balance"),
+        ({"schedule": dataclasses.replace(SCHEDULES["primal-dual"], balance_decay=1.0)}, ValueError, "balance"),
+        ({"schedule": dataclasses.replace(SCHEDULES["primal-dual"], balance_factor=0.5)}, ValueError, "balance"),
+        ({"schedule": dataclasses.replace(SCHEDULES["primal-dual"], balance_factor=np.inf)}, ValueError, "balance"),
+        ({"schedule": dataclasses.replace(SCHEDULES["primal-dual"], balance=(0.1, 0.5, 0.9))}, ValueError, "balance"),
+        ({"schedule": dataclasses.replace(SCHEDULES["primal-dual"], balance="0.3-0.7")}, ValueError, "balance"),
     ],
 )
 def test_parameter_validation(small_noisy, kw, exc, match):
@@ -295,6 +300,43 @@ def test_the_step_ratio_follows_the_certificate_halves_by_a_bounded_total():
     assert 1 < rebalanced(sched, 1.0, 1.0, 60) < f**0.05
 
 
+class _FixedCertificate:
+    """A solver state whose every block certifies the same gap and entry half."""
+
+    def __init__(self, gap, entry):
+        self.cert = (gap, 10.0, entry)
+
+    def pd_iterations(self, rows, certify=False):
+        self.rows = rows
+
+    def certificate(self):
+        return self.cert
+
+
+def test_the_blocks_rebalance_tau_against_sigma_and_a_resumed_solve_goes_on_with_the_changes():
+    from warpframe.options import Options
+    from warpframe.solver import _PrimalDualBlocks
+
+    opts, L = Options().resolve("surface"), 1.1
+    f = opts.schedule.balance_factor
+    for entry, factor in ((0.05, 1 / f), (0.95, f), (0.5, 1.0)):  # group share 0.95, 0.05, 0.5
+        blocks = _PrimalDualBlocks(_FixedCertificate(1.0, entry), opts, L, 0.01)
+        for k in range(3):
+            before = blocks.changes
+            blocks.run(k)
+            sigma, tau, theta = blocks.state.rows[-1]
+            # the next block's τ: the sequence's next one times the factor, decayed per change
+            decayed = factor ** (opts.schedule.balance_decay**before)
+            assert blocks.tau == pytest.approx(tau * theta * decayed, rel=1e-12)
+            assert blocks.changes == before + (factor != 1.0)
+            # and the rows go on from it with στL = 1
+            assert all(sg * t * L == pytest.approx(1.0, rel=1e-12) for sg, t, _ in blocks.state.rows)
+            assert blocks.tau * blocks.sigma * L == pytest.approx(1.0, rel=1e-12)
+        # a resumed solve starts where this one stopped, changes included
+        again = _PrimalDualBlocks(_FixedCertificate(1.0, entry), opts, L, 0.01, blocks.step)
+        assert again.step == blocks.step
+
+
 def test_balanced_steps_reach_the_certified_gap_in_fewer_pairs_on_a_regular_sphere():
     # a fine regular sphere under mixed noise is where the dual lags (its group share climbs to
     # 0.9 and more), docs/design.md §3b; both runs are certified to the same tolerance
@@ -303,4 +345,4 @@ def test_balanced_steps_reach_the_certified_gap_in_fewer_pairs_on_a_regular_sphe
     plain = dataclasses.replace(SCHEDULES["primal-dual"], balance=None)
     runs = [wf.denoise(noisy, F, schedule=s, strength=1.0) for s in (plain, "primal-dual")]
     assert all(r.converged and r.gap[-1] <= 1e-4 for r in runs)
-    assert runs[1].operator_applications < 0.95 * runs[0].operator_applications
+    assert runs[1].operator_applications <= runs[0].operator_applications - 2 * SCHEDULES["primal-dual"].inner_iters

@@ -168,6 +168,18 @@ def check_odd_weight(value) -> float:
     return w
 
 
+def check_balance(schedule: Schedule) -> None:
+    """A primal-dual schedule's rebalancing: a band 0 ≤ lo ≤ hi ≤ 1 of the group share, a finite
+    factor ≥ 1 (below 1 it would turn the other way) and a decay in (0, 1), which bounds the total."""
+    band, f, decay = schedule.balance, schedule.balance_factor, schedule.balance_decay
+    ok = (isinstance(band, tuple) and len(band) == 2 and all(isinstance(b, (int, float)) for b in band)
+          and 0.0 <= band[0] <= band[1] <= 1.0 and isinstance(f, (int, float)) and math.isfinite(f) and f >= 1.0
+          and isinstance(decay, (int, float)) and 0.0 < decay < 1.0)
+    if not ok:
+        raise ValueError(f"A schedule's balance must be a band (lo, hi) with 0 <= lo <= hi <= 1, balance_factor a "
+                         f"finite number >= 1 and 0 < balance_decay < 1; got {band!r}, {f!r}, {decay!r}.")
+
+
 def check_schedule(schedule, inner_iters=None, fidelity: str = "l1+l2") -> Schedule:
     """The schedule for a name or a Schedule; None picks "primal-dual", or "fast" for the
     ``"l1"`` fidelity, whose energy is not strongly convex (no finite duality-gap certificate)."""
@@ -182,11 +194,7 @@ def check_schedule(schedule, inner_iters=None, fidelity: str = "l1+l2") -> Sched
         raise ValueError("The primal-dual schedule needs a strongly convex fidelity (λ > 0): use fidelity "
                          "'l1+l2' or 'l2', or schedule 'fast' or 'paper' with 'l1'.")
     if schedule.method == "primal-dual" and schedule.balance is not None:
-        lo, hi = schedule.balance
-        if not (0.0 <= lo <= hi <= 1.0 and schedule.balance_factor >= 1.0 and 0.0 < schedule.balance_decay <= 1.0):
-            raise ValueError(f"A schedule's balance must be a band 0 <= lo <= hi <= 1 with balance_factor >= 1 and "
-                             f"0 < balance_decay <= 1, got {schedule.balance!r}, {schedule.balance_factor!r}, "
-                             f"{schedule.balance_decay!r}.")
+        check_balance(schedule)
     if inner_iters is not None:
         schedule = dataclasses.replace(schedule, inner_iters=check_count(inner_iters, "inner_iters"))
     return schedule

@@ -267,13 +267,14 @@ class _PrimalDualBlocks:
         self.state, self.sched = state, opts.schedule
         _, self.gamma = fidelity_weights(opts.fidelity, opts.lam)
         self.lipschitz_w = lipschitz_w
-        self.tau, self.sigma = (first_step(opts, lipschitz_w, mean_group_norm), None) if step is None else step
-        self.changes = 0  # step-ratio changes so far (rebalanced)
+        # τ, σ and the step-ratio changes so far (rebalanced): a resumed solve goes on with all three
+        self.tau, self.sigma, self.changes = (first_step(opts, lipschitz_w, mean_group_norm), None, 0) if step is None \
+            else step
 
     @property
     def step(self) -> tuple:
-        """The (τ, σ) to go on with."""
-        return self.tau, self.sigma
+        """The (τ, σ, changes) to go on with."""
+        return self.tau, self.sigma, self.changes
 
     def run(self, k: int) -> tuple[float, float, None]:
         # the block's step rows, continuing the sequence (computed per block: max_outer may be huge)
