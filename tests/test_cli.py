@@ -489,7 +489,8 @@ def test_version():
 def test_unconverged_run_says_so_in_one_line_and_json_counts_operators(work, tmp_path):
     noisy = tmp_path / "noisy.ply"
     assert run("noise", work / "clean.ply", "-o", noisy, "--seed", "1").returncode == 0
-    p = run("denoise", noisy, "-o", tmp_path / "a.ply", "--max-outer", "2", "--backend", "numpy")
+    # (at strength 1: the whiteness guard, which would judge the unconverged result, stays out of it)
+    p = run("denoise", noisy, "-o", tmp_path / "a.ply", "--max-outer", "2", "--backend", "numpy", "--strength", "1")
     assert p.returncode == 0, p.stderr
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert "not converged after 2 outer iterations" in lines[0] and "--max-outer" in lines[0]

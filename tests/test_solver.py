@@ -201,6 +201,7 @@ def test_denoise_field_shapes():
         ({"schedule": dataclasses.replace(SCHEDULES["primal-dual"], balance_factor=np.inf)}, ValueError, "balance"),
         ({"schedule": dataclasses.replace(SCHEDULES["primal-dual"], balance=(0.1, 0.5, 0.9))}, ValueError, "balance"),
         ({"schedule": dataclasses.replace(SCHEDULES["primal-dual"], balance="0.3-0.7")}, ValueError, "balance"),
+        ({"schedule": dataclasses.replace(SCHEDULES["primal-dual"], balance_until=-1.0)}, ValueError, "balance"),
     ],
 )
 def test_parameter_validation(small_noisy, kw, exc, match):
@@ -289,15 +290,20 @@ def test_the_step_ratio_follows_the_certificate_halves_by_a_bounded_total():
     lo, hi = sched.balance
     f = sched.balance_factor
     # a group share above the band: the dual lags, so a shorter primal step; below: a longer one
-    assert rebalanced(sched, 1.0, 1.0 - (hi + 1.0) / 2, 0) == pytest.approx(1 / f)
-    assert rebalanced(sched, 1.0, 1.0 - lo / 2, 0) == pytest.approx(f)
-    assert rebalanced(sched, 1.0, 1.0 - (lo + hi) / 2, 0) == 1.0
-    assert rebalanced(dataclasses.replace(sched, balance=None), 1.0, 0.0, 0) == 1.0
-    assert rebalanced(sched, 0.0, 0.0, 0) == 1.0  # a zero gap: at the minimum already
+    assert rebalanced(sched, 1.0, 1.0 - (hi + 1.0) / 2, 10.0, 0) == pytest.approx(1 / f)
+    assert rebalanced(sched, 1.0, 1.0 - lo / 2, 10.0, 0) == pytest.approx(f)
+    assert rebalanced(sched, 1.0, 1.0 - (lo + hi) / 2, 10.0, 0) == 1.0
+    assert rebalanced(dataclasses.replace(sched, balance=None), 1.0, 0.0, 10.0, 0) == 1.0
+    assert rebalanced(sched, 0.0, 0.0, 10.0, 0) == 1.0  # a zero gap: at the minimum already
+    assert rebalanced(sched, 10.0, 0.0, 10.0, 0) == 1.0  # a gap ≥ E: the certificate bounds nothing
+    # below the relative gap balance_until the ratio stays
+    until = sched.balance_until
+    assert rebalanced(sched, until * 10.0 * 0.99, 0.0, 10.0, 0) == 1.0
+    assert rebalanced(sched, until * 10.0 * 1.01, 0.0, 10.0, 0) == pytest.approx(1 / f)
     # the exponent decays with each change, so all changes together stay within f^(1/(1 − decay))
-    total = np.prod([rebalanced(sched, 1.0, 1.0, j) for j in range(2000)])
+    total = np.prod([rebalanced(sched, 1.0, 1.0, 10.0, j) for j in range(2000)])
     assert 1 < total < f ** (1 / (1 - sched.balance_decay)) * (1 + 1e-9)
-    assert 1 < rebalanced(sched, 1.0, 1.0, 60) < f**0.05
+    assert 1 < rebalanced(sched, 1.0, 1.0, 10.0, 60) < f**0.05
 
 
 class _FixedCertificate:

@@ -94,6 +94,9 @@ class Schedule:
     balance: tuple[float, float] | None = (0.3, 0.7)
     balance_factor: float = 2.0
     balance_decay: float = 0.95
+    #: Primal-dual only: the certified relative gap below which the ratio stays as it is (near the
+    #: minimum the share fluctuates, and each change would set the accelerated sequence back).
+    balance_until: float = 1e-4
 
     def next(self, sigma: float) -> float:
         return min(sigma * self.growth + self.step, self.sigma_max)
@@ -170,14 +173,17 @@ def check_odd_weight(value) -> float:
 
 def check_balance(schedule: Schedule) -> None:
     """A primal-dual schedule's rebalancing: a band 0 ≤ lo ≤ hi ≤ 1 of the group share, a finite
-    factor ≥ 1 (below 1 it would turn the other way) and a decay in (0, 1), which bounds the total."""
-    band, f, decay = schedule.balance, schedule.balance_factor, schedule.balance_decay
+    factor ≥ 1 (below 1 it would turn the other way), a decay in (0, 1), which bounds the total,
+    and a finite relative gap ≥ 0 below which the ratio stays."""
+    band, f, decay, until = schedule.balance, schedule.balance_factor, schedule.balance_decay, schedule.balance_until
     ok = (isinstance(band, tuple) and len(band) == 2 and all(isinstance(b, (int, float)) for b in band)
           and 0.0 <= band[0] <= band[1] <= 1.0 and isinstance(f, (int, float)) and math.isfinite(f) and f >= 1.0
-          and isinstance(decay, (int, float)) and 0.0 < decay < 1.0)
+          and isinstance(decay, (int, float)) and 0.0 < decay < 1.0
+          and isinstance(until, (int, float)) and math.isfinite(until) and until >= 0.0)
     if not ok:
         raise ValueError(f"A schedule's balance must be a band (lo, hi) with 0 <= lo <= hi <= 1, balance_factor a "
-                         f"finite number >= 1 and 0 < balance_decay < 1; got {band!r}, {f!r}, {decay!r}.")
+                         f"finite number >= 1, 0 < balance_decay < 1 and balance_until a finite gap >= 0; got "
+                         f"{band!r}, {f!r}, {decay!r}, {until!r}.")
 
 
 def check_schedule(schedule, inner_iters=None, fidelity: str = "l1+l2") -> Schedule:

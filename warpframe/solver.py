@@ -209,7 +209,7 @@ def first_step(opts: Options, lipschitz_w: float, mean_group_norm: float) -> flo
     return min(sched.tau_scale * reach * ratio ** sched.tau_power, balanced)
 
 
-def rebalanced(sched: Schedule, gap: float, entry: float, changes: int) -> float:
+def rebalanced(sched: Schedule, gap: float, entry: float, energy: float, changes: int) -> float:
     """The factor for τ (and its inverse for σ, so that στL stays 1) after a certificate whose
     gap has the entry half ``entry`` and the group half ``gap − entry`` (docs/design.md §3b).
 
@@ -219,9 +219,12 @@ def rebalanced(sched: Schedule, gap: float, entry: float, changes: int) -> float
     band asks for a longer dual step (τ divided by the factor), below it a longer primal one, as
     residual balancing does for ADMM (Boyd et al. 2011, §3.4.1) and adaptive primal-dual steps
     (Goldstein et al. 2015); the factor's exponent decays by ``balance_decay`` with each change,
-    so the ratio changes by a bounded total and the iteration ends as Chambolle & Pock's."""
-    if sched.balance is None or not gap > 0:
-        return 1.0
+    so the ratio changes by a bounded total and the iteration ends as Chambolle & Pock's. Below
+    the certified relative gap ``balance_until`` (``energy``: E at the certified point) the ratio
+    stays: near the minimum the share fluctuates, and each change would set the accelerated
+    sequence back."""
+    if sched.balance is None or not 0 < gap < energy or gap <= sched.balance_until * (energy - gap):
+        return 1.0  # no rebalancing either while the certificate bounds nothing (gap ≥ E)
     lo, hi = sched.balance
     share = (gap - entry) / gap
     step = sched.balance_factor ** (sched.balance_decay**changes)
@@ -283,7 +286,7 @@ class _PrimalDualBlocks:
         self.tau, self.sigma = tau * theta, sigma / theta
         self.state.pd_iterations(rows, certify=True)
         gap, E, entry = self.state.certificate()
-        factor = rebalanced(self.sched, gap, entry, self.changes)
+        factor = rebalanced(self.sched, gap, entry, E, self.changes)
         if factor != 1.0:
             self.tau, self.sigma, self.changes = self.tau * factor, self.sigma / factor, self.changes + 1
         return E, gap, None
