@@ -109,18 +109,28 @@ def table(recs, labels) -> str:
     return md_table(["mesh", "n", "noise"] + list(labels), rows)
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def fit(description: str, candidates: dict, score, columns) -> tuple:
+    """Parse ``--quick``, sweep the candidates ({label: Schedule}) on the training split (seed 0),
+    fit the label with the smallest ``score(train, label)``, and sweep the labels
+    ``columns(fitted)`` on the report split (seed 1). Returns (quick, train, fitted, shown, report)."""
+    ap = argparse.ArgumentParser(description=description)
     ap.add_argument("--quick", action="store_true", help="training meshes up to 41k only")
-    a = ap.parse_args()
+    quick = ap.parse_args().quick
+    train = sweep(training_meshes(quick), candidates, seed=0)
+    fitted = min(candidates, key=lambda c: score(train, c))
+    shown = list(dict.fromkeys(columns(fitted)))
+    return quick, train, fitted, shown, sweep(shared(REPORT), {c: candidates[c] for c in shown}, seed=1)
+
+
+def main():
     candidates = dict(map(schedule, CANDIDATES))
-    train = sweep(training_meshes(a.quick), candidates, seed=0)
-    fitted = min(candidates, key=lambda c: (worst_ratio(train, c), max(r["pairs"][c] for r in train)))
     before, balanced = schedule(BEFORE)[0], schedule(CANDIDATES[-1])[0]
-    shown = list(dict.fromkeys([before, fitted, balanced]))
-    report = sweep(shared(REPORT), {c: candidates[c] for c in shown}, seed=1)
-    lines = [f"Command: `python bench/first_step.py{' --quick' if a.quick else ''}`"
-             f"{' (training meshes up to 41k vertices)' if a.quick else ''}.", "",
+    quick, train, fitted, shown, report = fit(
+        __doc__.splitlines()[0], candidates,
+        lambda recs, c: (worst_ratio(recs, c), max(r["pairs"][c] for r in recs)),
+        lambda fitted: [before, fitted, balanced])
+    lines = [f"Command: `python bench/first_step.py{' --quick' if quick else ''}`"
+             f"{' (training meshes up to 41k vertices)' if quick else ''}.", "",
              f"Fitted on the training split: **tau_scale, tau_power = {fitted}** (the smallest worst ratio to "
              f"the best candidate, then the fewest pairs). {before} (τ₀ = 3 ḡ/ν) was the rule before, fitted "
              "the same way under the fixed defaults.", "",

@@ -18,12 +18,11 @@ bench/results/step_balance.{md,json}.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 
 import warpframe as wf
 from common import write_json, write_report
-from first_step import REPORT, shared, sweep, table, training_meshes
+from first_step import fit, table
 from warpframe.options import SCHEDULES
 
 #: (band, factor); None: no rebalancing
@@ -44,16 +43,12 @@ def most_pairs(recs, label: str) -> int:
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="training meshes up to 41k only")
-    a = ap.parse_args()
     candidates = dict(map(schedule, CANDIDATES))
-    train = sweep(training_meshes(a.quick), candidates, seed=0)
-    fitted = min(candidates, key=lambda c: (most_pairs(train, c), sum(r["pairs"][c] for r in train)))
-    shown = list(dict.fromkeys(["none", fitted]))
-    report = sweep(shared(REPORT), {c: candidates[c] for c in shown}, seed=1)
-    lines = [f"Command: `python bench/step_balance.py{' --quick' if a.quick else ''}`"
-             f"{' (training meshes up to 41k vertices)' if a.quick else ''}.", "",
+    quick, train, fitted, shown, report = fit(
+        __doc__.splitlines()[0], candidates,
+        lambda recs, c: (most_pairs(recs, c), sum(r["pairs"][c] for r in recs)), lambda fitted: ["none", fitted])
+    lines = [f"Command: `python bench/step_balance.py{' --quick' if quick else ''}`"
+             f"{' (training meshes up to 41k vertices)' if quick else ''}.", "",
              f"Fitted on the training split: **{fitted}** (band of the group share, factor; the fewest pairs in "
              "the worst case, then in all). \"none\" keeps the step ratio fixed.", "",
              "| pairs | " + " | ".join(candidates) + " |", "|---|" + "---|" * len(candidates),
