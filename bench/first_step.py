@@ -137,7 +137,8 @@ def main():
              "Candidates: tau_scale, tau_power.", "",
              "W/Wᵀ pairs to the certified relative gap 1e-4 (bold: the case's best; +: not reached within "
              f"{MAX_OUTER} checks). Backend auto (OpenCL here), float32, automatic parameters at strength 1.", "",
-             "## Training split (procedural meshes and three shared models, seed 0)", "", table(train, list(candidates)), "",
+             "## Training split (procedural meshes and three shared models, seed 0)", "",
+             table(train, list(candidates)), "",
              "## Report split (the other shared models, seed 1)", "",
              "The ratios here are to the best of the three candidates shown.", "", table(report, shown)]
     write_report("first_step.md", "The primal-dual first step: fitted on a training split", lines)

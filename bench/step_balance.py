@@ -12,8 +12,7 @@ docs/design.md §3b). The splits and the noise families are those of bench/first
 procedural meshes up to 163k and three shared models with seed 0 for training, the other shared
 models with seed 1 for the report. The rebalancing is there to bound the work, so the fitted
 candidate is the one with the fewest pairs in its worst training case, then the fewest in all.
-Writes
-bench/results/step_balance.{md,json}.
+Writes bench/results/step_balance.{md,json}.
 """
 
 from __future__ import annotations

@@ -223,8 +223,9 @@ def rebalanced(sched: Schedule, gap: float, entry: float, energy: float, changes
     the certified relative gap ``balance_until`` (``energy``: E at the certified point) the ratio
     stays: near the minimum the share fluctuates, and each change would set the accelerated
     sequence back."""
-    if sched.balance is None or not 0 < gap < energy or gap <= sched.balance_until * (energy - gap):
-        return 1.0  # no rebalancing either while the certificate bounds nothing (gap ≥ E)
+    # no rebalancing either while the certificate bounds nothing (gap ≥ E)
+    if sched.balance is None or not 0 < gap < energy or relative_gap(gap, energy, 0.0) <= sched.balance_until:
+        return 1.0
     lo, hi = sched.balance
     share = (gap - entry) / gap
     step = sched.balance_factor ** (sched.balance_decay**changes)
@@ -271,8 +272,9 @@ class _PrimalDualBlocks:
         _, self.gamma = fidelity_weights(opts.fidelity, opts.lam)
         self.lipschitz_w = lipschitz_w
         # τ, σ and the step-ratio changes so far (rebalanced): a resumed solve goes on with all three
-        self.tau, self.sigma, self.changes = (first_step(opts, lipschitz_w, mean_group_norm), None, 0) if step is None \
-            else step
+        if step is None:
+            step = first_step(opts, lipschitz_w, mean_group_norm), None, 0
+        self.tau, self.sigma, self.changes = step
 
     @property
     def step(self) -> tuple:

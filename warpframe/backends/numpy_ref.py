@@ -86,7 +86,7 @@ class SolverState:
             self.y2 = project(self.y2 - sigma * high, self.nu, self.group)
             w = self.ops.high_adjoint(self.D * self.y2)
             if certify and i == len(rows) - 1:
-                self.Xc, self._cert = self.Xb.copy(), self._pair_gap(self.Xb, high, w, halves=True)
+                self.Xc, self._cert = self.Xb.copy(), self._pair_gap(self.Xb, high, w)
             shrink = 1.0 / (1.0 + tau * self.lam)
             u = shrink * (self.X + tau * w - self.St)
             X = self.St + u - np.clip(u, -tau * self.w1 * shrink, tau * self.w1 * shrink)
@@ -103,17 +103,17 @@ class SolverState:
     def gap(self) -> tuple[float, float]:
         """(duality gap, E(X)) of X and the dual y = −y2: G(X) + F(KX) + G*(−Kᵀy) with K = D W_high,
         G the fidelity about S̃ and F* the indicator of the (feasible) ν-balls."""
-        return self._pair_gap(self.X, self.D * self.ops.high(self.X), self.ops.high_adjoint(self.D * self.y2))
+        return self._pair_gap(self.X, self.D * self.ops.high(self.X), self.ops.high_adjoint(self.D * self.y2))[:2]
 
-    def _pair_gap(self, X: np.ndarray, high: np.ndarray, w: np.ndarray, halves: bool = False) -> tuple:
-        """(duality gap, E(X)) of X and y2, given high = D W_high X and w = −Kᵀy = (D W_high)ᵀ y2;
-        ``halves``: also the entry half of the gap, Σ g(z) + g*(w) − w·z."""
+    def _pair_gap(self, X: np.ndarray, high: np.ndarray, w: np.ndarray) -> tuple[float, float, float]:
+        """(duality gap, E(X), the gap's entry half Σ g(z) + g*(w) − w·z) of X and y2, given
+        high = D W_high X and w = −Kᵀy = (D W_high)ᵀ y2."""
         z = X - self.St
         conj = np.maximum(np.abs(w) - self.w1, 0.0) ** 2 / (2.0 * self.lam)
         fid, energy = self._fidelity(z), self._energy(z, high)
         entry = fid + float(np.sum(conj) - np.sum(w * z))
         gap = entry + energy - fid + float(np.sum(self.y2 * high))
-        return (gap, energy, entry) if halves else (gap, energy)
+        return gap, energy, entry
 
     def energy(self) -> float:
         """E(X) of the current iterate."""
