@@ -154,9 +154,10 @@ def _estimate(V0: np.ndarray, topo: Topology, frame: tuple[np.ndarray, np.ndarra
     ratio, amplitude, outlier = _outlier_mixture(heights, active, sigma0)
     # the Gaussian levels of the input with its outliers moved onto their rings' median heights
     inliers = V - (np.where(outlier, heights, 0.0) * h_noisy)[:, None] * N
-    h_inliers = mean_edge_length(inliers, topo)
+    sq = _squared_edge_lengths(inliers, topo)
+    h_inliers = float(np.mean(np.sqrt(sq)))  # mean_edge_length(inliers, topo)
     sigma, tangential = _gaussian_levels(inliers, N, L2, gain, level_rows, h_inliers)
-    h = _clean_edge_length(inliers, topo, sigma, tangential)
+    h = _clean_edge_length(h_inliers, float(np.mean(sq)), sigma, tangential)
     scale = h_inliers / h  # the levels above are in noisy mean edge lengths
     isolated, tangent = _isolated_outliers(V, N, P, topo, heights, outlier, h_noisy)
     return NoiseEstimate(sigma=float(sigma * scale), tangential=float(tangential * scale),
@@ -316,14 +317,18 @@ def _isolated_outliers(V, N, P: sp.csr_matrix, topo: Topology, heights: np.ndarr
     return float(np.count_nonzero(isolated) / np.count_nonzero(topo.valence > 0)), float(np.median(ratio))
 
 
-def _clean_edge_length(V, topo: Topology, sigma: float, tangential: float) -> float:
-    """The mean edge length without the noise: noise of deviations (σ, t, t) per vertex adds
-    ``2(σ² + 2t²)`` noisy-edge-lengths² to each squared edge length on average."""
+def _squared_edge_lengths(V, topo: Topology) -> np.ndarray:
+    """(E,) the squared lengths of the undirected edges (``topo.edges()``)."""
     i, j = topo.edges()
-    sq = np.sum((np.take(V, i, axis=0) - np.take(V, j, axis=0)) ** 2, axis=1)
-    h = float(np.mean(np.sqrt(sq)))
+    return np.sum((np.take(V, i, axis=0) - np.take(V, j, axis=0)) ** 2, axis=1)
+
+
+def _clean_edge_length(h: float, mean_sq: float, sigma: float, tangential: float) -> float:
+    """The mean edge length without the noise, from the noisy mean edge length ``h`` and mean
+    squared edge length ``mean_sq``: noise of deviations (σ, t, t) per vertex adds
+    ``2(σ² + 2t²)`` noisy-edge-lengths² to each squared edge length on average."""
     added = 2.0 * (sigma**2 + 2.0 * tangential**2) * h * h
-    return h * float(np.sqrt(max(1.0 - added / float(np.mean(sq)), 0.25)))
+    return h * float(np.sqrt(max(1.0 - added / mean_sq, 0.25)))
 
 
 # --------------------------------------------------------------------------- functions on meshes

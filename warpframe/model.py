@@ -139,17 +139,18 @@ def largest_eigenvalue(apply, x0: np.ndarray, steps: int) -> float:
     norms = np.linalg.norm(x, axis=0)
     x = x / np.where(norms > 0, norms, 1.0)
     prev, beta = np.zeros_like(x), np.zeros(x.shape[1])
+    w, tmp = np.empty_like(x), np.empty_like(x)  # four vectors, reused: no allocation per step
     alphas, betas = [], []
     for _ in range(steps):
-        w = np.array(apply(x), dtype=np.float64)  # a copy: updated in place below
+        w[...] = apply(x)
         a = np.einsum("ij,ij->j", w, x)
-        w -= a * x
-        w -= beta * prev
+        w -= np.multiply(a, x, out=tmp)
+        w -= np.multiply(beta, prev, out=tmp)
         b = np.sqrt(np.einsum("ij,ij->j", w, w))
         alphas.append(a)
         betas.append(b)
         w /= np.where(b > 0, b, 1.0)
-        prev, x, beta = x, w, b
+        prev, x, w, beta = x, w, prev, b
     if not alphas:
         return 0.0
     A, B = np.array(alphas), np.array(betas)[:-1]
@@ -249,12 +250,9 @@ def bbox_normalization(vertices) -> tuple[np.ndarray, float]:
 def component_labels(topo: Topology) -> tuple[int, np.ndarray]:
     """(count, (n,) label) of the connected components of the vertex graph; every isolated
     vertex is a component of its own."""
-    import scipy.sparse as sp
     from scipy.sparse.csgraph import connected_components
 
-    n = topo.n_vertices
-    adj = sp.csr_matrix((np.ones(topo.n_entries, dtype=np.int8), topo.neighbors, topo.offsets), shape=(n, n))
-    return connected_components(adj, directed=False)
+    return connected_components(topo.entry_matrix(np.ones(topo.n_entries, dtype=np.int8)), directed=False)
 
 
 #: The surface frame's unit, in mean edge lengths of the input (docs/design.md §2): the geometric

@@ -37,20 +37,19 @@ def umbrella(topo: Topology, normals: np.ndarray | None = None, sharpness: float
 
     Without ``normals`` (or with ``sharpness`` 0) every neighbour weighs the same. Otherwise
     neighbour j of i weighs ``max(n_i·n_j, 0)^sharpness`` (plus a tiny floor, so that a vertex
-    whose neighbours all face away still averages them).
+    whose neighbours all face away still averages them). The uniform one is the topology's
+    :meth:`~warpframe.topology.Topology.neighbour_mean`, built once and read-only.
     """
+    if normals is None or sharpness == 0:
+        return topo.neighbour_mean()
     n = topo.n_vertices
     rows = topo.row_of_entries()
     nbrs = topo.neighbors.astype(np.int64)
-    if normals is None or sharpness == 0:
-        w = np.ones(len(nbrs))
-    else:
-        N = np.asarray(normals, dtype=np.float64)
-        w = _power(np.clip(np.einsum("ij,ij->i", np.take(N, rows, axis=0), np.take(N, nbrs, axis=0)), 0.0, 1.0),
-                   sharpness) + 1e-12
+    N = np.asarray(normals, dtype=np.float64)
+    w = _power(np.clip(np.einsum("ij,ij->i", np.take(N, rows, axis=0), np.take(N, nbrs, axis=0)), 0.0, 1.0),
+               sharpness) + 1e-12
     total = np.bincount(rows, weights=w, minlength=n)
-    w = w / total[rows]
-    return sp.csr_matrix((w, nbrs, topo.offsets.astype(np.int64)), shape=(n, n))
+    return topo.entry_matrix(w / total[rows])
 
 
 def _power(x: np.ndarray, p: float) -> np.ndarray:

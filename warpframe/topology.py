@@ -177,6 +177,27 @@ class Topology:
         b.setflags(write=False)
         return a, b
 
+    def neighbour_mean(self) -> sp.csr_matrix:
+        """The (n, n) mean-of-neighbours operator, every neighbour weighing the same (an isolated
+        vertex's row is zero). Built once per topology, as the edges are (the noise estimate, the
+        whiteness guard after each solve and the refine stages read it); read-only."""
+        return self._neighbour_mean
+
+    @cached_property
+    def _neighbour_mean(self) -> sp.csr_matrix:
+        P = self.entry_matrix(1.0 / self.valence.astype(np.float64)[self.row_of_entries()])
+        for a in (P.data, P.indices, P.indptr):
+            a.setflags(write=False)
+        return P
+
+    def entry_matrix(self, values: np.ndarray) -> sp.csr_matrix:
+        """The (n, n) CSR matrix with ``values`` at the CSR entries, row ``v`` column
+        ``neighbors[p]``, indexed in 32 bits where they fit (SciPy's graph routines take only
+        those, and sparse products move half the index bytes)."""
+        idx = np.int32 if self.n_entries < 2**31 else np.int64
+        n = self.n_vertices
+        return sp.csr_matrix((values, self.neighbors.astype(idx), self.offsets.astype(idx)), shape=(n, n))
+
     def ring(self, v: int) -> np.ndarray:
         """The neighbours of vertex ``v`` (ordered for regular/manifold vertices)."""
         return self.neighbors[self.offsets[v] : self.offsets[v + 1]]
@@ -298,30 +319,33 @@ def _edge_table(F: np.ndarray, n: int) -> _EdgeTable:
     """The sorted entries from the half-edges ``F[:, i] -> F[:, i+1]``, with no global sort:
     each half-edge ``a -> b`` is listed as ``(a, b)`` and, reversed, as ``(b, a)``; SciPy's
     compressed assembly groups the list by row (a counting sort), a sort within each row orders
-    it by neighbour, and the runs of equal neighbours are the entries."""
+    it by neighbour, and the runs of equal neighbours are the entries. The 2 × 3m items are
+    indexed in 32 bits where they fit (half the memory traffic: this is the slowest host stage
+    of a large mesh)."""
     h = F.shape[0] * 3
-    a = F.reshape(-1)
-    b = F[:, [1, 2, 0]].reshape(-1)
     idx = np.int32 if max(n, 2 * h) < 2**31 else np.int64
-    rows, cols = np.concatenate([a, b]).astype(idx), np.concatenate([b, a]).astype(idx)
+    Fi = F.astype(idx)
+    a, b = Fi.reshape(-1), np.roll(Fi, -1, axis=1).reshape(-1)
+    rows, cols = np.concatenate([a, b]), np.concatenate([b, a])
     # Row grouping: the tags are distinct column indices, so nothing is merged.
     by_row = sp.csr_array((cols, (rows, np.arange(2 * h, dtype=idx))), shape=(n, 2 * h))
     grouped = sp.csr_array((by_row.indices, by_row.data, by_row.indptr), shape=(n, n))
     grouped.sort_indices()  # within each row, by neighbour; data: the tag of each item
-    nbr, tag = grouped.indices, grouped.data
-    row_start = np.zeros(2 * h, dtype=bool)
-    row_start[grouped.indptr[:-1][np.diff(grouped.indptr) > 0]] = True
-    first = row_start.copy()
-    first[1:] |= nbr[1:] != nbr[:-1]
-    before = np.zeros(2 * h + 1, dtype=np.int64)  # entries before each item
-    np.cumsum(first, out=before[1:])
-    entry = before[1:] - 1  # the entry of each item
-    entry_of_tag = np.empty(2 * h, dtype=np.int64)
+    nbr, tag, indptr = grouped.indices, grouped.data, grouped.indptr
+    first = np.ones(2 * h, dtype=bool)  # the first item of each entry: a row's first, or a new neighbour
+    np.not_equal(nbr[1:], nbr[:-1], out=first[1:])
+    first[indptr[:-1][np.diff(indptr) > 0]] = True
+    starts = np.flatnonzero(first)  # the first item of each entry
+    entry = np.cumsum(first, dtype=idx)  # the entry of each item, plus one
+    entry -= 1
+    entry_of_tag = np.empty(2 * h, dtype=idx)
     entry_of_tag[tag] = entry
-    offsets = before[grouped.indptr]
-    n_entries = int(offsets[-1])
-    forward = np.bincount(entry[tag < h], minlength=n_entries)
-    faces_on_edge = np.bincount(entry, minlength=n_entries)
+    n_entries = starts.shape[0]
+    offsets = np.zeros(n + 1, dtype=np.int64)  # the entries before each row's first item
+    after = indptr > 0
+    offsets[after] = entry[indptr[after] - 1] + 1
+    forward = np.bincount(entry_of_tag[:h], minlength=n_entries)  # the entry's items from a half-edge a -> b
+    faces_on_edge = np.diff(starts, append=2 * h)
     reverse = np.empty(n_entries, dtype=np.int64)
     reverse[entry_of_tag[:h]] = entry_of_tag[h:]
     reverse[entry_of_tag[h:]] = entry_of_tag[:h]
@@ -329,14 +353,14 @@ def _edge_table(F: np.ndarray, n: int) -> _EdgeTable:
     return _EdgeTable(
         n=n,
         src=np.repeat(np.arange(n, dtype=np.int64), valence),
-        dst=nbr[first].astype(np.int64),
+        dst=nbr[starts].astype(np.int64),
         reverse=reverse,
         boundary=faces_on_edge == 1,
         nonmanifold=faces_on_edge > 2,
         flipped=(faces_on_edge == 2) & (forward != 1),
         valence=valence,
         offsets=offsets,
-        node=entry_of_tag[:h],
+        node=entry_of_tag[:h].astype(np.int64),
     )
 
 
@@ -499,10 +523,7 @@ def locality_permutation(topo: Topology) -> tuple[np.ndarray, np.ndarray]:
     ``inverse[old] = new``.
     """
     n = topo.n_vertices
-    adj = sp.csr_matrix(
-        (np.ones(topo.n_entries, dtype=np.int8), topo.neighbors.astype(np.int64), topo.offsets),
-        shape=(n, n),
-    )
+    adj = topo.entry_matrix(np.ones(topo.n_entries, dtype=np.int8))
     perm = np.asarray(reverse_cuthill_mckee(adj, symmetric_mode=True), dtype=np.int64)
     inv = np.empty(n, dtype=np.int64)
     inv[perm] = np.arange(n)

@@ -258,17 +258,17 @@ class DeviceMesh:
         corners in the device's vertex order, and each vertex's faces as CSR rows (the refine
         stages' vertex normals)."""
         if self._faces is None:
-            n, F = self.n, self.topo.faces.astype(np.int64)
+            n, F = self.n, self.topo.faces
             if 3 * len(F) >= INT32_MAX:
                 raise ValueError(f"Mesh too large for 32-bit kernel indices ({len(F)} faces).")
-            if self._new_of_old is not None:
-                F = self._new_of_old[F]
-            corners = F.reshape(-1)
+            corners = (F if self._new_of_old is None else self._new_of_old[F]).astype(np.int32).reshape(-1)
             # each vertex's corners, in face order: SciPy's compressed assembly is a counting sort
-            by_vertex = sp.csr_array((np.ones(len(corners), dtype=np.int8), (corners, np.arange(len(corners)))),
+            # (32-bit indices throughout, which SciPy keeps: half the traffic of 64-bit ones)
+            by_vertex = sp.csr_array((np.ones(len(corners), dtype=np.int8),
+                                      (corners, np.arange(len(corners), dtype=np.int32))),
                                      shape=(n, max(len(corners), 1)))
             tables = (corners, by_vertex.indptr, by_vertex.indices // 3)
-            self._faces = tuple(self.dev.array(a.astype(np.int32)) for a in tables)
+            self._faces = tuple(self.dev.array(a.astype(np.int32, copy=False)) for a in tables)
         return self._faces
 
     def to_device_order(self, a: np.ndarray) -> np.ndarray:
