@@ -101,6 +101,9 @@ def test_permuted_topology_is_a_relabelling(mixed):
         assert np.array_equal(tp.ring(new), inv[t.ring(perm[new])])
     rows = tp.row_of_entries()
     assert np.array_equal(tp.neighbors[tp.reverse], rows)
+    for bad in (np.r_[perm[:-1], perm[0]], np.r_[perm[:-1], len(V)], perm[:-1], np.r_[perm[:-1], -1]):
+        with pytest.raises(ValueError, match="permutation of range"):
+            t.permuted(bad)
 
 
 def test_locality_permutation_reduces_bandwidth():

@@ -232,10 +232,11 @@ def _gaussian_levels(V, N, L2: sp.csr_matrix, gain: np.ndarray, rows: np.ndarray
 def _ring_median_heights(V, N, topo: Topology, unit: float) -> np.ndarray:
     """Each vertex's height along its normal above the median of its neighbours' heights, in
     units of ``unit`` (0 for an isolated vertex)."""
-    rows = topo.row_of_entries()
-    nbrs = topo.neighbors.astype(np.int64)
+    deg = topo.valence
     own = np.einsum("ij,ij->i", V, N)  # v·n_v, so that h_vk = v·n_v − k·n_v without gathering v
-    h = (own[rows] - np.einsum("ij,ij->i", np.take(V, nbrs, axis=0), np.take(N, rows, axis=0))) / unit
+    # each row's normal and own height repeated over its entries: a copy in order, not a gather
+    nbr_heights = np.einsum("ij,ij->i", np.take(V, topo.neighbors, axis=0), np.repeat(N, deg, axis=0))
+    h = (np.repeat(own, deg) - nbr_heights) / unit
     return _row_medians(h, topo.offsets)
 
 

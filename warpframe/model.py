@@ -298,7 +298,8 @@ def _mean_edge_over_diagonal(V: np.ndarray, topo: Topology, label: np.ndarray, d
     is divided by the diagonal, which keeps the lengths finite near the float64 limits."""
     a, b = topo.edges()
     comp = label[a]
-    length = np.linalg.norm((V[a] - V[b]) / diag[comp, None], axis=1)
+    scale = diag[0] if len(diag) == 1 else diag[comp, None]  # one component: one divisor, no gather
+    length = np.linalg.norm((np.take(V, a, axis=0) - np.take(V, b, axis=0)) / scale, axis=1)
     total = np.bincount(comp, weights=length, minlength=len(diag))
     count = np.bincount(comp, minlength=len(diag))
     with np.errstate(invalid="ignore", divide="ignore"):

@@ -215,15 +215,17 @@ class Topology:
         """
         perm = np.asarray(perm, dtype=np.int64)
         n = self.n_vertices
-        if perm.shape != (n,) or not np.array_equal(np.sort(perm), np.arange(n)):
+        if perm.shape != (n,) or (n and (perm.min() < 0 or perm.max() >= n)):
             raise ValueError("perm must be a permutation of range(n_vertices).")
-        inv = np.empty(n, dtype=np.int64)
+        inv = np.full(n, -1, dtype=np.int64)
         inv[perm] = np.arange(n)
+        if n and inv.min() < 0:  # some vertex missed: a value repeats
+            raise ValueError("perm must be a permutation of range(n_vertices).")
         val = self.valence[perm]
         offsets = np.zeros(n + 1, dtype=np.int64)
         np.cumsum(val, out=offsets[1:])
-        new_rows = np.repeat(np.arange(n, dtype=np.int64), val)
-        src_pos = self.offsets[perm][new_rows] + (np.arange(offsets[-1]) - offsets[new_rows])
+        # entry j of new row i comes from entry j of old row perm[i]: its old start plus j
+        src_pos = np.repeat(self.offsets[perm] - offsets[:-1], val) + np.arange(offsets[-1])
         neighbors = inv[self.neighbors[src_pos]].astype(np.int32)
         # old position -> new position, to remap the reverse table
         old_to_new = np.empty(self.n_entries, dtype=np.int64)
