@@ -370,6 +370,46 @@ __kernel void high_pass(int n, int q, __global const REAL *S, __global const int
     }
 }
 
+/* (S~(k) - S~(v)) for S~ = S + R held as a sum of two arrays: each part's difference first, which
+ * is exact for S when k and v are near each other (Sterbenz), so that the result keeps the
+ * precision of an edge rather than of the coordinates. */
+static inline real3 split_difference(__global const REAL *S, __global const REAL *R, int q, int k, int v, int b) {
+    return (LOAD(S, LANE(k, b)) - LOAD(S, LANE(v, b))) + (LOAD(R, LANE(k, b)) - LOAD(R, LANE(v, b)));
+}
+
+/* out[v, b, :] = rows 1-6 of W S~ for S~ = S + R (S~ rounded to the working precision, R the
+ * rounding's remainder), from the data column's differences to S~(v): the high-pass rows
+ * annihilate constants, so the column [0, S~(P1) - S~(v), ...] gives the same rows, with the
+ * rounding error of an edge's length instead of a coordinate's (docs/design.md §6). */
+__kernel void noisy_high_pass(int n, int q, __global const REAL *S, __global const REAL *R,
+                              __global const int *offsets, __global const int *nbrs,
+                              __global const int *regular, __global REAL *out) {
+    int v = get_global_id(0);
+    if (v >= n) return;
+    int row = row_of(offsets, nbrs, v);
+    int deg = offsets[v + 1] - offsets[v];
+    for (int b = 0; b < q; ++b) {
+        real3 col[7];
+        col[0] = (real3)(0);
+        if (regular[v]) {
+            for (int j = 0; j < 6; ++j) col[j + 1] = split_difference(S, R, q, nbrs[entry_at(v, j, row)], v, b);
+        } else {
+            real3 m = (real3)(0);
+            if (deg > 0) {
+                for (int j = 0; j < deg; ++j) m += split_difference(S, R, q, nbrs[entry_at(v, j, row)], v, b);
+                m /= (REAL)deg;
+            }
+            for (int j = 0; j < 6; ++j) col[j + 1] = m;
+        }
+        STORE(frow(1, col), out, LANE(v, b) * 6);
+        STORE(frow(2, col), out, LANE(v, b) * 6 + 1);
+        STORE(frow(3, col), out, LANE(v, b) * 6 + 2);
+        STORE(frow(4, col), out, LANE(v, b) * 6 + 3);
+        STORE(frow(5, col), out, LANE(v, b) * 6 + 4);
+        STORE(frow(6, col), out, LANE(v, b) * 6 + 5);
+    }
+}
+
 /* out = W_high^T alpha; alpha is (n, q, 6): rows 1-6 only. */
 __kernel void high_pass_adjoint(int n, int q, __global const REAL *alpha, __constant const REAL *MT,
                                 __global const int *offsets, __global const int *nbrs,

@@ -503,6 +503,64 @@ def high_pass_adjoint(
         out[m, b] = adjoint_at(alpha, MT, offsets, nbrs, rcode, m, b, 6)
 
 
+@wp.func
+def split_difference(S: wp.array2d(dtype=Any), R: wp.array2d(dtype=Any), k: int, v: int, b: int):
+    """(S̃(k) − S̃(v)) for S̃ = S + R held as a sum of two arrays: each part's difference first,
+    which is exact for S when k and v are near each other (Sterbenz), so that the result keeps
+    the precision of an edge rather than of the coordinates."""
+    return (S[k, b] - S[v, b]) + (R[k, b] - R[v, b])
+
+
+@wp.kernel
+def noisy_high_pass(
+    n: int,
+    q: int,
+    S: wp.array2d(dtype=Any),
+    R: wp.array2d(dtype=Any),
+    offsets: IntArray,
+    nbrs: IntArray,
+    regular: IntArray,
+    out: wp.array3d(dtype=Any),
+):
+    """out[v, b, :] = rows 1-6 of W S̃ for S̃ = S + R (S̃ rounded to the working precision, R the
+    rounding's remainder), from the data column's differences to S̃(v): the high-pass rows
+    annihilate constants, so the column [0, S̃(P1) − S̃(v), ...] gives the same rows, with the
+    rounding error of an edge's length instead of a coordinate's (docs/design.md §6)."""
+    v = wp.tid()
+    if v >= n:
+        return
+    row = row_of(offsets, nbrs, v)
+    deg = offsets[v + 1] - offsets[v]
+    for b in range(q):
+        z = S.dtype()
+        p1 = z
+        p2 = z
+        p3 = z
+        p4 = z
+        p5 = z
+        p6 = z
+        if regular[v] != 0:
+            p1 = split_difference(S, R, nbrs[entry_at(v, 0, row)], v, b)
+            p2 = split_difference(S, R, nbrs[entry_at(v, 1, row)], v, b)
+            p3 = split_difference(S, R, nbrs[entry_at(v, 2, row)], v, b)
+            p4 = split_difference(S, R, nbrs[entry_at(v, 3, row)], v, b)
+            p5 = split_difference(S, R, nbrs[entry_at(v, 4, row)], v, b)
+            p6 = split_difference(S, R, nbrs[entry_at(v, 5, row)], v, b)
+        elif deg > 0:
+            acc = S.dtype()
+            for j in range(deg):
+                acc += split_difference(S, R, nbrs[entry_at(v, j, row)], v, b)
+            mean = acc / type(z[0])(deg)
+            p1 = mean
+            p2 = mean
+            p3 = mean
+            p4 = mean
+            p5 = mean
+            p6 = mean
+        for r in range(6):
+            out[v, b, r] = frow(r + 1, z, p1, p2, p3, p4, p5, p6)
+
+
 # ----------------------------------------------------------------------------- solver kernels
 # params: see layout.PARAMS. The regulariser's operator is D W_high with
 # D = diag(1, 1, 1, wodd, wodd, wodd): wodd weights the odd (antisymmetric) rows 4-6.
@@ -975,6 +1033,7 @@ def _declare_overloads():
         wp.overload(adjoint, {"alpha": v3, "MT": t2, "out": v2})
         wp.overload(high_pass, {"S": v2, "out": v3})
         wp.overload(high_pass_adjoint, {"alpha": v3, "MT": t2, "out": v2})
+        wp.overload(noisy_high_pass, {"S": v2, "R": v2, "out": v3})
         wp.overload(dual_step, {"Ht": v3, "X": v2, "y1": v2, "y2": v3, "params": a1, "cb": v3})
         wp.overload(prox_cols, {"Ht": v3, "Yb": v2, "y2": v3, "params": a1, "cb": v3})
         wp.overload(apg_step_cols, {"cb": v3, "y1": v2, "params": a1, "momentum": a1, "X": v2, "Yb": v2})

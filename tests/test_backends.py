@@ -104,6 +104,27 @@ def test_adjoint_identity_float64(mixed, backend, device):
     assert abs(lhs - rhs) <= 1e-12 * abs(lhs)
 
 
+@parametrize_backends
+@pytest.mark.parametrize("layout", LAYOUTS)
+def test_noisy_high_pass_keeps_an_edges_precision_far_from_the_origin(mixed, backend, device, layout):
+    """The solver's Ht = W_high S̃ in float32, from S̃'s split into its rounding and remainder and
+    from differences along the edges: within a few roundings of the float64 rows themselves,
+    where the rows of the float32 coordinates alone err by the coordinates' rounding (a mesh
+    1000 edges from the origin: grid boundary, valence-5 and non-manifold vertices, an isolated one)."""
+    V, F = mixed
+    topo = build_topology(F, len(V))
+    S = 1000.0 + V + 0.01 * np.random.default_rng(3).standard_normal(V.shape)
+    ref = FrameOps(topo).high(S)
+    be = warpframe.backends.get(backend)
+    mesh = be.mesh(topo, device=device, dtype=np.float32, layout=layout)
+    state = be.solver(mesh, S, lam=1.0, nu=1.0, w1=1.0, group="coordinate", odd_weight=1.0)
+    err = np.abs(mesh.download(state.Ht, 3) - ref).max()
+    ulp = np.spacing(np.float32(np.abs(ref).max()))
+    assert err <= 8 * ulp
+    from_float32 = np.abs(FrameOps(topo).high(S.astype(np.float32).astype(np.float64)) - ref).max()
+    assert from_float32 > 100 * err
+
+
 def _projection_cases(n, d, nu, rng):
     """Coefficients with zero groups, groups exactly at the threshold, and large ones."""
     eta = rng.standard_normal((n, 6, d)) * 2 * nu

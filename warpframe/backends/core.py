@@ -25,7 +25,7 @@ import scipy.sparse as sp
 
 from ..kernels.filterbank import N_HIGH, N_ROWS, transposed_table
 from ..kernels.layout import ELL_K, ELL_SLICE, GROUP_CODES, LAYOUTS, PARAM_INDEX, PARAMS, STEPS
-from ..model import FrameOps, largest_eigenvalue
+from ..model import largest_eigenvalue
 from ..options import check_choice
 from ..topology import BOUNDARY, REGULAR, Topology, locality_permutation
 
@@ -396,18 +396,20 @@ class DeviceSolver:
 
     @staticmethod
     def _noisy_high_pass(mesh: DeviceMesh, S_noisy: np.ndarray):
-        """Ht = W_high S̃ on the device. Below float64 it is computed on the host in float64 and
-        rounded once: from float32 coordinates its error would be 6e-8 of them, which on a fine
-        mesh is a growing part of the noise, and the certificate would be that of another problem
-        (docs/design.md §6)."""
+        """Ht = W_high S̃ on the device (``noisy_high_pass``), from S̃ split into its rounding S to
+        the working precision and the remainder R, and from differences along the edges: in
+        float32 from S alone its error would be 6e-8 of the coordinates, which on a fine mesh is
+        a growing part of the noise, and the certificate would be that of another problem
+        (docs/design.md §6). This way its error is that of an edge's length, as if computed in
+        float64 and rounded once."""
         dev = mesh.dev
         n, d = S_noisy.shape
-        if np.dtype(dev.real).itemsize >= 8:
-            Ht = dev.zeros((n, lanes(d), N_HIGH), dev.real, lanes=True)
-            dev.bind("high_pass", n, [n, lanes(d), mesh.upload(S_noisy), mesh.offsets, mesh.nbrs, mesh.regular,
-                                      Ht]).run()
-            return Ht
-        return mesh.upload(FrameOps(mesh.topo).high(S_noisy))
+        S = S_noisy.astype(dev.real)
+        R = S_noisy - S
+        Ht = dev.zeros((n, lanes(d), N_HIGH), dev.real, lanes=True)
+        dev.bind("noisy_high_pass", n, [n, lanes(d), mesh.upload(S), mesh.upload(R), mesh.offsets, mesh.nbrs,
+                                        mesh.regular, Ht]).run()
+        return Ht
 
     def _bind_launches(self) -> None:
         m, n, q, dev = self.mesh, self.n, self.q, self.dev
