@@ -1,6 +1,6 @@
 """Where the time of one default denoise goes: each host stage next to the solve.
 
-    python bench/host_stages.py [--baseline PKGDIR] [--sizes 163842,655362,1000000]
+    python bench/host_stages.py [--baseline PKGDIR] [--sizes 163842,655362,1000000] [--repeat K]
 
 One `wf.denoise(noisy, faces)` per mesh with the defaults (backend "auto", float32), kernels
 warm, under the quality protocol's mixed noise. The stages are timed by wrapping the functions
@@ -24,7 +24,10 @@ that run them (whichever of them the package in use has):
 ``--baseline PKGDIR`` runs the same measurement, in the same run and mesh by mesh before this
 tree's (so that a slow spell of the shared machine falls on both), on a package installed in
 PKGDIR (for example an earlier commit, `pip install --no-deps --target
-PKGDIR <checkout>`), and the table gives both. Writes bench/results/host_stages.{md,json}.
+PKGDIR <checkout>`), and the table gives both. ``--repeat K`` makes K runs of each, alternating,
+and the table their medians. Every run has a fresh interpreter of its own: on this machine a
+large array's first touch costs as much as the work on it, so a process that has already
+mapped the memory would be timed faster. Writes bench/results/host_stages.{md,json}.
 """
 
 from __future__ import annotations
@@ -115,15 +118,21 @@ def measure(sizes: list[int], mesh_dir: str | None = None) -> list[dict]:
     return out
 
 
-def run_elsewhere(pkgdir: str, sizes: list[int]) -> list[dict]:
-    """The same measurement with the package in ``pkgdir``, on the meshes that this tree builds."""
-    from common import mesh_of_size, run_in_package
+def run_elsewhere(pkgdir: str, n: int, arrays: dict) -> dict:
+    """The same measurement in a fresh interpreter with the package in ``pkgdir``, on the mesh
+    ``arrays`` ({"V": …, "F": …}) that this tree builds."""
+    from common import run_in_package
 
-    arrays = {}
-    for n in sizes:
-        V, F = mesh_of_size(n)
-        arrays[str(n)] = {"V": V, "F": F}
-    return run_in_package(__file__, pkgdir, arrays, ["--sizes", ",".join(map(str, sizes))])
+    return run_in_package(__file__, pkgdir, {str(n): arrays}, ["--sizes", str(n)])[0]
+
+
+def medians(recs: list[dict]) -> dict:
+    """One record of the median of each stage (and of the total) over repeated runs."""
+    out = dict(recs[0])
+    for key in STAGES + ("other", "total"):
+        out[key] = float(np.median([r[key] for r in recs]))
+    out["runs"] = len(recs)
+    return out
 
 
 def report(new: list[dict], base: list[dict] | None, base_label: str = "baseline") -> None:
@@ -141,7 +150,9 @@ def report(new: list[dict], base: list[dict] | None, base_label: str = "baseline
                            f"{r['snr']:.2f}"])
     table = md_table(["code", "n", "total (s)"] + [f"{s} (s)" for s in cols]
                      + ["host share", "W/Wᵀ pairs", "SNR (dB)"], rows)
-    lines = ["One default `wf.denoise` per mesh (backend auto, float32, kernels warm), mixed noise "
+    runs = (new or base or [{}])[0].get("runs", 1)
+    lines = [f"One default `wf.denoise` per mesh and run (backend auto, float32, kernels warm), {runs} run(s) per "
+             "mesh and code, alternating, each in a fresh interpreter; every time is the median over the runs. Mixed noise "
              "(20 % impulses within ±1 edge, Gaussian 0.2 edges, seed 0). Host share: every stage "
              "but the solve, as a share of the total. Meshes: icospheres at 10·4^k + 2 vertices, torus lattices "
              "otherwise." + (f" Baseline: {base_label}." if base else ""), "", table]
@@ -154,6 +165,8 @@ def main():
     ap.add_argument("--sizes", default="163842,655362,1000000")
     ap.add_argument("--baseline", help="a directory holding an installed earlier warpframe")
     ap.add_argument("--baseline-label", default="baseline", help="how the table names the baseline")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="runs per mesh and code, alternating, each in a fresh interpreter; the table gives medians")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--mesh-dir", help=argparse.SUPPRESS)
     a = ap.parse_args()
@@ -162,12 +175,22 @@ def main():
     if a.child:
         measure(sizes, a.mesh_dir)
         return
-    # mesh by mesh, the baseline first: a slow spell of the shared machine then falls on both
+    # mesh by mesh and run by run, the baseline first, each run in a fresh interpreter (so that
+    # neither code finds the other's memory mapped): a slow spell of the shared machine then
+    # falls on both
+    from common import mesh_of_size
+
     base, new = ([] if a.baseline else None), []
     for n in sizes:
+        V, F = mesh_of_size(n)
+        runs = {"baseline": [], "tree": []}
+        for _ in range(max(a.repeat, 1)):
+            if a.baseline:
+                runs["baseline"].append(run_elsewhere(a.baseline, n, {"V": V, "F": F}))
+            runs["tree"].append(run_elsewhere(str(HERE.parent), n, {"V": V, "F": F}))
         if a.baseline:
-            base += run_elsewhere(a.baseline, [n])
-        new += measure([n])
+            base.append(medians(runs["baseline"]))
+        new.append(medians(runs["tree"]))
     report(new, base, a.baseline_label)
 
 
