@@ -224,13 +224,15 @@ class Topology:
         val = self.valence[perm]
         offsets = np.zeros(n + 1, dtype=np.int64)
         np.cumsum(val, out=offsets[1:])
-        # entry j of new row i comes from entry j of old row perm[i]: its old start plus j
-        src_pos = np.repeat(self.offsets[perm] - offsets[:-1], val) + np.arange(offsets[-1])
-        neighbors = inv[self.neighbors[src_pos]].astype(np.int32)
+        # entry j of new row i comes from entry j of old row perm[i]: its old start plus j (the
+        # entries are int32-indexed, as neighbors and reverse are)
+        shift = (self.offsets[perm] - offsets[:-1]).astype(np.int32)
+        src_pos = np.repeat(shift, val) + np.arange(offsets[-1], dtype=np.int32)
+        neighbors = inv.astype(np.int32)[self.neighbors[src_pos]]
         # old position -> new position, to remap the reverse table
-        old_to_new = np.empty(self.n_entries, dtype=np.int64)
-        old_to_new[src_pos] = np.arange(offsets[-1])
-        reverse = old_to_new[self.reverse[src_pos]].astype(np.int32)
+        old_to_new = np.empty(self.n_entries, dtype=np.int32)
+        old_to_new[src_pos] = np.arange(offsets[-1], dtype=np.int32)
+        reverse = old_to_new[self.reverse[src_pos]]
         return Topology(
             n_vertices=n,
             faces=inv[self.faces],
@@ -266,7 +268,7 @@ def build_topology(faces, n_vertices: int | None = None, *, allow_empty: bool = 
     node_b, node_c = _corner_nodes(et)
     walkable = (et.valence > 0) & ~flags.nonmanifold_edge & ~flags.flipped
     ok = walkable[F.reshape(-1)]
-    nxt, has_pred = _successors(et.n_entries, node_b[ok], node_c[ok])
+    nxt, has_pred = _successors(et.n_entries, node_b[ok], node_c[ok], et.dst.dtype)
     source, ring_ordered = _order_rings(et, nxt, has_pred, walkable, flags.boundary)
     single_fan = ring_ordered | _single_fans(et, node_b, node_c, flags.flipped & ~flags.nonmanifold_edge, F)
     kind = _classify(et.valence, single_fan, ring_ordered, flags)
@@ -276,8 +278,8 @@ def build_topology(faces, n_vertices: int | None = None, *, allow_empty: bool = 
         n_vertices=n,
         faces=F,
         offsets=et.offsets,
-        neighbors=et.dst[source].astype(np.int32),
-        reverse=new_of_old[et.reverse[source]].astype(np.int32),
+        neighbors=et.dst[source].astype(np.int32, copy=False),
+        reverse=new_of_old[et.reverse[source]].astype(np.int32, copy=False),
         valence=et.valence,
         kind=kind,
         ring_ordered=ring_ordered,
@@ -302,15 +304,15 @@ class _EdgeTable(NamedTuple):
     and entry ``(b, a)`` both exist for every edge) and the faces on each edge."""
 
     n: int  #: number of vertices
-    src: np.ndarray  #: (2E,) int64, row vertex of each entry
-    dst: np.ndarray  #: (2E,) int64, neighbour of each entry (rows sorted by index)
-    reverse: np.ndarray  #: (2E,) int64, position of the entry (dst, src)
+    src: np.ndarray  #: (2E,) int32 (int64 when 6m reaches 2^31), row vertex of each entry
+    dst: np.ndarray  #: (2E,) int32 (the same), neighbour of each entry (rows sorted by index)
+    reverse: np.ndarray  #: (2E,) int32 (the same), position of the entry (dst, src)
     boundary: np.ndarray  #: (2E,) bool, edge in one face
     nonmanifold: np.ndarray  #: (2E,) bool, edge in more than two faces
     flipped: np.ndarray  #: (2E,) bool, edge in two faces that run it the same way
     valence: np.ndarray  #: (n,) int32
     offsets: np.ndarray  #: (n+1,) int64, CSR row pointers
-    node: np.ndarray  #: (3m,) int64, the entry (a, b) of each half-edge a -> b (corner order)
+    node: np.ndarray  #: (3m,) int32 (the same), the entry (a, b) of each half-edge a -> b (corner order)
 
     @property
     def n_entries(self) -> int:
@@ -337,7 +339,7 @@ def _edge_table(F: np.ndarray, n: int) -> _EdgeTable:
     first = np.ones(2 * h, dtype=bool)  # the first item of each entry: a row's first, or a new neighbour
     np.not_equal(nbr[1:], nbr[:-1], out=first[1:])
     first[indptr[:-1][np.diff(indptr) > 0]] = True
-    starts = np.flatnonzero(first)  # the first item of each entry
+    starts = np.flatnonzero(first).astype(idx)  # the first item of each entry
     entry = np.cumsum(first, dtype=idx)  # the entry of each item, plus one
     entry -= 1
     entry_of_tag = np.empty(2 * h, dtype=idx)
@@ -346,23 +348,26 @@ def _edge_table(F: np.ndarray, n: int) -> _EdgeTable:
     offsets = np.zeros(n + 1, dtype=np.int64)  # the entries before each row's first item
     after = indptr > 0
     offsets[after] = entry[indptr[after] - 1] + 1
-    forward = np.bincount(entry_of_tag[:h], minlength=n_entries)  # the entry's items from a half-edge a -> b
-    faces_on_edge = np.diff(starts, append=2 * h)
-    reverse = np.empty(n_entries, dtype=np.int64)
+    faces_on_edge = np.diff(starts, append=idx(2 * h))
+    # an edge in two faces is flipped when both run it the same way: its two items, listed from
+    # the half-edges a -> b (tag < h) or reversed from b -> a, agree in that
+    forward = tag < h
+    flipped = (faces_on_edge == 2) & (forward[starts] == forward[np.minimum(starts + 1, 2 * h - 1)])
+    reverse = np.empty(n_entries, dtype=idx)
     reverse[entry_of_tag[:h]] = entry_of_tag[h:]
     reverse[entry_of_tag[h:]] = entry_of_tag[:h]
     valence = np.diff(offsets).astype(np.int32)
     return _EdgeTable(
         n=n,
-        src=np.repeat(np.arange(n, dtype=np.int64), valence),
-        dst=nbr[starts].astype(np.int64),
+        src=np.repeat(np.arange(n, dtype=idx), valence),
+        dst=nbr[starts],
         reverse=reverse,
         boundary=faces_on_edge == 1,
         nonmanifold=faces_on_edge > 2,
-        flipped=(faces_on_edge == 2) & (forward != 1),
+        flipped=flipped,
         valence=valence,
         offsets=offsets,
-        node=entry_of_tag[:h].astype(np.int64),
+        node=entry_of_tag[:h],
     )
 
 
@@ -434,11 +439,12 @@ def _classify(valence: np.ndarray, single_fan: np.ndarray, ring_ordered: np.ndar
     return kind
 
 
-def _successors(n_entries: int, node_b: np.ndarray, node_c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _successors(n_entries: int, node_b: np.ndarray, node_c: np.ndarray,
+                dtype=np.int64) -> tuple[np.ndarray, np.ndarray]:
     """Successor of each fan node around its vertex, ``-1`` where none, and whether a node has
     a predecessor, from the corners ``node_b -> node_c`` of the walkable vertices (no flipped or
     non-manifold edge: every node has at most one successor and one predecessor)."""
-    nxt = np.full(n_entries, -1, dtype=np.int64)
+    nxt = np.full(n_entries, -1, dtype=dtype)
     nxt[node_b] = node_c
     has_pred = np.zeros(n_entries, dtype=bool)
     has_pred[node_c] = True
@@ -450,12 +456,12 @@ def _order_rings(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Walk the fan of each walkable vertex from its start node and put its row in that order.
 
-    Returns ``(source, ring_ordered)``: the (2E,) int64 sorted position each entry of the new
-    table comes from, where the row of each vertex whose walk went round its one fan follows
-    that fan and every other row stays sorted by index, and the (n,) bool mask of those
-    vertices.
+    Returns ``(source, ring_ordered)``: the (2E,) sorted position (in the edge table's index
+    type) each entry of the new table comes from, where the row of each vertex whose walk went
+    round its one fan follows that fan and every other row stays sorted by index, and the (n,)
+    bool mask of those vertices.
     """
-    source = np.arange(et.n_entries, dtype=np.int64)
+    source = np.arange(et.n_entries, dtype=et.dst.dtype)
     ring_ordered = np.zeros(et.n, dtype=bool)
     walk_v = np.flatnonzero(walkable)
     if not walk_v.size:

@@ -164,10 +164,10 @@ def from_lanes(L: np.ndarray, d: int) -> np.ndarray:
 def reverse_codes(topo: Topology) -> np.ndarray:
     """(2E,) int32: for entry p of m with neighbour k, m's slot in k's ring if k is regular,
     else ``-valence(k)``. One integer tells the adjoint gather which filter column to use."""
-    nb = topo.neighbors.astype(np.int64)
-    slot = topo.reverse.astype(np.int64) - topo.offsets[nb]
+    nb = topo.neighbors  # int32 throughout (check_index_range): half the bytes of int64
+    slot = topo.reverse - topo.offsets.astype(np.int32)[nb]
     reg = topo.kind[nb] == REGULAR
-    return np.where(reg, slot, -topo.valence[nb].astype(np.int64)).astype(np.int32)
+    return np.where(reg, slot, -topo.valence[nb]).astype(np.int32, copy=False)
 
 
 def resolve_layout(layout, default: str) -> str:
