@@ -249,10 +249,8 @@ def bbox_normalization(vertices) -> tuple[np.ndarray, float]:
 
 def component_labels(topo: Topology) -> tuple[int, np.ndarray]:
     """(count, (n,) label) of the connected components of the vertex graph; every isolated
-    vertex is a component of its own."""
-    from scipy.sparse.csgraph import connected_components
-
-    return connected_components(topo.entry_matrix(np.ones(topo.n_entries, dtype=np.int8)), directed=False)
+    vertex is a component of its own (:meth:`Topology.components`, found once per topology)."""
+    return topo.components()
 
 
 #: The surface frame's unit, in mean edge lengths of the input (docs/design.md §2): the geometric

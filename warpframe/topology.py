@@ -190,6 +190,19 @@ class Topology:
             a.setflags(write=False)
         return P
 
+    def components(self) -> tuple[int, np.ndarray]:
+        """(count, (n,) label) of the connected components of the vertex graph, every isolated
+        vertex a component of its own. Found once per topology (a Denoiser normalises each input
+        by its components); the labels are read-only."""
+        return self._components
+
+    @cached_property
+    def _components(self) -> tuple[int, np.ndarray]:
+        count, label = connected_components(self.entry_matrix(np.ones(self.n_entries, dtype=np.int8)),
+                                            directed=False)
+        label.setflags(write=False)
+        return int(count), label
+
     def entry_matrix(self, values: np.ndarray) -> sp.csr_matrix:
         """The (n, n) CSR matrix with ``values`` at the CSR entries, row ``v`` column
         ``neighbors[p]``, indexed in 32 bits where they fit (SciPy's graph routines take only
