@@ -714,6 +714,43 @@ __kernel void taubin_step(int n, __global const REAL *P, __global const int *off
     STORE(p, out, v);
 }
 
+/* ------------------------------------------------------------------ Lanczos */
+/* Three Lanczos recurrences at once, one per component of a lane (the operator norm's three
+ * random starts); coef = [a0, a1, a2, b0, b1, b2, s0, s1, s2], written by the host. */
+
+/* d_c[v] = x[v]_c w[v]_c: the terms of alpha_c = x_c^T w_c. */
+__kernel void lanczos_dots(int n, __global const REAL *x, __global const REAL *w, __global ACC *d0,
+                           __global ACC *d1, __global ACC *d2) {
+    int v = get_global_id(0);
+    if (v >= n) return;
+    real3 a = vload3(v, x), b = vload3(v, w);
+    d0[v] = (ACC)a.x * (ACC)b.x;
+    d1[v] = (ACC)a.y * (ACC)b.y;
+    d2[v] = (ACC)a.z * (ACC)b.z;
+}
+
+/* w <- w - alpha o x - beta o prev, column by column; d_c[v] = w[v]_c^2, the terms of the next
+ * beta_c^2. */
+__kernel void lanczos_update(int n, __global REAL *w, __global const REAL *x, __global const REAL *prev,
+                             __global const REAL *coef, __global ACC *d0, __global ACC *d1, __global ACC *d2) {
+    int v = get_global_id(0);
+    if (v >= n) return;
+    real3 a = vload3(v, x), p = vload3(v, prev), r = vload3(v, w);
+    real3 alpha = (real3)(coef[0], coef[1], coef[2]), beta = (real3)(coef[3], coef[4], coef[5]);
+    r = r - alpha * a - beta * p;
+    vstore3(r, v, w);
+    d0[v] = (ACC)r.x * (ACC)r.x;
+    d1[v] = (ACC)r.y * (ACC)r.y;
+    d2[v] = (ACC)r.z * (ACC)r.z;
+}
+
+/* w <- w o s, column by column (s_c = 1 / beta_c, or 1 where beta_c = 0). */
+__kernel void lanczos_scale(int n, __global REAL *w, __global const REAL *coef) {
+    int v = get_global_id(0);
+    if (v >= n) return;
+    vstore3(vload3(v, w) * (real3)(coef[6], coef[7], coef[8]), v, w);
+}
+
 /* ------------------------------------------------------------------ small helpers */
 
 /* out[c] = sum x[c*block : (c+1)*block] over the first n entries of x, in a fixed order; one

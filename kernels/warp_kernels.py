@@ -1007,6 +1007,54 @@ def taubin_step(n: int, P: wp.array2d(dtype=Any), offsets: IntArray, nbrs: IntAr
     out[v, 0] = p
 
 
+# ----------------------------------------------------------------------------- Lanczos
+# Three Lanczos recurrences at once, one per component of a lane (the operator norm's three
+# random starts); coef = [α0, α1, α2, β0, β1, β2, s0, s1, s2], written by the host.
+
+
+@wp.kernel
+def lanczos_dots(n: int, x: wp.array2d(dtype=Any), w: wp.array2d(dtype=Any), d0: wp.array(dtype=wp.float64),
+                 d1: wp.array(dtype=wp.float64), d2: wp.array(dtype=wp.float64)):
+    """d_c[v] = x[v]_c w[v]_c: the terms of α_c = x_cᵀ w_c."""
+    v = wp.tid()
+    if v >= n:
+        return
+    a = x[v, 0]
+    b = w[v, 0]
+    d0[v] = wp.float64(a[0]) * wp.float64(b[0])
+    d1[v] = wp.float64(a[1]) * wp.float64(b[1])
+    d2[v] = wp.float64(a[2]) * wp.float64(b[2])
+
+
+@wp.kernel
+def lanczos_update(n: int, w: wp.array2d(dtype=Any), x: wp.array2d(dtype=Any), prev: wp.array2d(dtype=Any),
+                   coef: wp.array(dtype=Any), d0: wp.array(dtype=wp.float64), d1: wp.array(dtype=wp.float64),
+                   d2: wp.array(dtype=wp.float64)):
+    """w ← w − α∘x − β∘prev, column by column; d_c[v] = w[v]_c², the terms of β_next_c²."""
+    v = wp.tid()
+    if v >= n:
+        return
+    a = x[v, 0]
+    p = prev[v, 0]
+    r = w[v, 0]
+    r = type(r)(r[0] - coef[0] * a[0] - coef[3] * p[0], r[1] - coef[1] * a[1] - coef[4] * p[1],
+                r[2] - coef[2] * a[2] - coef[5] * p[2])
+    w[v, 0] = r
+    d0[v] = wp.float64(r[0]) * wp.float64(r[0])
+    d1[v] = wp.float64(r[1]) * wp.float64(r[1])
+    d2[v] = wp.float64(r[2]) * wp.float64(r[2])
+
+
+@wp.kernel
+def lanczos_scale(n: int, w: wp.array2d(dtype=Any), coef: wp.array(dtype=Any)):
+    """w ← w ∘ s, column by column (s_c = 1/β_c, or 1 where β_c = 0)."""
+    v = wp.tid()
+    if v >= n:
+        return
+    r = w[v, 0]
+    w[v, 0] = type(r)(r[0] * coef[6], r[1] * coef[7], r[2] * coef[8])
+
+
 # ----------------------------------------------------------------------------- small helpers
 
 
@@ -1045,6 +1093,9 @@ def _declare_overloads():
         wp.overload(normal_displacement, {"St": v2, "P": v2, "N": v2, "out": v2})
         wp.overload(umbrella_weights, {"N": v2, "sharpness": T, "wts": a1})
         wp.overload(taubin_step, {"P": v2, "wts": a1, "c": T, "out": v2})
+        wp.overload(lanczos_dots, {"x": v2, "w": v2})
+        wp.overload(lanczos_update, {"w": v2, "x": v2, "prev": v2, "coef": a1})
+        wp.overload(lanczos_scale, {"w": v2, "coef": a1})
 
 
 _declare_overloads()

@@ -533,6 +533,22 @@ def test_largest_eigenvalue_is_the_exact_one_after_n_steps_and_a_lower_bound_bef
     assert largest_eigenvalue(lambda x: 0 * x, x0, 5) == 0.0  # a closed Krylov space goes on as 0
 
 
+@parametrize_backends
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_device_lanczos_is_the_host_recurrence(mixed, backend, device, dtype):
+    """The operator norm's Lanczos with every vector on the device gives the host recurrence's
+    Ritz value from the same starts (in the device's vertex order), after any number of steps."""
+    _skip_no_fp64(backend, device, dtype)
+    V, F = mixed
+    topo = build_topology(F, len(V))
+    ops = FrameOps(topo)
+    mesh = warpframe.backends.get(backend).mesh(topo, device=device, dtype=dtype)
+    x0 = mesh.to_caller_order(np.random.default_rng(0).standard_normal((len(V), 3)))
+    for steps in (1, 4, 15):
+        host = largest_eigenvalue(lambda x: ops.high_adjoint(ops.high(x)), x0, steps)
+        assert mesh.op_norm_sq(steps, 0) == pytest.approx(host, rel=1e-6 if dtype == np.float32 else 1e-12)
+
+
 @pytest.mark.parametrize("backend, device", BACKENDS + [("numpy", None)], ids=IDS + ["numpy"])
 def test_operator_norm_estimate_is_within_one_percent_below_the_dense_norm(backend, device):
     # the solver's 15 Lanczos steps on a mesh with boundary, fans and irregular vertices, against

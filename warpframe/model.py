@@ -151,6 +151,13 @@ def largest_eigenvalue(apply, x0: np.ndarray, steps: int) -> float:
         betas.append(b)
         w /= np.where(b > 0, b, 1.0)
         prev, x, w, beta = x, w, prev, b
+    return ritz_max(alphas, betas)
+
+
+def ritz_max(alphas: list, betas: list) -> float:
+    """The largest Ritz value of Lanczos recurrences run column by column: ``alphas[k]`` and
+    ``betas[k]`` hold step k's α and β of every column; the largest over the columns of the top
+    eigenvalue of each column's tridiagonal (0 after no step)."""
     if not alphas:
         return 0.0
     A, B = np.array(alphas), np.array(betas)[:-1]

@@ -25,7 +25,7 @@ import scipy.sparse as sp
 
 from ..kernels.filterbank import N_HIGH, N_ROWS, transposed_table
 from ..kernels.layout import ELL_K, ELL_SLICE, GROUP_CODES, LAYOUTS, PARAM_INDEX, PARAMS, STEPS
-from ..model import largest_eigenvalue
+from ..model import ritz_max
 from ..options import check_choice
 from ..topology import BOUNDARY, REGULAR, Topology, locality_permutation
 
@@ -310,23 +310,51 @@ class DeviceMesh:
         return self.download(out, d)
 
     def op_norm_sq(self, steps: int = 15, seed: int = 0) -> float:
-        """‖W_high‖² from :func:`~warpframe.model.largest_eigenvalue` on W_highᵀ W_high: the
-        products on the device, three random columns in one lane, the Lanczos recurrence on the
-        host in float64 (in the device's vertex order: the renumbered operator has the same
-        spectrum)."""
+        """‖W_high‖², as :func:`~warpframe.model.largest_eigenvalue` on W_highᵀ W_high gives it,
+        with every vector on the device: three random columns in one lane, each step's two dot
+        products per column summed on the device (in float64 where it has it) and the host
+        reading only those six numbers; the tridiagonals' largest Ritz value on the host
+        (:func:`~warpframe.model.ritz_max`). Runs in the device's vertex order: the renumbered
+        operator has the same spectrum. Nothing of size n crosses to the host after the starts,
+        which on a GPU at 10M vertices would be 15 round trips of 120 MB and float64 work on the
+        host."""
         dev, n = self.dev, self.n
-        x = dev.zeros((n, 1), dev.real, lanes=True)
+        x0 = np.random.default_rng(seed).standard_normal((n, 3))
+        norms = np.linalg.norm(x0, axis=0)
+        x0 /= np.where(norms > 0, norms, 1.0)
+        vec = [dev.lanes(x0.reshape(n, 1, 3)), dev.zeros((n, 1), dev.real, lanes=True),
+               dev.zeros((n, 1), dev.real, lanes=True)]
         a = dev.zeros((n, 1, N_HIGH), dev.real, lanes=True)
-        W = dev.bind("high_pass", n, [n, 1, x, self.offsets, self.nbrs, self.regular, a])
-        Wt = dev.bind("high_pass_adjoint", n, [n, 1, a, self.MT, self.offsets, self.nbrs, self.rcode, x])
-
-        def apply(cols):  # (n, 3) columns are exactly one lane: no padding to add or strip
-            dev.write(x, cols.astype(dev.real).reshape(n, 1, 3))
+        d = [dev.zeros(n, dev.acc) for _ in range(3)]
+        coef_host = np.zeros(9, dtype=dev.real)
+        coef = dev.array(coef_host)
+        reduce = Reduction(dev, n)
+        rotations = []  # (x, prev, w) step by step: prev <- x, x <- w, w <- the old prev
+        for xi, pi, wi in ((0, 1, 2), (2, 0, 1), (1, 2, 0)):
+            x, prev, w = vec[xi], vec[pi], vec[wi]
+            rotations.append((
+                dev.bind("high_pass", n, [n, 1, x, self.offsets, self.nbrs, self.regular, a]),
+                dev.bind("high_pass_adjoint", n, [n, 1, a, self.MT, self.offsets, self.nbrs, self.rcode, w]),
+                dev.bind("lanczos_dots", n, [n, x, w, *d]),
+                dev.bind("lanczos_update", n, [n, w, x, prev, coef, *d]),
+                dev.bind("lanczos_scale", n, [n, w, coef])))
+        alphas, betas, beta = [], [], np.zeros(3)
+        for k in range(steps):
+            W, Wt, dots, update, scale = rotations[k % 3]
             W.run()
             Wt.run()
-            return dev.read(x).reshape(n, 3)
-
-        return largest_eigenvalue(apply, np.random.default_rng(seed).standard_normal((n, 3)), steps)
+            dots.run()
+            alpha = np.array([reduce(dc) for dc in d])
+            coef_host[:3], coef_host[3:6] = alpha, beta
+            dev.write(coef, coef_host)
+            update.run()
+            beta = np.sqrt(np.array([reduce(dc) for dc in d]))
+            alphas.append(alpha)
+            betas.append(beta)
+            coef_host[6:] = 1.0 / np.where(beta > 0, beta, 1.0)
+            dev.write(coef, coef_host)
+            scale.run()
+        return ritz_max(alphas, betas)
 
 
 class Reduction:
