@@ -152,7 +152,8 @@ def report(new: list[dict], base: list[dict] | None, base_label: str = "baseline
                      + ["host share", "W/Wᵀ pairs", "SNR (dB)"], rows)
     runs = (new or base or [{}])[0].get("runs", 1)
     lines = [f"One default `wf.denoise` per mesh and run (backend auto, float32, kernels warm), {runs} run(s) per "
-             "mesh and code, alternating, each in a fresh interpreter; every time is the median over the runs. Mixed noise "
+             "mesh and code, alternating, each in a fresh interpreter; every time is the median over the runs. "
+             "Mixed noise "
              "(20 % impulses within ±1 edge, Gaussian 0.2 edges, seed 0). Host share: every stage "
              "but the solve, as a share of the total. Meshes: icospheres at 10·4^k + 2 vertices, torus lattices "
              "otherwise." + (f" Baseline: {base_label}." if base else ""), "", table]

@@ -371,8 +371,9 @@ __kernel void high_pass(int n, int q, __global const REAL *S, __global const int
 }
 
 /* (S~(k) - S~(v)) for S~ = S + R held as a sum of two arrays: each part's difference first, which
- * is exact for S when k and v are near each other (Sterbenz), so that the result keeps the
- * precision of an edge rather than of the coordinates. */
+ * is exact for S when the two are within a factor of two (Sterbenz) and else within half an ulp
+ * of the difference, so that the result keeps the precision of an edge rather than of the
+ * coordinates. */
 static inline real3 split_difference(__global const REAL *S, __global const REAL *R, int q, int k, int v, int b) {
     return (LOAD(S, LANE(k, b)) - LOAD(S, LANE(v, b))) + (LOAD(R, LANE(k, b)) - LOAD(R, LANE(v, b)));
 }

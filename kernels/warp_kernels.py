@@ -506,8 +506,9 @@ def high_pass_adjoint(
 @wp.func
 def split_difference(S: wp.array2d(dtype=Any), R: wp.array2d(dtype=Any), k: int, v: int, b: int):
     """(S̃(k) − S̃(v)) for S̃ = S + R held as a sum of two arrays: each part's difference first,
-    which is exact for S when k and v are near each other (Sterbenz), so that the result keeps
-    the precision of an edge rather than of the coordinates."""
+    which is exact for S when the two are within a factor of two (Sterbenz) and else within
+    half an ulp of the difference, so that the result keeps the precision of an edge rather than
+    of the coordinates."""
     return (S[k, b] - S[v, b]) + (R[k, b] - R[v, b])
 
 

@@ -317,7 +317,7 @@ class _EdgeTable(NamedTuple):
     and entry ``(b, a)`` both exist for every edge) and the faces on each edge."""
 
     n: int  #: number of vertices
-    src: np.ndarray  #: (2E,) int32 (int64 when 6m reaches 2^31), row vertex of each entry
+    src: np.ndarray  #: (2E,) int32 (int64 when n or 6m reaches 2^31), row vertex of each entry
     dst: np.ndarray  #: (2E,) int32 (the same), neighbour of each entry (rows sorted by index)
     reverse: np.ndarray  #: (2E,) int32 (the same), position of the entry (dst, src)
     boundary: np.ndarray  #: (2E,) bool, edge in one face

@@ -312,8 +312,9 @@ class DeviceMesh:
     def op_norm_sq(self, steps: int = 15, seed: int = 0) -> float:
         """‖W_high‖², as :func:`~warpframe.model.largest_eigenvalue` on W_highᵀ W_high gives it,
         with every vector on the device: three random columns in one lane, each step's two dot
-        products per column summed on the device (in float64 where it has it) and the host
-        reading only those six numbers; the tridiagonals' largest Ritz value on the host
+        products per column summed in blocks on the device (in float64 where it has it) and the
+        host reading only the block sums (n/1024 numbers each); the tridiagonals' largest Ritz
+        value on the host
         (:func:`~warpframe.model.ritz_max`). Runs in the device's vertex order: the renumbered
         operator has the same spectrum. Nothing of size n crosses to the host after the starts,
         which on a GPU at 10M vertices would be 15 round trips of 120 MB and float64 work on the
@@ -351,7 +352,9 @@ class DeviceMesh:
             beta = np.sqrt(np.array([reduce(dc) for dc in d]))
             alphas.append(alpha)
             betas.append(beta)
-            coef_host[6:] = 1.0 / np.where(beta > 0, beta, 1.0)
+            # a closed column (β = 0, or below the working precision's smallest normal, whose
+            # reciprocal would overflow) goes on unscaled, as the host recurrence's does at β = 0
+            coef_host[6:] = 1.0 / np.where(beta > np.finfo(dev.real).tiny, beta, 1.0)
             dev.write(coef, coef_host)
             scale.run()
         return ritz_max(alphas, betas)
