@@ -680,10 +680,22 @@ __kernel void normal_displacement(int n, __global const REAL *St, __global const
     STORE(p, out, v);
 }
 
+/* c^p: `squarings` squarings of c when p = 2^squarings (the host's power_squarings), else pow,
+ * which PoCL evaluates about a hundred times slower than a product (1 for p = 0, the uniform
+ * weights, without it). The squarings run in ACC
+ * (double where the device has it): in float32 each would double the relative error, seven
+ * roundings' worth for the default 8, where pow makes one. */
+static inline REAL sharp_power(REAL c, REAL p, int squarings) {
+    if (squarings < 0) return p == (REAL)0 ? (REAL)1 : pow(c, p);
+    ACC r = c;
+    for (int i = 0; i < squarings; ++i) r *= r;
+    return (REAL)r;
+}
+
 /* The polish's neighbour weights max(n_v . n_j, 0)^sharpness + 1e-12, each row divided by its
  * sum, at v's CSR positions offsets[v] + j (in either table layout); sharpness 0: uniform. */
 __kernel void umbrella_weights(int n, __global const REAL *N, __global const int *offsets, __global const int *nbrs,
-                               REAL sharpness, __global REAL *wts) {
+                               REAL sharpness, int squarings, __global REAL *wts) {
     int v = get_global_id(0);
     if (v >= n) return;
     int row = row_of(offsets, nbrs, v), start = offsets[v], deg = offsets[v + 1] - start;
@@ -691,7 +703,7 @@ __kernel void umbrella_weights(int n, __global const REAL *N, __global const int
     REAL total = 0;
     for (int j = 0; j < deg; ++j) {
         REAL c = clamp(dot(nv, LOAD(N, nbrs[entry_at(v, j, row)])), (REAL)0, (REAL)1);
-        REAL w = pow(c, sharpness) + (REAL)1e-12;
+        REAL w = sharp_power(c, sharpness, squarings) + (REAL)1e-12;
         wts[start + j] = w;
         total += w;
     }

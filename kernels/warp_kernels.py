@@ -964,9 +964,24 @@ def normal_displacement(n: int, St: wp.array2d(dtype=Any), P: wp.array2d(dtype=A
     out[v, 0] = p
 
 
+@wp.func
+def sharp_power(c: Any, p: Any, squarings: int):
+    """c^p: ``squarings`` squarings of c when p = 2^squarings (the host's power_squarings), 1 for
+    p = 0 (the uniform weights), else pow. The squarings run in float64: in float32 each would double the relative error, seven
+    roundings' worth for the default 8, where pow makes one."""
+    if squarings < 0:
+        if p == type(p)(0.0):
+            return type(c)(1.0)
+        return wp.pow(c, p)
+    r = wp.float64(c)
+    for i in range(squarings):
+        r = r * r
+    return type(c)(r)
+
+
 @wp.kernel
 def umbrella_weights(n: int, N: wp.array2d(dtype=Any), offsets: IntArray, nbrs: IntArray, sharpness: Any,
-                     wts: wp.array(dtype=Any)):
+                     squarings: int, wts: wp.array(dtype=Any)):
     """The polish's neighbour weights ``max(n_v·n_j, 0)^sharpness + 1e-12``, each row divided by
     its sum, at v's CSR positions ``offsets[v] + j`` (in either table layout); sharpness 0 gives
     the uniform umbrella."""
@@ -981,7 +996,7 @@ def umbrella_weights(n: int, N: wp.array2d(dtype=Any), offsets: IntArray, nbrs: 
     total = zero
     for j in range(deg):
         c = wp.clamp(wp.dot(nv, N[nbrs[entry_at(v, j, row)], 0]), zero, type(sharpness)(1.0))
-        w = wp.pow(c, sharpness) + type(sharpness)(1e-12)
+        w = sharp_power(c, sharpness, squarings) + type(sharpness)(1e-12)
         wts[start + j] = w
         total += w
     for j in range(deg):

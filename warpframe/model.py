@@ -26,7 +26,8 @@ from .kernels.filterbank import FILTERS
 from .options import GROUPS, check_choice, check_odd_weight, fidelity_weights
 from .topology import ISOLATED, Topology, build_topology, validate_vertices
 
-__all__ = ["FrameOps", "energy", "energy_terms", "group_norm_sum", "odd_weights", "project", "shrink"]
+__all__ = ["FrameOps", "energy", "energy_terms", "group_norm_sum", "odd_weights", "power_squarings", "project",
+           "shrink"]
 
 
 class FrameOps:
@@ -163,6 +164,15 @@ def ritz_max(alphas: list, betas: list) -> float:
     A, B = np.array(alphas), np.array(betas)[:-1]
     return float(max(np.linalg.eigvalsh(np.diag(A[:, c]) + np.diag(B[:, c], 1) + np.diag(B[:, c], -1))[-1]
                      for c in range(A.shape[1])))
+
+
+def power_squarings(p: float) -> int | None:
+    """k where ``p = 2**k`` (k ≥ 0): ``x**p`` is then k squarings of x, three products for the
+    polish's default sharpness 8 instead of a ``pow`` per weight (on the host and in the device
+    kernels alike, so that both round the same way); None for any other ``p``."""
+    if p >= 1 and float(p).is_integer() and int(p) & (int(p) - 1) == 0:
+        return int(p).bit_length() - 1
+    return None
 
 
 def huber_grad(x: np.ndarray, beta: float) -> np.ndarray:

@@ -24,6 +24,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .metrics import folded_faces, vertex_normals
+from .model import power_squarings
 from .topology import BOUNDARY, Topology
 
 TAUBIN_LAMBDA = 0.5
@@ -53,13 +54,13 @@ def umbrella(topo: Topology, normals: np.ndarray | None = None, sharpness: float
 
 
 def _power(x: np.ndarray, p: float) -> np.ndarray:
-    """``x ** p``, by repeated squaring when ``p`` is a power of two (the default 8: three
-    products instead of a ``pow`` per element)."""
-    if p >= 1 and float(p).is_integer() and int(p) & (int(p) - 1) == 0:
-        for _ in range(int(p).bit_length() - 1):
-            x = x * x
-        return x
-    return x**p
+    """``x ** p``, by repeated squaring when ``p`` is a power of two (:func:`~warpframe.model.power_squarings`)."""
+    k = power_squarings(p)
+    if k is None:
+        return x**p
+    for _ in range(k):
+        x = x * x
+    return x
 
 
 def taubin(S: np.ndarray, topo: Topology, iterations: int, *, lam: float = TAUBIN_LAMBDA, mu: float = TAUBIN_MU,

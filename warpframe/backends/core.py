@@ -25,7 +25,7 @@ import scipy.sparse as sp
 
 from ..kernels.filterbank import N_HIGH, N_ROWS, transposed_table
 from ..kernels.layout import ELL_K, ELL_SLICE, GROUP_CODES, LAYOUTS, PARAM_INDEX, PARAMS, STEPS
-from ..model import ritz_max
+from ..model import power_squarings, ritz_max
 from ..options import check_choice
 from ..topology import BOUNDARY, REGULAR, Topology, locality_permutation
 
@@ -604,7 +604,9 @@ class DeviceSolver:
         if polish > 0:
             if sharpness > 0:
                 dev.bind("vertex_normals", n, [n, P, vf_offsets, vf_faces, tri, N]).run()
-            dev.bind("umbrella_weights", n, [n, N, m.offsets, m.nbrs, float(sharpness), wts]).run()
+            squarings = power_squarings(sharpness)  # the weights' power: squarings, or pow where -1
+            dev.bind("umbrella_weights", n, [n, N, m.offsets, m.nbrs, float(sharpness),
+                                             -1 if squarings is None else squarings, wts]).run()
             steps = [dev.bind("taubin_step", n, [n, a, m.offsets, m.nbrs, wts, fixed, float(c), b])
                      for a, b, c in ((P, Q, lam), (Q, P, mu))]
             for _ in range(polish):
