@@ -967,8 +967,8 @@ def normal_displacement(n: int, St: wp.array2d(dtype=Any), P: wp.array2d(dtype=A
 @wp.func
 def sharp_power(c: Any, p: Any, squarings: int):
     """c^p: ``squarings`` squarings of c when p = 2^squarings (the host's power_squarings), 1 for
-    p = 0 (the uniform weights), else pow. The squarings run in float64: in float32 each would double the relative error, seven
-    roundings' worth for the default 8, where pow makes one."""
+    p = 0 (the uniform weights), else pow. The squarings run in float64: in float32 each would
+    double the relative error, seven roundings' worth for the default 8, where pow makes one."""
     if squarings < 0:
         if p == type(p)(0.0):
             return type(c)(1.0)
