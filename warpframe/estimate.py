@@ -33,7 +33,7 @@ from dataclasses import asdict, dataclass, fields
 import numpy as np
 import scipy.sparse as sp
 
-from .metrics import mean_edge_length, vertex_normals
+from .metrics import mean_edge_length, squared_edge_lengths, vertex_normals
 from .model import component_normalization, normalize
 from .refine import umbrella
 from .topology import Topology, build_topology, validate_faces, validate_vertices
@@ -154,8 +154,8 @@ def _estimate(V0: np.ndarray, topo: Topology, frame: tuple[np.ndarray, np.ndarra
     ratio, amplitude, outlier = _outlier_mixture(heights, active, sigma0)
     # the Gaussian levels of the input with its outliers moved onto their rings' median heights
     inliers = V - (np.where(outlier, heights, 0.0) * h_noisy)[:, None] * N
-    sq = _squared_edge_lengths(inliers, topo)
-    h_inliers = float(np.mean(np.sqrt(sq)))  # mean_edge_length(inliers, topo)
+    sq = squared_edge_lengths(inliers, topo)
+    h_inliers = float(np.mean(np.sqrt(sq)))  # mean_edge_length(inliers, topo), from the squares kept for h
     sigma, tangential = _gaussian_levels(inliers, N, L2, gain, level_rows, h_inliers)
     h = _clean_edge_length(h_inliers, float(np.mean(sq)), sigma, tangential)
     scale = h_inliers / h  # the levels above are in noisy mean edge lengths
@@ -316,12 +316,6 @@ def _isolated_outliers(V, N, P: sp.csr_matrix, topo: Topology, heights: np.ndarr
     across = np.linalg.norm(D - np.einsum("ij,ij->i", D, n)[:, None] * n, axis=1)
     ratio = across / np.maximum(np.abs(heights[isolated]), TINY_LEVEL)
     return float(np.count_nonzero(isolated) / np.count_nonzero(topo.valence > 0)), float(np.median(ratio))
-
-
-def _squared_edge_lengths(V, topo: Topology) -> np.ndarray:
-    """(E,) the squared lengths of the undirected edges (``topo.edges()``)."""
-    i, j = topo.edges()
-    return np.sum((np.take(V, i, axis=0) - np.take(V, j, axis=0)) ** 2, axis=1)
 
 
 def _clean_edge_length(h: float, mean_sq: float, sigma: float, tangential: float) -> float:

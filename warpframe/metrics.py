@@ -41,18 +41,23 @@ def _vertex_normals_from(c: np.ndarray, F: np.ndarray, n: int) -> np.ndarray:
     return np.divide(N, nrm, out=np.zeros_like(N), where=nrm > 0)
 
 
+def squared_edge_lengths(vertices, topo: Topology) -> np.ndarray:
+    """(E,) the squared lengths of the undirected edges of ``topo`` (``topo.edges()``)."""
+    a, b = topo.edges()
+    V = np.asarray(vertices, dtype=np.float64)
+    return np.sum((np.take(V, a, axis=0) - np.take(V, b, axis=0)) ** 2, axis=1)
+
+
 def mean_edge_length(vertices, faces) -> float:
     """Mean length of the undirected edges. ``faces`` may be a :class:`Topology`, whose CSR
     tables list each edge twice, so that no sort is needed."""
-    V = np.asarray(vertices, dtype=np.float64)
     if isinstance(faces, Topology):
-        a, b = faces.edges()
-    else:
-        F = np.asarray(faces, dtype=np.int64)
-        e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-        e = np.unique(np.sort(e, axis=1), axis=0)
-        a, b = e[:, 0], e[:, 1]
-    return float(np.mean(np.linalg.norm(np.take(V, a, axis=0) - np.take(V, b, axis=0), axis=1)))
+        return float(np.mean(np.sqrt(squared_edge_lengths(vertices, faces))))
+    V = np.asarray(vertices, dtype=np.float64)
+    F = np.asarray(faces, dtype=np.int64)
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    e = np.unique(np.sort(e, axis=1), axis=0)
+    return float(np.mean(np.linalg.norm(np.take(V, e[:, 0], axis=0) - np.take(V, e[:, 1], axis=0), axis=1)))
 
 
 def folded_faces(vertices, faces) -> np.ndarray:

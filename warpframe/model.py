@@ -136,9 +136,7 @@ def largest_eigenvalue(apply, x0: np.ndarray, steps: int) -> float:
     15 steps on seven shared meshes, where 30 power steps were up to 13 % short). No
     reorthogonalisation: lost orthogonality duplicates converged Ritz values but does not lift
     the largest one above the spectrum; a column whose Krylov space closes (β = 0) goes on as 0."""
-    x = np.asarray(x0, dtype=np.float64)
-    norms = np.linalg.norm(x, axis=0)
-    x = x / np.where(norms > 0, norms, 1.0)
+    x = unit_columns(x0)
     prev, beta = np.zeros_like(x), np.zeros(x.shape[1])
     w, tmp = np.empty_like(x), np.empty_like(x)  # four vectors, reused: no allocation per step
     alphas, betas = [], []
@@ -153,6 +151,13 @@ def largest_eigenvalue(apply, x0: np.ndarray, steps: int) -> float:
         w /= np.where(b > 0, b, 1.0)
         prev, x, w, beta = x, w, prev, b
     return ritz_max(alphas, betas)
+
+
+def unit_columns(x0: np.ndarray) -> np.ndarray:
+    """The Lanczos starts: the columns of ``x0`` in float64, each of norm 1 (a zero one stays 0)."""
+    x = np.asarray(x0, dtype=np.float64)
+    norms = np.linalg.norm(x, axis=0)
+    return x / np.where(norms > 0, norms, 1.0)
 
 
 def ritz_max(alphas: list, betas: list) -> float:
@@ -264,12 +269,6 @@ def bbox_normalization(vertices) -> tuple[np.ndarray, float]:
     return 0.5 * lo + 0.5 * hi, diag
 
 
-def component_labels(topo: Topology) -> tuple[int, np.ndarray]:
-    """(count, (n,) label) of the connected components of the vertex graph; every isolated
-    vertex is a component of its own (:meth:`Topology.components`, found once per topology)."""
-    return topo.components()
-
-
 #: The surface frame's unit, in mean edge lengths of the input (docs/design.md §2): the geometric
 #: mean of diagonal / mean edge length over the six models the defaults were fitted on
 #: (bench/results/defaults.md; 54-135, geometric mean 77.5), so that they see nearly the frame
@@ -292,7 +291,7 @@ def component_normalization(vertices, topo: Topology) -> tuple[np.ndarray, np.nd
     whose edges all have length 0 takes its bounding-box diagonal (or 1) as unit.
     """
     V = np.asarray(validate_vertices(vertices), dtype=np.float64)
-    ncomp, label = component_labels(topo)
+    ncomp, label = topo.components()
     if ncomp == 1:
         lo, hi = V.min(axis=0)[None], V.max(axis=0)[None]
     else:

@@ -452,11 +452,11 @@ def _classify(valence: np.ndarray, single_fan: np.ndarray, ring_ordered: np.ndar
     return kind
 
 
-def _successors(n_entries: int, node_b: np.ndarray, node_c: np.ndarray,
-                dtype=np.int64) -> tuple[np.ndarray, np.ndarray]:
+def _successors(n_entries: int, node_b: np.ndarray, node_c: np.ndarray, dtype) -> tuple[np.ndarray, np.ndarray]:
     """Successor of each fan node around its vertex, ``-1`` where none, and whether a node has
     a predecessor, from the corners ``node_b -> node_c`` of the walkable vertices (no flipped or
-    non-manifold edge: every node has at most one successor and one predecessor)."""
+    non-manifold edge: every node has at most one successor and one predecessor), the successors
+    in ``dtype`` (the edge table's index type)."""
     nxt = np.full(n_entries, -1, dtype=dtype)
     nxt[node_b] = node_c
     has_pred = np.zeros(n_entries, dtype=bool)

@@ -25,7 +25,7 @@ import scipy.sparse as sp
 
 from ..kernels.filterbank import N_HIGH, N_ROWS, transposed_table
 from ..kernels.layout import ELL_K, ELL_SLICE, GROUP_CODES, LAYOUTS, PARAM_INDEX, PARAMS, STEPS
-from ..model import power_squarings, ritz_max
+from ..model import power_squarings, ritz_max, unit_columns
 from ..options import check_choice
 from ..topology import BOUNDARY, REGULAR, Topology, locality_permutation
 
@@ -320,9 +320,7 @@ class DeviceMesh:
         which on a GPU at 10M vertices would be 15 round trips of 120 MB and float64 work on the
         host."""
         dev, n = self.dev, self.n
-        x0 = np.random.default_rng(seed).standard_normal((n, 3))
-        norms = np.linalg.norm(x0, axis=0)
-        x0 /= np.where(norms > 0, norms, 1.0)
+        x0 = unit_columns(np.random.default_rng(seed).standard_normal((n, 3)))
         vec = [dev.lanes(x0.reshape(n, 1, 3)), dev.zeros((n, 1), dev.real, lanes=True),
                dev.zeros((n, 1), dev.real, lanes=True)]
         a = dev.zeros((n, 1, N_HIGH), dev.real, lanes=True)
