@@ -3,14 +3,15 @@
     python bench/guard.py [--split train|report|both] [--models N]
 
 The guard (warpframe.estimate.AutoRule) repeats a denoise at half the strength while the part
-removed is not white. Before, each repeat was a cold solve to the certified gap ``tol``. Now
-each repeat starts from the solve before it (its iterate and dual), and every solve but the last
-possible one stops at the gap ``GUARD_SCREEN_TOL``; the one the guard keeps is then finished to
-``tol``. This script runs both on the cells of ``auto_params.SPLITS`` (every family of
-``auto_params.FAMILIES``): the cold guard replayed solve by solve with ``strength`` given, the
-warm one as ``wf.denoise``'s default. It reports the W/Wᵀ pairs of each, whether the guard kept
-the same strength, the difference in SNR and θ, and how far the screening solves' residual
-correlations are from the converged ones (the quantity the guard decides on).
+removed is not white (above its first threshold at strength 1, then above the settling one).
+Before, each repeat was a cold solve to the certified gap ``tol``. Now each repeat starts from
+the solve before it (its iterate and dual), and every solve but the last possible one stops at
+the gap ``GUARD_SCREEN_TOL``; the one the guard keeps is then finished to ``tol``. This script
+runs both on the cells of ``auto_params.SPLITS`` (every family of ``auto_params.FAMILIES``): the
+cold guard replayed solve by solve with ``strength`` given, the warm one as ``wf.denoise``'s
+default. It reports the W/Wᵀ pairs of each, whether the guard kept the same strength, the
+difference in SNR and θ, and how far the screening solves' residual correlations are from the
+converged ones (the quantity the guard decides on).
 Writes bench/results/guard.{md,json}.
 """
 
@@ -32,6 +33,7 @@ CHOSEN = ("lam", "nu", "polish", "displacement")
 def cold_guard(dn, noisy) -> dict:
     """The guard as before: a cold solve to ``tol`` per strength, the same stopping rules."""
     pairs, last, runs, kept = 0, None, [], None
+    keep_at, estimate = AUTO_RULE.max_residual_correlation, wf.estimate_noise(noisy, topology=dn.topology)
     for s in AUTO_RULE.guard_strengths():
         r = dn.denoise(noisy, strength=s)
         params = tuple(r.params[k] for k in CHOSEN)
@@ -39,8 +41,9 @@ def cold_guard(dn, noisy) -> dict:
             break
         pairs, last, kept = pairs + r.operator_applications, params, r
         runs.append((s, r.residual_correlation))
-        if r.residual_correlation <= AUTO_RULE.max_residual_correlation:
+        if r.residual_correlation <= keep_at:
             break
+        keep_at = AUTO_RULE.settle_threshold(dn.topology, estimate)
     return {"pairs": pairs, "runs": runs, "strength": runs[-1][0], "vertices": kept.vertices}
 
 

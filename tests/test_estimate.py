@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import warpframe as wf
-from warpframe.estimate import AUTO_RULE, FIELD_RULE, NoiseEstimate, residual_correlation
+from warpframe.estimate import AUTO_RULE, FIELD_RULE, NoiseEstimate, residual_correlation, rough_correlation
 from warpframe.meshes import cad_part, icosphere, torus
 from warpframe.options import SURFACE
 from warpframe.topology import build_topology
@@ -196,6 +196,26 @@ def test_residual_correlation_tells_white_noise_from_structure(sphere):
     # structure that spans several rings: neighbours agree
     assert residual_correlation(V + taubin(white, topo, 10, mu=0.0), V, topo) > 0.6
     assert residual_correlation(V, V, topo) == 0.0
+    # the guard's reference for the roughest part: the same, from its own fixed-seed fields
+    assert rough_correlation(topo) == pytest.approx(residual_correlation(V + rough, V, topo), abs=0.01)
+    assert rough_correlation(topo) == rough_correlation(topo)
+
+
+def test_residual_correlation_leaves_out_moves_along_the_surface(sphere):
+    from warpframe.metrics import vertex_normals
+    from warpframe.refine import taubin
+
+    V, F = sphere
+    topo = build_topology(F, len(V))
+    N = vertex_normals(V, F)
+    rng = np.random.default_rng(1)
+    smooth = taubin(rng.standard_normal(V.shape), topo, 10, mu=0.0)
+    along = smooth - np.sum(smooth * N, axis=1, keepdims=True) * N  # a smooth move along the surface
+    white = rng.standard_normal(len(V))[:, None] * N  # white heights, ten times smaller
+    moved = V + 10.0 * along / np.abs(along).max() + white / np.abs(white).max()
+    assert abs(residual_correlation(moved, V, topo)) < 0.05
+    # the same smooth field across the surface is the structure the guard looks for
+    assert residual_correlation(V + smooth - along, V, topo) > 0.6
 
 
 def detailed_sphere():
@@ -227,6 +247,11 @@ def test_whiteness_guard_keeps_detail_that_reads_as_noise():
     assert len(tried) == guarded.solves
     assert guarded.operator_applications < sum(wf.denoise(X, F, strength=s).operator_applications for s in tried)
     assert guarded.params["strength"] in AUTO_RULE.guard_strengths()[1:]
+    # kept where the removed part became mostly the noise's roughest (or at the last strength)
+    topo = build_topology(F, len(V))
+    settle = AUTO_RULE.settle_threshold(topo, NoiseEstimate.from_dict(guarded.noise))
+    assert (guarded.residual_correlation <= settle < 0.0
+            or guarded.params["strength"] == AUTO_RULE.guard_strengths()[-1])
     assert wf.snr(guarded.vertices, V) > wf.snr(unguarded.vertices, V) + 1.0
     assert wf.normal_error(guarded.vertices, F, V) < wf.normal_error(unguarded.vertices, F, V)
 

@@ -449,15 +449,19 @@ class AutoRule:
       normal reach ``free_outlier_tangent`` times their heights (impulses in every direction,
       which leave a tangential error that moving along the normals cannot undo); else ``"normal"``.
 
-    The **whiteness guard** (:meth:`guard_strengths`, applied by the Denoiser when the user
-    leaves ``strength`` unset): what a denoiser removes from white noise is white, so a removed
-    part whose neighbours agree with it (:func:`residual_correlation` above
-    ``max_residual_correlation``) is the surface's own detail taken for noise; the solve is then
-    repeated at half the strength, at most ``guard_halvings`` times.
+    The **whiteness guard** (:meth:`guard_strengths` and :meth:`settle_threshold`, applied by the
+    Denoiser when the user leaves ``strength`` unset): what a denoiser removes from white noise
+    is white, so a removed part whose neighbours agree with it (:func:`residual_correlation`
+    above ``max_residual_correlation`` at strength 1) is the surface's own detail taken for
+    noise. The solve is then repeated at half the strength, at most ``guard_halvings`` times,
+    until the part removed is mostly the noise's roughest: its correlation at most
+    ``settle_fraction`` times that of a high-pass of white noise on the same mesh
+    (:func:`rough_correlation`, about −0.24); with outliers, until it is at most
+    ``max_residual_correlation`` again (:meth:`settle_threshold` says why).
 
     The constants are fitted by ``bench/auto_params.py`` on a training split of models, seeds
     and noise families, and reported on the rest (``bench/results/auto_params.md``); the guard's
-    threshold by ``bench/whiteness.py`` (``bench/results/whiteness.md``).
+    two thresholds by ``bench/whiteness.py`` (``bench/results/whiteness.md``).
     """
 
     lam_log10_at_unit: float
@@ -473,7 +477,8 @@ class AutoRule:
     free_isolated: float = 1.0
     free_outlier_tangent: float = np.inf
     max_residual_correlation: float = np.inf
-    guard_halvings: int = 3
+    settle_fraction: float = 0.0
+    guard_halvings: int = 6
     sigma_floor: float = 0.02
     lam_range: tuple = (10.0, 1e5)
 
@@ -487,7 +492,7 @@ class AutoRule:
         """(λ, ν, polish, free displacement?) for the arrays of estimates ``e`` (the keys of
         :meth:`NoiseEstimate.as_dict`), element by element: the rule, written once for one
         estimate and for the fit's many (``bench/auto_params.py``)."""
-        s = np.maximum(e["sigma"] * strength, self.sigma_floor)
+        s = np.maximum(e["sigma"], self.sigma_floor) * strength
         outliers = e["outlier_ratio"] > self.outlier_ratio
         lam = np.where(outliers, self.lam_outliers / strength,
                        10.0 ** (self.lam_log10_at_unit + self.lam_slope * np.log10(s)))
@@ -502,21 +507,51 @@ class AutoRule:
         """The strengths the whiteness guard tries, in order, starting from ``strength``."""
         return [strength / 2.0**k for k in range(self.guard_halvings + 1)]
 
+    def settle_threshold(self, topology: Topology, estimate: NoiseEstimate) -> float:
+        """The residual correlation at or below which the guard keeps a repeat (the first
+        solve's is ``max_residual_correlation``): ``settle_fraction`` times the
+        :func:`rough_correlation` of ``topology``, or with outliers in ``estimate`` (the
+        outlier branch) ``max_residual_correlation`` again. The part removed from an input
+        with outliers holds them, isolated spikes that no neighbour shares, and they pull its
+        correlation towards 0 whatever else went with them: the settling level is out of
+        reach there, and each halving doubles λ, which lets the outliers back."""
+        if estimate.outlier_ratio > self.outlier_ratio:
+            return self.max_residual_correlation
+        return self.settle_fraction * rough_correlation(topology)
+
 
 def residual_correlation(noisy, denoised, topology: Topology, *, frame=None) -> float:
-    """How much the part a denoiser removed, ``r = noisy − denoised``, agrees with itself across
-    edges: ``Σ rᵢ·(P r)ᵢ / Σ |rᵢ|²`` with P the mean over each vertex's neighbours and r in
-    each component's own edge lengths (so that no component outweighs another by its size).
-    About 0 for white noise removed, negative when only its roughest part was removed,
-    positive when structure that spans several vertices went with it (0 for r = 0). ``frame``:
+    """How much the part a denoiser removed agrees with itself across edges, along the surface:
+    ``Σ hᵢ (P h)ᵢ / Σ hᵢ²`` with ``h`` the heights of ``noisy − denoised`` along the vertex
+    normals of ``denoised``, P the mean over each vertex's neighbours, and h in each component's
+    own edge lengths (so that no component outweighs another by its size). Detail is a
+    displacement across the surface; a move along it (the "free" displacement evening the
+    sampling) removes none, and is left out. About 0 for white noise removed, down to
+    :func:`rough_correlation` (about −0.24) when only its roughest part was removed, positive
+    when structure that spans several vertices went with it (0 for h = 0). ``frame``:
     ``component_normalization(noisy, topology)``, when the caller has it already."""
-    r = np.asarray(noisy, dtype=np.float64) - np.asarray(denoised, dtype=np.float64)
-    r = r / (component_normalization(noisy, topology) if frame is None else frame)[1]
-    peak = float(np.max(np.abs(r))) if r.size else 0.0
+    noisy = np.asarray(noisy, dtype=np.float64)
+    denoised = np.asarray(denoised, dtype=np.float64)
+    h = np.einsum("ij,ij->i", noisy - denoised, vertex_normals(denoised, topology.faces))
+    h = h / (component_normalization(noisy, topology) if frame is None else frame)[1][:, 0]
+    return _self_correlation(h, umbrella(topology))
+
+
+def rough_correlation(topology: Topology) -> float:
+    """The :func:`residual_correlation` of the roughest part of white noise on this mesh: of
+    ``z − P z`` for white ``z`` (a fixed-seed sample of four fields; about −0.24 at valence 6,
+    lower where valences are low). The guard's reference for a removed part that is noise."""
+    P = umbrella(topology)
+    z = np.random.default_rng(0).standard_normal((topology.n_vertices, 4))
+    return _self_correlation(z - P @ z, P)
+
+
+def _self_correlation(h: np.ndarray, P: sp.csr_matrix) -> float:
+    peak = float(np.max(np.abs(h))) if h.size else 0.0
     if not peak > 0.0:
         return 0.0
-    r = r / peak  # any coordinate scale, with no overflow in the squares
-    return float(np.sum(r * (umbrella(topology) @ r)) / np.sum(r * r))
+    h = h / peak  # any coordinate scale, with no overflow in the squares
+    return float(np.sum(h * (P @ h)) / np.sum(h * h))
 
 
 def automatic_estimate(vertices: np.ndarray, topology: Topology, frame) -> NoiseEstimate | None:
@@ -589,7 +624,8 @@ def automatic_field_estimate(values: np.ndarray, topology: Topology) -> FieldNoi
 #: The fitted rule (bench/results/auto_params.md).
 AUTO_RULE = AutoRule(lam_log10_at_unit=1.75, lam_slope=-1.0, outlier_ratio=0.06, lam_outliers=30.0, nu_inliers=6.0,
                      nu_outliers=4.0, light_polish_sigma=0.05, full_polish_sigma=0.15, free_share=0.45,
-                     free_tangential=0.2, free_isolated=0.01, free_outlier_tangent=0.45, max_residual_correlation=0.0)
+                     free_tangential=0.2, free_isolated=0.01, free_outlier_tangent=0.45, max_residual_correlation=0.0,
+                     settle_fraction=0.5)
 
 #: The fitted rule for functions on meshes (bench/results/field_params.md).
 FIELD_RULE = FieldRule(isolated_outliers=0.005, lam_inliers=3.0, nu_inliers=8.0, lam_outliers=0.001, nu_outliers=2.0)

@@ -442,14 +442,16 @@ class Denoiser:
         if noise is not None:
             strengths = (AUTO_RULE.guard_strengths() if given.strength is None
                          else [check_positive(given.strength, "strength")])
-        # the whiteness guard: weaker while the removed part is not white, and while weaker
-        # changes what the estimate chooses (not at the floor of σ̂·strength, a clipped λ, or
-        # with those parameters given); a callback's stop ends it. Each repeat starts from the
+        # the whiteness guard: weaker while the removed part is not white (above the first
+        # threshold at strength 1, then above the settling one), and while weaker changes what
+        # the estimate chooses (not at a clipped λ, or with those parameters given); a
+        # callback's stop ends it. Each repeat starts from the
         # solve before (a warm start), and the repeats but the last possible one screen: they
         # stop at the gap GUARD_SCREEN_TOL, and the one kept is then finished to ``tol``. The
         # first solve, which most inputs keep, runs to ``tol`` at once (screening it would
         # refine twice).
         pairs, solves, used, last, warm, tried = 0, 0, None, None, None, None
+        keep_at = AUTO_RULE.max_residual_correlation
         for i, strength in enumerate(strengths):
             chosen = {} if strength is None else AUTO_RULE.parameters(noise, strength)
             left = {k: v for k, v in chosen.items() if getattr(given, k) is None}
@@ -461,8 +463,10 @@ class Denoiser:
             solves, used, last = solves + 1, strength, left
             pairs += res.operator_applications
             res.residual_correlation = residual_correlation(V, res.vertices, self.topology, frame=frame)
-            if res.stopped or res.residual_correlation <= AUTO_RULE.max_residual_correlation:
+            if res.stopped or res.residual_correlation <= keep_at:
                 break
+            if i == 0 and len(strengths) > 1:
+                keep_at = AUTO_RULE.settle_threshold(self.topology, noise)
         if screen and res.gap and res.gap[-1] <= screen and not (res.converged or res.stopped):
             # a screening solve kept: go on with it to ``tol``
             screened = res.operator_applications
