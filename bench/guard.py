@@ -22,7 +22,7 @@ import argparse
 import numpy as np
 
 import warpframe as wf
-from warpframe.estimate import AUTO_RULE
+from warpframe.estimate import AUTO_RULE, rough_correlation
 from warpframe.solver import GUARD_SCREEN_TOL
 from auto_params import split_cells
 from common import md_table, model_name, write_json, write_report
@@ -33,17 +33,17 @@ CHOSEN = ("lam", "nu", "polish", "displacement")
 def cold_guard(dn, noisy) -> dict:
     """The guard as before: a cold solve to ``tol`` per strength, the same stopping rules."""
     pairs, last, runs, kept = 0, None, [], None
-    keep_at, estimate = AUTO_RULE.max_residual_correlation, wf.estimate_noise(noisy, topology=dn.topology)
-    for s in AUTO_RULE.guard_strengths():
+    outliers = bool(AUTO_RULE.has_outliers(wf.estimate_noise(noisy, topology=dn.topology).outlier_ratio))
+    rough = rough_correlation(dn.topology)
+    for i, s in enumerate(AUTO_RULE.guard_strengths()):
         r = dn.denoise(noisy, strength=s)
         params = tuple(r.params[k] for k in CHOSEN)
         if params == last:
             break
         pairs, last, kept = pairs + r.operator_applications, params, r
         runs.append((s, r.residual_correlation))
-        if r.residual_correlation <= keep_at:
+        if r.residual_correlation <= AUTO_RULE.keep_threshold(i, rough, outliers):
             break
-        keep_at = AUTO_RULE.settle_threshold(dn.topology, estimate)
     return {"pairs": pairs, "runs": runs, "strength": runs[-1][0], "vertices": kept.vertices}
 
 

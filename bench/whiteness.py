@@ -22,6 +22,7 @@ bench/results/whiteness_<split>.json and whiteness.md.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 
@@ -48,7 +49,7 @@ def collect(split: str) -> None:
     for rel, V, F, dn, fam, _, noisy in split_cells(split):
         if rel not in rough:
             rough[rel] = rough_correlation(dn.topology)
-        outliers = wf.estimate_noise(noisy, topology=dn.topology).outlier_ratio > AUTO_RULE.outlier_ratio
+        outliers = bool(AUTO_RULE.has_outliers(wf.estimate_noise(noisy, topology=dn.topology).outlier_ratio))
         cell = {"model": model_name(rel), "family": list(fam), "snr0": wf.snr(noisy, V),
                 "theta0": wf.normal_error(noisy, F, V), "rough": rough[rel], "outliers": bool(outliers),
                 "runs": []}
@@ -62,13 +63,11 @@ def collect(split: str) -> None:
 
 
 def guarded(cell, threshold: float, fraction: float):
-    """The (strength, SNR, θ, correlation) run that the guard returns for the pair."""
-    first, *repeats = cell["runs"]
-    if first[3] <= threshold:
-        return first
-    settle = threshold if cell["outliers"] else fraction * cell["rough"]
-    for run in repeats:
-        if run[3] <= settle:
+    """The (strength, SNR, θ, correlation) run that the guard returns for the pair (the rule's
+    own ``keep_threshold``, with the pair's constants)."""
+    rule = dataclasses.replace(AUTO_RULE, max_residual_correlation=threshold, settle_fraction=fraction)
+    for k, run in enumerate(cell["runs"]):
+        if run[3] <= rule.keep_threshold(k, cell["rough"], cell["outliers"]):
             return run
     return cell["runs"][-1]
 

@@ -198,7 +198,32 @@ def test_residual_correlation_tells_white_noise_from_structure(sphere):
     assert residual_correlation(V, V, topo) == 0.0
     # the guard's reference for the roughest part: the same, from its own fixed-seed fields
     assert rough_correlation(topo) == pytest.approx(residual_correlation(V + rough, V, topo), abs=0.01)
-    assert rough_correlation(topo) == rough_correlation(topo)
+
+
+def test_rough_correlation_ignores_vertices_that_no_face_uses(sphere):
+    V, F = sphere
+    alone = rough_correlation(build_topology(F, len(V)))
+    padded = rough_correlation(build_topology(F, 2 * len(V)))  # as many unreferenced points again
+    assert -0.26 < alone < -0.22 and padded == pytest.approx(alone, abs=0.003)
+
+
+def test_guard_thresholds_start_at_zero_and_settle_only_without_outliers():
+    rough = -0.24
+    assert AUTO_RULE.keep_threshold(0, rough, outliers=False) == AUTO_RULE.max_residual_correlation
+    assert AUTO_RULE.keep_threshold(1, rough, outliers=False) == pytest.approx(AUTO_RULE.settle_fraction * rough)
+    assert AUTO_RULE.keep_threshold(1, rough, False) < AUTO_RULE.keep_threshold(0, rough, False)
+    # with outliers the removed spikes hold the correlation near 0: the repeats stop at 0 as well
+    assert AUTO_RULE.keep_threshold(3, rough, outliers=True) == AUTO_RULE.max_residual_correlation
+    assert AUTO_RULE.has_outliers(AUTO_RULE.outlier_ratio * 1.01) and not AUTO_RULE.has_outliers(0.0)
+
+
+def test_strength_scales_the_estimate_below_its_floor():
+    # σ̂ under the floor reads as the floor; a strength then still scales it (λ ∝ 1/s there)
+    e = {k: np.asarray(v) for k, v in NoiseEstimate(sigma=0.2 * AUTO_RULE.sigma_floor, tangential=0.0,
+                                                     outlier_ratio=0.0, outlier_amplitude=0.0,
+                                                     edge_length=1.0).as_dict().items()}
+    lam = [float(AUTO_RULE.choices(e, s)[0]) for s in (1.0, 0.5, 0.25)]
+    assert lam[1] == pytest.approx(2.0 * lam[0]) and lam[2] == pytest.approx(4.0 * lam[0])
 
 
 def test_residual_correlation_leaves_out_moves_along_the_surface(sphere):
@@ -247,13 +272,25 @@ def test_whiteness_guard_keeps_detail_that_reads_as_noise():
     assert len(tried) == guarded.solves
     assert guarded.operator_applications < sum(wf.denoise(X, F, strength=s).operator_applications for s in tried)
     assert guarded.params["strength"] in AUTO_RULE.guard_strengths()[1:]
-    # kept where the removed part became mostly the noise's roughest (or at the last strength)
-    topo = build_topology(F, len(V))
-    settle = AUTO_RULE.settle_threshold(topo, NoiseEstimate.from_dict(guarded.noise))
-    assert (guarded.residual_correlation <= settle < 0.0
-            or guarded.params["strength"] == AUTO_RULE.guard_strengths()[-1])
     assert wf.snr(guarded.vertices, V) > wf.snr(unguarded.vertices, V) + 1.0
     assert wf.normal_error(guarded.vertices, F, V) < wf.normal_error(unguarded.vertices, F, V)
+
+
+def test_whiteness_guard_settles_where_the_removed_part_is_mostly_rough():
+    V, F = detailed_sphere()
+    X = noisy(V, F, 0.1)
+    guarded = wf.denoise(X, F)
+    kept = guarded.params["strength"]
+    assert kept in AUTO_RULE.guard_strengths()[2:-1]  # past the first repeat, before the last
+    # kept where the removed part became mostly the noise's roughest (decided on a screening
+    # solve, within 0.004 of the finished one), and not at the strength before, which was
+    # already white-looking (at most 0): stopping there was the guard's first version
+    settle = AUTO_RULE.keep_threshold(1, rough_correlation(build_topology(F, len(V))), outliers=False)
+    assert guarded.residual_correlation <= settle + 0.01 and settle < -0.1
+    before = wf.denoise(X, F, strength=2.0 * kept)
+    assert settle - 0.01 < before.residual_correlation <= 0.0
+    assert wf.snr(guarded.vertices, V) > wf.snr(X, V)
+    assert wf.normal_error(guarded.vertices, F, V) < wf.normal_error(X, F, V)
 
 
 def test_whiteness_guard_repeats_only_what_would_change_and_obeys_a_stop():

@@ -108,8 +108,8 @@ def _add_solver_options(p):
                         "estimate ('warpframe estimate'); --no-auto takes the fixed defaults (default on)")
     g.add_argument("--strength", type=_number, default=None,
                    help="with --auto: treat the noise as this many times its estimate; above 1 smooths more, "
-                        "below 1 keeps more detail (default: 1, halved while what is removed is not white noise; a "
-                        "given value is used as it is)")
+                        "below 1 keeps more detail (default: 1, and when what it removes is structure rather than "
+                        "white noise, halved until what is removed is mostly rough; a given value is used as it is)")
     g.add_argument("--schedule", default=None, choices=tuple(SCHEDULES),
                    help="solver: 'primal-dual' (default; 'fast' for --fidelity l1), or ALM-APG with the "
                         "'fast' or the paper's penalty schedule")

@@ -50,6 +50,8 @@ EM_TOL = 1e-10
 EM_SAMPLE = 200_000
 #: Levels below this (edge lengths) are rounding, not noise: no tangential share is read from them.
 TINY_LEVEL = 1e-6
+#: Values of white noise sampled for :func:`rough_correlation` (the guard's reference)
+ROUGH_SAMPLES = 1 << 20
 #: The automatic parameters need this many vertices off the open boundaries; on fewer (a few
 #: triangles, a thin strip) the statistics are those of the rims, and the fixed defaults apply.
 AUTO_MIN_INTERIOR = 100
@@ -449,7 +451,7 @@ class AutoRule:
       normal reach ``free_outlier_tangent`` times their heights (impulses in every direction,
       which leave a tangential error that moving along the normals cannot undo); else ``"normal"``.
 
-    The **whiteness guard** (:meth:`guard_strengths` and :meth:`settle_threshold`, applied by the
+    The **whiteness guard** (:meth:`guard_strengths` and :meth:`keep_threshold`, applied by the
     Denoiser when the user leaves ``strength`` unset): what a denoiser removes from white noise
     is white, so a removed part whose neighbours agree with it (:func:`residual_correlation`
     above ``max_residual_correlation`` at strength 1) is the surface's own detail taken for
@@ -457,7 +459,7 @@ class AutoRule:
     until the part removed is mostly the noise's roughest: its correlation at most
     ``settle_fraction`` times that of a high-pass of white noise on the same mesh
     (:func:`rough_correlation`, about −0.24); with outliers, until it is at most
-    ``max_residual_correlation`` again (:meth:`settle_threshold` says why).
+    ``max_residual_correlation`` again (:meth:`keep_threshold` says why).
 
     The constants are fitted by ``bench/auto_params.py`` on a training split of models, seeds
     and noise families, and reported on the rest (``bench/results/auto_params.md``); the guard's
@@ -493,7 +495,7 @@ class AutoRule:
         :meth:`NoiseEstimate.as_dict`), element by element: the rule, written once for one
         estimate and for the fit's many (``bench/auto_params.py``)."""
         s = np.maximum(e["sigma"], self.sigma_floor) * strength
-        outliers = e["outlier_ratio"] > self.outlier_ratio
+        outliers = self.has_outliers(e["outlier_ratio"])
         lam = np.where(outliers, self.lam_outliers / strength,
                        10.0 ** (self.lam_log10_at_unit + self.lam_slope * np.log10(s)))
         nu = np.where(outliers, self.nu_outliers, self.nu_inliers)
@@ -507,17 +509,22 @@ class AutoRule:
         """The strengths the whiteness guard tries, in order, starting from ``strength``."""
         return [strength / 2.0**k for k in range(self.guard_halvings + 1)]
 
-    def settle_threshold(self, topology: Topology, estimate: NoiseEstimate) -> float:
-        """The residual correlation at or below which the guard keeps a repeat (the first
-        solve's is ``max_residual_correlation``): ``settle_fraction`` times the
-        :func:`rough_correlation` of ``topology``, or with outliers in ``estimate`` (the
-        outlier branch) ``max_residual_correlation`` again. The part removed from an input
-        with outliers holds them, isolated spikes that no neighbour shares, and they pull its
-        correlation towards 0 whatever else went with them: the settling level is out of
-        reach there, and each halving doubles λ, which lets the outliers back."""
-        if estimate.outlier_ratio > self.outlier_ratio:
+    def has_outliers(self, outlier_ratio):
+        """Whether an estimated outlier ratio takes the rule's outlier branch (element by element)."""
+        return np.asarray(outlier_ratio) > self.outlier_ratio
+
+    def keep_threshold(self, tried: int, rough: float, outliers: bool) -> float:
+        """The residual correlation at or below which the guard keeps its solve number ``tried``
+        (0: the first, at the starting strength): ``max_residual_correlation`` for the first,
+        then ``settle_fraction`` times ``rough`` (the mesh's :func:`rough_correlation`) — or,
+        with ``outliers`` (the estimate takes the outlier branch), ``max_residual_correlation``
+        again. The part removed from an input with outliers holds them, isolated spikes that no
+        neighbour shares, and they pull its correlation towards 0 whatever else went with them:
+        the settling level is out of reach there, and each halving doubles λ, which lets the
+        outliers back."""
+        if tried == 0 or outliers:
             return self.max_residual_correlation
-        return self.settle_fraction * rough_correlation(topology)
+        return self.settle_fraction * rough
 
 
 def residual_correlation(noisy, denoised, topology: Topology, *, frame=None) -> float:
@@ -539,10 +546,16 @@ def residual_correlation(noisy, denoised, topology: Topology, *, frame=None) -> 
 
 def rough_correlation(topology: Topology) -> float:
     """The :func:`residual_correlation` of the roughest part of white noise on this mesh: of
-    ``z − P z`` for white ``z`` (a fixed-seed sample of four fields; about −0.24 at valence 6,
-    lower where valences are low). The guard's reference for a removed part that is noise."""
+    ``z − P z`` for white ``z`` over the vertices that have neighbours (about −0.24 at valence 6,
+    lower where valences are low). The guard's reference for a removed part that is noise.
+    Estimated from a fixed-seed sample of about ``ROUGH_SAMPLES`` values (4 to 256 fields), so
+    its sampling error is about 0.001 (0.003 at most, on meshes of over 260k vertices)."""
+    active = np.flatnonzero(topology.valence > 0)
+    if active.size == 0:
+        return 0.0
     P = umbrella(topology)
-    z = np.random.default_rng(0).standard_normal((topology.n_vertices, 4))
+    z = np.zeros((topology.n_vertices, int(np.clip(-(-ROUGH_SAMPLES // active.size), 4, 256))))
+    z[active] = np.random.default_rng(0).standard_normal((active.size, z.shape[1]))
     return _self_correlation(z - P @ z, P)
 
 

@@ -269,9 +269,11 @@ class Options:
         estimate (default on). ``False`` gives the fixed defaults of the module docstring.
     strength : float > 0, optional
         For ``auto``: treat the noise as this many times its estimate; above 1 smooths more,
-        below 1 keeps more of the input. Left ``None`` (the default), it is 1 under the
-        whiteness guard, which halves it while the removed part is not white
-        (:class:`warpframe.estimate.AutoRule`); a given strength is used as it is.
+        below 1 keeps more of the input (it scales the estimate after its floor, so a small
+        strength weakens even a clean-looking input). Left ``None`` (the default), it is 1 under
+        the whiteness guard: when what strength 1 removed is not white noise but structure, it
+        is halved until the removed part is mostly the noise's roughest (with outliers: until it
+        looks white; :class:`warpframe.estimate.AutoRule`); a given strength is used as it is.
     """
 
     lam: float | None = None

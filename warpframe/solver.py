@@ -25,7 +25,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import backends
-from .estimate import AUTO_RULE, FIELD_RULE, automatic_estimate, automatic_field_estimate, residual_correlation
+from .estimate import (AUTO_RULE, FIELD_RULE, automatic_estimate, automatic_field_estimate, residual_correlation,
+                       rough_correlation)
 from .metrics import surface_changes
 from .model import component_normalization, denormalize, field_normalization, normalize
 from .options import RESIDUAL_TOL, SCHEDULES, Options, Schedule, check_positive, fidelity_weights
@@ -418,6 +419,7 @@ class Denoiser:
         self.options = _merge(options, overrides)
         self.options.resolve("surface")  # fail early on a bad option
         self._meshes: dict = {}
+        self._rough: float | None = None
 
     @property
     def n_vertices(self) -> int:
@@ -443,7 +445,8 @@ class Denoiser:
             strengths = (AUTO_RULE.guard_strengths() if given.strength is None
                          else [check_positive(given.strength, "strength")])
         # the whiteness guard: weaker while the removed part is not white (above the first
-        # threshold at strength 1, then above the settling one), and while weaker changes what
+        # threshold at strength 1, then above the settling one: AutoRule.keep_threshold), and
+        # while weaker changes what
         # the estimate chooses (not at a clipped λ, or with those parameters given); a
         # callback's stop ends it. Each repeat starts from the
         # solve before (a warm start), and the repeats but the last possible one screen: they
@@ -451,7 +454,7 @@ class Denoiser:
         # first solve, which most inputs keep, runs to ``tol`` at once (screening it would
         # refine twice).
         pairs, solves, used, last, warm, tried = 0, 0, None, None, None, None
-        keep_at = AUTO_RULE.max_residual_correlation
+        outliers = noise is not None and bool(AUTO_RULE.has_outliers(noise.outlier_ratio))
         for i, strength in enumerate(strengths):
             chosen = {} if strength is None else AUTO_RULE.parameters(noise, strength)
             left = {k: v for k, v in chosen.items() if getattr(given, k) is None}
@@ -463,10 +466,9 @@ class Denoiser:
             solves, used, last = solves + 1, strength, left
             pairs += res.operator_applications
             res.residual_correlation = residual_correlation(V, res.vertices, self.topology, frame=frame)
-            if res.stopped or res.residual_correlation <= keep_at:
+            rough = self._rough_correlation() if i and not outliers else 0.0
+            if res.stopped or res.residual_correlation <= AUTO_RULE.keep_threshold(i, rough, outliers):
                 break
-            if i == 0 and len(strengths) > 1:
-                keep_at = AUTO_RULE.settle_threshold(self.topology, noise)
         if screen and res.gap and res.gap[-1] <= screen and not (res.converged or res.stopped):
             # a screening solve kept: go on with it to ``tol``
             screened = res.operator_applications
@@ -526,6 +528,13 @@ class Denoiser:
             res.vertices = res.vertices[:, 0]
         res.seconds = time.perf_counter() - t0
         return res
+
+    def _rough_correlation(self) -> float:
+        """:func:`warpframe.estimate.rough_correlation` of this mesh, the guard's settling
+        reference: computed when a guard first repeats, then kept."""
+        if self._rough is None:
+            self._rough = rough_correlation(self.topology)
+        return self._rough
 
     def _check_rows(self, arr: np.ndarray, name: str) -> np.ndarray:
         if arr.shape[0] != self.n_vertices:
