@@ -643,8 +643,8 @@ def denoise(vertices, faces, options: Options | None = None, *, progress: bool =
         ``displacement`` (default: from the noise estimate; with ``auto=False`` 100, 6, 8 and
         ``"normal"`` for ``"l1+l2"``; ν = 2 for ``"l1"``, 0.005 for ``"l2"``), ``auto``
         (default True), ``strength`` (default None: 1, the noise taken as its estimate, under
-        the whiteness guard, which halves it while the removed part is not white; a given
-        strength is used as it is),
+        the whiteness guard, which halves it, when what strength 1 removed is structure, until
+        the removed part is mostly rough; a given strength is used as it is),
         ``fidelity``, ``group``, ``odd_weight`` (default 0), ``sharpness`` (8), ``unfold``,
         ``pin_boundary``, ``backend``, ``device``, ``dtype`` (working precision of the fast
         backends, default float32; NumPy is float64), ``tol``, ``max_outer``,
