@@ -217,6 +217,25 @@ def test_guard_thresholds_start_at_zero_and_settle_only_without_outliers():
     assert AUTO_RULE.has_outliers(AUTO_RULE.outlier_ratio * 1.01) and not AUTO_RULE.has_outliers(0.0)
 
 
+def test_denoiser_settles_by_the_estimates_branch(monkeypatch):
+    import dataclasses
+
+    import warpframe.solver as solver
+
+    # a rule whose first threshold no result meets, and whose settling level (0) most meet:
+    # without outliers the guard keeps its first repeat at or below 0; with them it keeps
+    # repeating at the first threshold, to the last strength (or until λ stops changing)
+    rule = dataclasses.replace(AUTO_RULE, max_residual_correlation=-1.0, settle_fraction=0.0)
+    monkeypatch.setattr(solver, "AUTO_RULE", rule)
+    V, F = detailed_sphere()
+    plain = wf.denoise(noisy(V, F, 0.1), F)
+    assert not AUTO_RULE.has_outliers(plain.noise["outlier_ratio"])
+    assert plain.solves == 2 and plain.residual_correlation <= 0.01
+    spiky = wf.denoise(noisy(V, F, 0.1, ratio=0.2, amplitude=2.0), F)
+    assert AUTO_RULE.has_outliers(spiky.noise["outlier_ratio"])
+    assert spiky.solves == len(rule.guard_strengths()) and spiky.params["strength"] == rule.guard_strengths()[-1]
+
+
 def test_strength_scales_the_estimate_below_its_floor():
     # σ̂ under the floor reads as the floor; a strength then still scales it (λ ∝ 1/s there)
     e = {k: np.asarray(v) for k, v in NoiseEstimate(sigma=0.2 * AUTO_RULE.sigma_floor, tangential=0.0,

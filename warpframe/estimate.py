@@ -548,14 +548,13 @@ def rough_correlation(topology: Topology) -> float:
     """The :func:`residual_correlation` of the roughest part of white noise on this mesh: of
     ``z − P z`` for white ``z`` over the vertices that have neighbours (about −0.24 at valence 6,
     lower where valences are low). The guard's reference for a removed part that is noise.
-    Estimated from a fixed-seed sample of about ``ROUGH_SAMPLES`` values (4 to 256 fields), so
-    its sampling error is about 0.001 (0.003 at most, on meshes of over 260k vertices)."""
+    Estimated from a fixed-seed sample of about ``ROUGH_SAMPLES`` values (4 to 256 fields): its
+    sampling error is about 0.0003 from a few thousand vertices up, 0.0015 at 162."""
     active = np.flatnonzero(topology.valence > 0)
     if active.size == 0:
         return 0.0
-    P = umbrella(topology)
-    z = np.zeros((topology.n_vertices, int(np.clip(-(-ROUGH_SAMPLES // active.size), 4, 256))))
-    z[active] = np.random.default_rng(0).standard_normal((active.size, z.shape[1]))
+    P = umbrella(topology)[active][:, active]  # the neighbours of a vertex that has some have some
+    z = np.random.default_rng(0).standard_normal((active.size, int(np.clip(-(-ROUGH_SAMPLES // active.size), 4, 256))))
     return _self_correlation(z - P @ z, P)
 
 

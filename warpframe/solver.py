@@ -446,13 +446,12 @@ class Denoiser:
                          else [check_positive(given.strength, "strength")])
         # the whiteness guard: weaker while the removed part is not white (above the first
         # threshold at strength 1, then above the settling one: AutoRule.keep_threshold), and
-        # while weaker changes what
-        # the estimate chooses (not at a clipped λ, or with those parameters given); a
-        # callback's stop ends it. Each repeat starts from the
-        # solve before (a warm start), and the repeats but the last possible one screen: they
-        # stop at the gap GUARD_SCREEN_TOL, and the one kept is then finished to ``tol``. The
-        # first solve, which most inputs keep, runs to ``tol`` at once (screening it would
-        # refine twice).
+        # while weaker changes what the estimate chooses (not at a clipped λ, or with those
+        # parameters given); a callback's stop ends it. Each repeat starts from the solve
+        # before (a warm start), and the repeats but the last possible one screen: they stop at
+        # the gap GUARD_SCREEN_TOL, and the one kept is then finished to ``tol``. The first
+        # solve, which most inputs keep, runs to ``tol`` at once (screening it would refine
+        # twice).
         pairs, solves, used, last, warm, tried = 0, 0, None, None, None, None
         outliers = noise is not None and bool(AUTO_RULE.has_outliers(noise.outlier_ratio))
         for i, strength in enumerate(strengths):
