@@ -42,7 +42,7 @@ def cold_guard(dn, noisy) -> dict:
             break
         pairs, last, kept = pairs + r.operator_applications, params, r
         runs.append((s, r.residual_correlation))
-        if r.residual_correlation <= AUTO_RULE.keep_threshold(i, rough, outliers):
+        if r.residual_correlation <= AUTO_RULE.keep_threshold(i, outliers, lambda: rough):
             break
     return {"pairs": pairs, "runs": runs, "strength": runs[-1][0], "vertices": kept.vertices}
 

@@ -49,22 +49,16 @@ def noisy_inputs(V, F, seed: int = SEED) -> dict:
     N = vertex_normals(V, F)
     L = mean_edge_length(V, wf.build_topology(F, len(V)))
     n = len(V)
-    tangent = rng.standard_normal((n, 3))
+    tangent = rng.standard_normal((n, 3))  # the draws in this order: the committed results' inputs
     tangent -= np.sum(tangent * N, axis=1, keepdims=True) * N
-    heights = {
-        NOISES[0]: 0.02 * rng.standard_normal(n),
-        NOISES[2]: 0.1 / np.sqrt(2.0) * rng.laplace(size=n),
-        NOISES[3]: 0.15 * np.sqrt(3.0) * rng.uniform(-1.0, 1.0, n),
-    }
-    out = {}
-    for name in NOISES:
-        if name in heights:
-            out[name] = V + (L * heights[name])[:, None] * N
-        elif name == NOISES[1]:
-            out[name] = V + 0.2 * L * tangent
-        else:
-            out[name] = V + 0.05 * L * rng.standard_normal((n, 3))
-    return out
+    low, laplace, uniform = (0.02 * rng.standard_normal(n), 0.1 / np.sqrt(2.0) * rng.laplace(size=n),
+                             0.15 * np.sqrt(3.0) * rng.uniform(-1.0, 1.0, n))
+    isotropic = 0.05 * L * rng.standard_normal((n, 3))
+
+    def along(h):
+        return V + (L * h)[:, None] * N
+
+    return dict(zip(NOISES, (along(low), V + 0.2 * L * tangent, along(laplace), along(uniform), V + isotropic)))
 
 
 def score(mesh_dir: str) -> list[dict]:

@@ -51,7 +51,7 @@ def collect(split: str) -> None:
             rough[rel] = rough_correlation(dn.topology)
         outliers = bool(AUTO_RULE.has_outliers(wf.estimate_noise(noisy, topology=dn.topology).outlier_ratio))
         cell = {"model": model_name(rel), "family": list(fam), "snr0": wf.snr(noisy, V),
-                "theta0": wf.normal_error(noisy, F, V), "rough": rough[rel], "outliers": bool(outliers),
+                "theta0": wf.normal_error(noisy, F, V), "rough": rough[rel], "outliers": outliers,
                 "runs": []}
         for s in STRENGTHS:
             out = dn.denoise(noisy, strength=s).vertices
@@ -67,7 +67,7 @@ def guarded(cell, threshold: float, fraction: float):
     own ``keep_threshold``, with the pair's constants)."""
     rule = dataclasses.replace(AUTO_RULE, max_residual_correlation=threshold, settle_fraction=fraction)
     for k, run in enumerate(cell["runs"]):
-        if run[3] <= rule.keep_threshold(k, cell["rough"], cell["outliers"]):
+        if run[3] <= rule.keep_threshold(k, cell["outliers"], lambda: cell["rough"]):
             return run
     return cell["runs"][-1]
 

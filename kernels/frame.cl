@@ -682,9 +682,9 @@ __kernel void normal_displacement(int n, __global const REAL *St, __global const
 
 /* c^p: `squarings` squarings of c when p = 2^squarings (the host's power_squarings), else pow,
  * which PoCL evaluates about a hundred times slower than a product (1 for p = 0, the uniform
- * weights, without it). The squarings run in ACC
- * (double where the device has it): in float32 each would double the relative error, seven
- * roundings' worth for the default 8, where pow makes one. */
+ * weights, without it). The squarings run in ACC (double where the device has it): in float32
+ * each would double the relative error, seven roundings' worth for the default 8, where pow
+ * makes one. */
 static inline REAL sharp_power(REAL c, REAL p, int squarings) {
     if (squarings < 0) return p == (REAL)0 ? (REAL)1 : pow(c, p);
     ACC r = c;

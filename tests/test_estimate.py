@@ -208,12 +208,19 @@ def test_rough_correlation_ignores_vertices_that_no_face_uses(sphere):
 
 
 def test_guard_thresholds_start_at_zero_and_settle_only_without_outliers():
-    rough = -0.24
-    assert AUTO_RULE.keep_threshold(0, rough, outliers=False) == AUTO_RULE.max_residual_correlation
-    assert AUTO_RULE.keep_threshold(1, rough, outliers=False) == pytest.approx(AUTO_RULE.settle_fraction * rough)
-    assert AUTO_RULE.keep_threshold(1, rough, False) < AUTO_RULE.keep_threshold(0, rough, False)
+    def rough():
+        return -0.24
+
+    assert AUTO_RULE.keep_threshold(0, False, rough) == AUTO_RULE.max_residual_correlation
+    assert AUTO_RULE.keep_threshold(1, False, rough) == pytest.approx(AUTO_RULE.settle_fraction * -0.24)
+    assert AUTO_RULE.keep_threshold(1, False, rough) < AUTO_RULE.keep_threshold(0, False, rough)
     # with outliers the removed spikes hold the correlation near 0: the repeats stop at 0 as well
-    assert AUTO_RULE.keep_threshold(3, rough, outliers=True) == AUTO_RULE.max_residual_correlation
+    assert AUTO_RULE.keep_threshold(3, True, rough) == AUTO_RULE.max_residual_correlation
+
+    def unused():
+        raise AssertionError("the rough correlation is computed only for a settling repeat")
+
+    assert AUTO_RULE.keep_threshold(0, False, unused) == AUTO_RULE.keep_threshold(2, True, unused)
     assert AUTO_RULE.has_outliers(AUTO_RULE.outlier_ratio * 1.01) and not AUTO_RULE.has_outliers(0.0)
 
 
@@ -304,7 +311,7 @@ def test_whiteness_guard_settles_where_the_removed_part_is_mostly_rough():
     # kept where the removed part became mostly the noise's roughest (decided on a screening
     # solve, within 0.004 of the finished one), and not at the strength before, which was
     # already white-looking (at most 0): stopping there was the guard's first version
-    settle = AUTO_RULE.keep_threshold(1, rough_correlation(build_topology(F, len(V))), outliers=False)
+    settle = AUTO_RULE.keep_threshold(1, False, lambda: rough_correlation(build_topology(F, len(V))))
     assert guarded.residual_correlation <= settle + 0.01 and settle < -0.1
     before = wf.denoise(X, F, strength=2.0 * kept)
     assert settle - 0.01 < before.residual_correlation <= 0.0

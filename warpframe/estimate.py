@@ -513,18 +513,18 @@ class AutoRule:
         """Whether an estimated outlier ratio takes the rule's outlier branch (element by element)."""
         return np.asarray(outlier_ratio) > self.outlier_ratio
 
-    def keep_threshold(self, tried: int, rough: float, outliers: bool) -> float:
+    def keep_threshold(self, tried: int, outliers: bool, rough) -> float:
         """The residual correlation at or below which the guard keeps its solve number ``tried``
         (0: the first, at the starting strength): ``max_residual_correlation`` for the first,
-        then ``settle_fraction`` times ``rough`` (the mesh's :func:`rough_correlation`) — or,
-        with ``outliers`` (the estimate takes the outlier branch), ``max_residual_correlation``
-        again. The part removed from an input with outliers holds them, isolated spikes that no
-        neighbour shares, and they pull its correlation towards 0 whatever else went with them:
-        the settling level is out of reach there, and each halving doubles λ, which lets the
-        outliers back."""
+        then ``settle_fraction`` times ``rough()`` (the mesh's :func:`rough_correlation`, asked
+        for only here, so that a caller can compute it on demand) — or, with ``outliers`` (the
+        estimate takes the outlier branch), ``max_residual_correlation`` again. The part removed
+        from an input with outliers holds them, isolated spikes that no neighbour shares, and
+        they pull its correlation towards 0 whatever else went with them: the settling level is
+        out of reach there, and each halving doubles λ, which lets the outliers back."""
         if tried == 0 or outliers:
             return self.max_residual_correlation
-        return self.settle_fraction * rough
+        return self.settle_fraction * rough()
 
 
 def residual_correlation(noisy, denoised, topology: Topology, *, frame=None) -> float:

@@ -465,8 +465,8 @@ class Denoiser:
             solves, used, last = solves + 1, strength, left
             pairs += res.operator_applications
             res.residual_correlation = residual_correlation(V, res.vertices, self.topology, frame=frame)
-            rough = self._rough_correlation() if i and not outliers else 0.0
-            if res.stopped or res.residual_correlation <= AUTO_RULE.keep_threshold(i, rough, outliers):
+            keep_at = AUTO_RULE.keep_threshold(i, outliers, self._rough_correlation)
+            if res.stopped or res.residual_correlation <= keep_at:
                 break
         if screen and res.gap and res.gap[-1] <= screen and not (res.converged or res.stopped):
             # a screening solve kept: go on with it to ``tol``

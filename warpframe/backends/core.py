@@ -314,11 +314,10 @@ class DeviceMesh:
         with every vector on the device: three random columns in one lane, each step's two dot
         products per column summed in blocks on the device (in float64 where it has it) and the
         host reading only the block sums (n/1024 numbers each); the tridiagonals' largest Ritz
-        value on the host
-        (:func:`~warpframe.model.ritz_max`). Runs in the device's vertex order: the renumbered
-        operator has the same spectrum. Nothing of size n crosses to the host after the starts,
-        which on a GPU at 10M vertices would be 15 round trips of 120 MB and float64 work on the
-        host."""
+        value on the host (:func:`~warpframe.model.ritz_max`). Runs in the device's vertex order:
+        the renumbered operator has the same spectrum. Nothing of size n crosses to the host
+        after the starts, which on a GPU at 10M vertices would be 15 round trips of 120 MB and
+        float64 work on the host."""
         dev, n = self.dev, self.n
         x0 = unit_columns(np.random.default_rng(seed).standard_normal((n, 3)))
         vec = [dev.lanes(x0.reshape(n, 1, 3)), dev.zeros((n, 1), dev.real, lanes=True),
