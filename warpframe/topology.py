@@ -484,14 +484,12 @@ def _order_rings(
     # Longest walks first: the walks still running at any step are then a prefix.
     order_v = np.argsort(-lengths, kind="stable")
     walk_v, start, lengths = walk_v[order_v], start[order_v], lengths[order_v]
-    out_off = np.zeros(walk_v.size + 1, dtype=np.int64)
-    np.cumsum(lengths, out=out_off[1:])
-    ordered, valid = _walk(nxt, start, lengths, out_off)
-    # Write the ordered rows of the vertices whose walk succeeded over their sorted rows.
-    seg = np.repeat(np.arange(walk_v.size), lengths)  # the walk of each entry of `ordered`
-    keep = valid[seg]
-    local = np.arange(ordered.shape[0]) - out_off[seg]
-    source[(et.offsets[walk_v][seg] + local)[keep]] = ordered[keep]
+    valid = _walk(nxt, start, lengths, et.offsets[walk_v], source)
+    # The rows of the walks that failed (few: a vertex with more than one fan) back in sorted order.
+    failed = walk_v[~valid]
+    if failed.size:
+        at = np.flatnonzero(np.isin(et.src, failed))
+        source[at] = at
     ring_ordered[walk_v[valid]] = True
     return source, ring_ordered
 
@@ -511,16 +509,17 @@ def _walk_starts(et: _EdgeTable, walk_v: np.ndarray, has_pred: np.ndarray, v_bou
     return start
 
 
-def _walk(nxt: np.ndarray, start: np.ndarray, lengths: np.ndarray, out_off: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _walk(nxt: np.ndarray, start: np.ndarray, lengths: np.ndarray, row_start: np.ndarray,
+          out: np.ndarray) -> np.ndarray:
     """Follow ``nxt`` from ``start`` for ``lengths`` steps, all walks at once (``lengths``
-    non-increasing); walk ``i`` writes the nodes it visits to ``ordered[out_off[i]:out_off[i+1]]``.
+    non-increasing); walk ``i`` writes the node of its step ``s`` to ``out[row_start[i] + s]``.
 
-    Returns ``(ordered, valid)``, ``valid`` false for the walks that ran off a chain (reached
-    ``-1``) or came back to their start before their length. No node has two predecessors, so
-    a walk that does neither visits ``lengths`` distinct nodes: all of its vertex's entries.
+    Returns ``valid``, false for the walks that ran off a chain (reached ``-1``) or came back
+    to their start before their length; their part of ``out`` is then garbage. No node has two
+    predecessors, so a walk that does neither visits ``lengths`` distinct nodes: all of its
+    vertex's entries.
     """
     cur = start.copy()
-    ordered = np.zeros(int(lengths.sum()), dtype=np.int64)
     active = lengths.size
     valid = np.ones(lengths.size, dtype=bool)
     for step in range(int(lengths[0])):
@@ -532,9 +531,9 @@ def _walk(nxt: np.ndarray, start: np.ndarray, lengths: np.ndarray, out_off: np.n
         bad = (c < 0) | ((c == start[:active]) if step else False)
         valid[:active] &= ~bad
         cs = np.where(bad, 0, c)
-        ordered[out_off[:active] + step] = cs
+        out[row_start[:active] + step] = cs
         cur[:active] = np.where(bad, -1, nxt[cs])
-    return ordered, valid
+    return valid
 
 
 def locality_permutation(topo: Topology) -> tuple[np.ndarray, np.ndarray]:
