@@ -236,8 +236,12 @@ def _ring_median_heights(V, N, topo: Topology, unit: float) -> np.ndarray:
     units of ``unit`` (0 for an isolated vertex)."""
     deg = topo.valence
     own = np.einsum("ij,ij->i", V, N)  # v·n_v, so that h_vk = v·n_v − k·n_v without gathering v
-    # each row's normal and own height repeated over its entries: a copy in order, not a gather
-    nbr_heights = np.einsum("ij,ij->i", np.take(V, topo.neighbors, axis=0), np.repeat(N, deg, axis=0))
+    # k·n_v coordinate by coordinate (1-D gathers, a third of the time of row gathers at 4M
+    # entries); each row's normal and own height repeated over its entries: a copy in order
+    X, U = np.ascontiguousarray(V.T), np.ascontiguousarray(N.T)
+    nbr_heights = X[0][topo.neighbors] * np.repeat(U[0], deg)
+    for j in (1, 2):
+        nbr_heights += X[j][topo.neighbors] * np.repeat(U[j], deg)
     h = (np.repeat(own, deg) - nbr_heights) / unit
     return _row_medians(h, topo.offsets)
 

@@ -24,7 +24,7 @@ import numpy as np
 
 from .kernels.filterbank import FILTERS
 from .options import GROUPS, check_choice, check_odd_weight, fidelity_weights
-from .topology import ISOLATED, Topology, build_topology, validate_vertices
+from .topology import ISOLATED, Topology, build_topology, squared_edge_lengths, validate_vertices
 
 __all__ = ["FrameOps", "energy", "energy_terms", "group_norm_sum", "odd_weights", "power_squarings", "project",
            "shrink"]
@@ -310,10 +310,9 @@ def component_normalization(vertices, topo: Topology) -> tuple[np.ndarray, np.nd
 def _mean_edge_over_diagonal(V: np.ndarray, topo: Topology, label: np.ndarray, diag: np.ndarray) -> np.ndarray:
     """Per component, its mean edge length over its diagonal (0 without edges); each edge vector
     is divided by the diagonal, which keeps the lengths finite near the float64 limits."""
-    a, b = topo.edges()
-    comp = label[a]
-    scale = diag[0] if len(diag) == 1 else diag[comp, None]  # one component: one divisor, no gather
-    length = np.linalg.norm((np.take(V, a, axis=0) - np.take(V, b, axis=0)) / scale, axis=1)
+    comp = label[topo.edges()[0]]
+    scale = diag[0] if len(diag) == 1 else diag[comp]  # one component: one divisor, no gather
+    length = np.sqrt(squared_edge_lengths(V, topo, scale))
     total = np.bincount(comp, weights=length, minlength=len(diag))
     count = np.bincount(comp, minlength=len(diag))
     with np.errstate(invalid="ignore", divide="ignore"):

@@ -536,6 +536,21 @@ def _walk(nxt: np.ndarray, start: np.ndarray, lengths: np.ndarray, row_start: np
     return valid
 
 
+def squared_edge_lengths(vertices, topo: Topology, scale=1.0) -> np.ndarray:
+    """(E,) the squared lengths of the undirected edges of ``topo`` (``topo.edges()``) under
+    the coordinates ``vertices``, each edge vector divided by ``scale`` first (a number, or one
+    per edge: a divisor near the coordinates' size keeps the squares finite near the float64
+    limits)."""
+    a, b = topo.edges()
+    # coordinate by coordinate: gathers of contiguous 1-D arrays take a third of the time of
+    # row gathers at 2M edges
+    X = np.ascontiguousarray(np.asarray(vertices, dtype=np.float64).T)
+    sq = np.square((X[0][a] - X[0][b]) / scale)
+    for x in X[1:]:
+        sq += np.square((x[a] - x[b]) / scale)
+    return sq
+
+
 def locality_permutation(topo: Topology) -> tuple[np.ndarray, np.ndarray]:
     """Reverse Cuthill–McKee renumbering of the vertex graph.
 
