@@ -61,6 +61,28 @@ def test_outlier_mixture_fitted_to_a_sample_of_a_large_mesh_agrees_with_the_full
     assert sampled.isolated_outliers == pytest.approx(full.isolated_outliers, rel=0.2)
 
 
+def test_the_host_arithmetic_in_blocks_gives_the_values_of_one_block(monkeypatch):
+    # the face normals, edge lengths and ring heights run HOST_BLOCK items at a time; blocks of 7
+    # items (faces, edges, ring entries and rows split anywhere, valence-5 and -6 rows apart)
+    # must give the very values of a single block, so must the estimate and the guard's test
+    from warpframe.metrics import mean_edge_length, vertex_normals
+
+    V, F = icosphere(3)
+    Vn = noisy(V, F, 0.2, ratio=0.1, amplitude=2.0)
+    topo = build_topology(F, len(V))
+
+    def values():
+        return (vertex_normals(Vn, F), mean_edge_length(Vn, topo), wf.estimate_noise(Vn, topology=topo),
+                residual_correlation(Vn, V, topo))
+
+    whole = values()
+    for name in ("warpframe.topology", "warpframe.metrics", "warpframe.estimate"):
+        monkeypatch.setattr(sys.modules[name], "HOST_BLOCK", 7)
+    blocked = values()
+    np.testing.assert_array_equal(blocked[0], whole[0])
+    assert blocked[1:] == whole[1:]
+
+
 def test_the_levels_read_the_bilaplacian_rows_of_every_vertex_or_of_a_strided_sample(monkeypatch):
     # the rows of (I − P)² that the Gaussian levels read are exactly those of the whole matrix,
     # and above EM_SAMPLE vertices they are an evenly strided sample of the active ones

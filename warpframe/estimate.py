@@ -36,7 +36,7 @@ import scipy.sparse as sp
 from .metrics import mean_edge_length, squared_edge_lengths, vertex_normals
 from .model import component_normalization, normalize
 from .refine import umbrella
-from .topology import Topology, build_topology, validate_faces, validate_vertices
+from .topology import HOST_BLOCK, Topology, build_topology, validate_faces, validate_vertices
 
 #: Median absolute value of a standard normal variable.
 MAD_NORMAL = 0.6744897501960817
@@ -234,28 +234,38 @@ def _gaussian_levels(V, N, L2: sp.csr_matrix, gain: np.ndarray, rows: np.ndarray
 def _ring_median_heights(V, N, topo: Topology, unit: float) -> np.ndarray:
     """Each vertex's height along its normal above the median of its neighbours' heights, in
     units of ``unit`` (0 for an isolated vertex)."""
-    deg = topo.valence
+    deg, off = topo.valence, topo.offsets
     own = np.einsum("ij,ij->i", V, N)  # v·n_v, so that h_vk = v·n_v − k·n_v without gathering v
-    # k·n_v coordinate by coordinate (1-D gathers, a third of the time of row gathers at 4M
-    # entries); each row's normal and own height repeated over its entries: a copy in order
+    # k·n_v coordinate by coordinate (1-D gathers, a third of the time of row gathers), about
+    # HOST_BLOCK entries at a time; each row's normal and own height repeated over its entries
     X, U = np.ascontiguousarray(V.T), np.ascontiguousarray(N.T)
-    nbr_heights = X[0][topo.neighbors] * np.repeat(U[0], deg)
-    for j in (1, 2):
-        nbr_heights += X[j][topo.neighbors] * np.repeat(U[j], deg)
-    h = (np.repeat(own, deg) - nbr_heights) / unit
-    return _row_medians(h, topo.offsets)
+    h = np.empty(topo.n_entries)
+    step = max(HOST_BLOCK // 8, 1)  # vertices per block
+    for v0 in range(0, topo.n_vertices, step):
+        v1 = min(v0 + step, topo.n_vertices)
+        rows, k, entries = slice(v0, v1), deg[v0:v1], slice(off[v0], off[v1])
+        out, nbrs = h[entries], topo.neighbors[entries]
+        np.multiply(X[0][nbrs], np.repeat(U[0][rows], k), out=out)
+        for j in (1, 2):
+            out += X[j][nbrs] * np.repeat(U[j][rows], k)
+        np.subtract(np.repeat(own[rows], k), out, out=out)
+        out /= unit
+    return _row_medians(h, off)
 
 
 def _row_medians(values: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     """The median of each CSR row of ``values`` (0 for an empty row), one sort of a
-    (rows, valence) block per distinct valence instead of a sort of all entries."""
+    (rows, valence) block per distinct valence and ``HOST_BLOCK`` rows instead of a sort of all
+    entries."""
     off = offsets.astype(np.int64)
     k = np.diff(off)
     out = np.zeros(len(k))
     for deg in np.unique(k[k > 0]):
-        v = np.flatnonzero(k == deg)
-        block = np.sort(values[off[v][:, None] + np.arange(deg)], axis=1)
-        out[v] = 0.5 * (block[:, (deg - 1) // 2] + block[:, deg // 2])
+        rows = np.flatnonzero(k == deg)
+        for lo in range(0, rows.size, HOST_BLOCK):
+            v = rows[lo : lo + HOST_BLOCK]
+            block = np.sort(values[off[v][:, None] + np.arange(deg)], axis=1)
+            out[v] = 0.5 * (block[:, (deg - 1) // 2] + block[:, deg // 2])
     return out
 
 

@@ -5,26 +5,31 @@ from __future__ import annotations
 import numpy as np
 
 from .model import bbox_normalization
-from .topology import BOUNDARY, Topology, squared_edge_lengths
+from .topology import BOUNDARY, HOST_BLOCK, Topology, squared_edge_lengths
 
 
 def _area_vectors(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """(m, 3) face cross products (2·area·normal) of V scaled by a power of two near 1/max|V|:
     the scaling is exact, so unit normals come out the same, without under- or overflow at
-    coordinates near 1e±200."""
+    coordinates near 1e±200. Computed coordinate by coordinate, ``HOST_BLOCK`` faces at a time,
+    term for term as np.cross does (the same values)."""
     peak = float(np.max(np.abs(V))) if V.size else 0.0
     W = np.ldexp(V, -np.frexp(peak)[1]) if np.isfinite(peak) and peak > 0 else V
-    # coordinate by coordinate, each gather and product on contiguous 1-D arrays: at 1.3M faces
-    # this takes a third of the time of row gathers and np.cross (whose temporaries are strided)
-    X, corners = np.ascontiguousarray(W.T), np.ascontiguousarray(F.T)
-    a = [x[corners[0]] for x in X]
-    u = [x[corners[1]] - ax for x, ax in zip(X, a)]
-    v = [x[corners[2]] - ax for x, ax in zip(X, a)]
+    X = np.ascontiguousarray(W.T)
     c = np.empty((3, F.shape[0]), dtype=W.dtype)
-    for j in range(3):  # the formula of np.cross, term for term
-        k, m = (j + 1) % 3, (j + 2) % 3
-        np.multiply(u[k], v[m], out=c[j])
-        c[j] -= u[m] * v[k]
+    for lo in range(0, F.shape[0], HOST_BLOCK):
+        i0, i1, i2 = np.ascontiguousarray(F[lo : lo + HOST_BLOCK].T)  # gathers by contiguous indices
+        a = [x[i0] for x in X]
+        u = [x[i1] for x in X]
+        v = [x[i2] for x in X]
+        for j in range(3):
+            u[j] -= a[j]
+            v[j] -= a[j]
+        for j in range(3):
+            k, m = (j + 1) % 3, (j + 2) % 3
+            out = c[j, lo : lo + HOST_BLOCK]
+            np.multiply(u[k], v[m], out=out)
+            out -= u[m] * v[k]
     return c.T  # (m, 3), a view of the (3, m) rows
 
 
@@ -45,8 +50,14 @@ def vertex_normals(vertices, faces) -> np.ndarray:
 
 
 def _vertex_normals_from(c: np.ndarray, F: np.ndarray, n: int) -> np.ndarray:
-    idx = F.T.ravel()  # every face's contribution goes to its three corners
-    N = np.stack([np.bincount(idx, weights=np.tile(c[:, j], 3), minlength=n) for j in range(3)], axis=1)
+    # every face's contribution goes to its three corners, corner by corner in face order
+    # (unbuffered, in place: no array of 3m items)
+    N = np.zeros((n, 3))
+    for j in range(3):
+        Nj = np.zeros(n)
+        for i in range(3):
+            np.add.at(Nj, F[:, i], c[:, j])
+        N[:, j] = Nj
     nrm = np.linalg.norm(N, axis=1, keepdims=True)
     return np.divide(N, nrm, out=np.zeros_like(N), where=nrm > 0)
 

@@ -22,6 +22,13 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components, reverse_cuthill_mckee
 
+#: Items per block where the host's per-edge, per-entry and per-face arithmetic runs in blocks
+#: (:func:`squared_edge_lengths`, the face normals of ``metrics``, the ring heights of
+#: ``estimate``): each temporary then takes half a megabyte, stays in the cache and is reused,
+#: where whole arrays of millions of items would be fresh memory, whose first touch costs more
+#: than the arithmetic on it (docs/design.md §7).
+HOST_BLOCK = 1 << 16
+
 #: Vertex classes, as stored in :attr:`Topology.kind`.
 REGULAR = 0
 IRREGULAR = 1
@@ -540,14 +547,22 @@ def squared_edge_lengths(vertices, topo: Topology, scale=1.0) -> np.ndarray:
     """(E,) the squared lengths of the undirected edges of ``topo`` (``topo.edges()``) under
     the coordinates ``vertices``, each edge vector divided by ``scale`` first (a number, or one
     per edge: a divisor near the coordinates' size keeps the squares finite near the float64
-    limits)."""
+    limits). Coordinate by coordinate (gathers of contiguous 1-D arrays, a third of the time of
+    row gathers), ``HOST_BLOCK`` edges at a time."""
     a, b = topo.edges()
-    # coordinate by coordinate: gathers of contiguous 1-D arrays take a third of the time of
-    # row gathers at 2M edges
     X = np.ascontiguousarray(np.asarray(vertices, dtype=np.float64).T)
-    sq = np.square((X[0][a] - X[0][b]) / scale)
-    for x in X[1:]:
-        sq += np.square((x[a] - x[b]) / scale)
+    per_edge = np.ndim(scale) > 0
+    sq = np.empty(a.shape[0])
+    for lo in range(0, a.shape[0], HOST_BLOCK):
+        ia, ib, out = a[lo : lo + HOST_BLOCK], b[lo : lo + HOST_BLOCK], sq[lo : lo + HOST_BLOCK]
+        s = scale[lo : lo + HOST_BLOCK] if per_edge else scale
+        for j, x in enumerate(X):
+            d = x[ia] - x[ib]
+            d /= s
+            if j:
+                out += d * d
+            else:
+                np.multiply(d, d, out=out)
     return sq
 
 
