@@ -62,25 +62,42 @@ def test_outlier_mixture_fitted_to_a_sample_of_a_large_mesh_agrees_with_the_full
 
 
 def test_the_host_arithmetic_in_blocks_gives_the_values_of_one_block(monkeypatch):
-    # the face normals, edge lengths and ring heights run HOST_BLOCK items at a time; blocks of 7
-    # items (faces, edges, ring entries and rows split anywhere, valence-5 and -6 rows apart)
-    # must give the very values of a single block, so must the estimate and the guard's test
-    from warpframe.metrics import mean_edge_length, vertex_normals
+    # the face normals, edge lengths and ring heights run HOST_BLOCK items at a time; on two
+    # components of different size with two isolated vertices between them (per-edge divisors
+    # in the normalisation, empty rows), blocks of 7 faces and edges and single-vertex blocks of
+    # ring entries must give the very values of a single block, and those values must be the
+    # plain formulas': np.cross's area vectors and the corners' sums of them
+    from warpframe.metrics import _area_vectors, mean_edge_length, vertex_normals
 
-    V, F = icosphere(3)
+    A, FA = icosphere(3)
+    B, FB = torus(12, 8)
+    V = np.vstack([A, [[5.0, 0, 0], [6.0, 0, 0]], 1e3 * B + 4e3])
+    F = np.vstack([FA, FB + len(A) + 2])
     Vn = noisy(V, F, 0.2, ratio=0.1, amplitude=2.0)
     topo = build_topology(F, len(V))
 
     def values():
-        return (vertex_normals(Vn, F), mean_edge_length(Vn, topo), wf.estimate_noise(Vn, topology=topo),
-                residual_correlation(Vn, V, topo))
+        return (vertex_normals(Vn, F), _area_vectors(Vn, F), mean_edge_length(Vn, topo),
+                wf.estimate_noise(Vn, topology=topo), residual_correlation(Vn, V, topo))
 
     whole = values()
     for name in ("warpframe.topology", "warpframe.metrics", "warpframe.estimate"):
         monkeypatch.setattr(sys.modules[name], "HOST_BLOCK", 7)
     blocked = values()
-    np.testing.assert_array_equal(blocked[0], whole[0])
-    assert blocked[1:] == whole[1:]
+    for got, want in zip(blocked[:2], whole[:2]):
+        np.testing.assert_array_equal(got, want)
+    assert blocked[2:] == whole[2:]
+    W = np.ldexp(Vn, -np.frexp(np.max(np.abs(Vn)))[1])
+    np.testing.assert_array_equal(blocked[1], np.cross(W[F[:, 1]] - W[F[:, 0]], W[F[:, 2]] - W[F[:, 0]]))
+    sums = np.stack([np.bincount(F.T.ravel(), weights=np.tile(blocked[1][:, j], 3), minlength=len(V))
+                     for j in range(3)], axis=1)
+    lengths = np.linalg.norm(sums, axis=1, keepdims=True)
+    np.testing.assert_array_equal(blocked[0], np.divide(sums, lengths, out=np.zeros_like(sums), where=lengths > 0))
+    assert not np.any(blocked[0][len(A) : len(A) + 2])  # the isolated vertices have none
+    from warpframe.topology import squared_edge_lengths
+
+    with pytest.raises(ValueError, match="one divisor per edge"):
+        squared_edge_lengths(Vn, topo, np.ones(3))
 
 
 def test_the_levels_read_the_bilaplacian_rows_of_every_vertex_or_of_a_strided_sample(monkeypatch):

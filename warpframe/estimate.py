@@ -33,10 +33,10 @@ from dataclasses import asdict, dataclass, fields
 import numpy as np
 import scipy.sparse as sp
 
-from .metrics import mean_edge_length, squared_edge_lengths, vertex_normals
+from .metrics import mean_edge_length, vertex_normals
 from .model import component_normalization, normalize
 from .refine import umbrella
-from .topology import HOST_BLOCK, Topology, build_topology, validate_faces, validate_vertices
+from .topology import HOST_BLOCK, Topology, build_topology, squared_edge_lengths, validate_faces, validate_vertices
 
 #: Median absolute value of a standard normal variable.
 MAD_NORMAL = 0.6744897501960817
@@ -236,8 +236,8 @@ def _ring_median_heights(V, N, topo: Topology, unit: float) -> np.ndarray:
     units of ``unit`` (0 for an isolated vertex)."""
     deg, off = topo.valence, topo.offsets
     own = np.einsum("ij,ij->i", V, N)  # v·n_v, so that h_vk = v·n_v − k·n_v without gathering v
-    # k·n_v coordinate by coordinate (1-D gathers, a third of the time of row gathers), about
-    # HOST_BLOCK entries at a time; each row's normal and own height repeated over its entries
+    # k·n_v coordinate by coordinate (1-D gathers instead of row gathers and einsum), the rows of
+    # HOST_BLOCK / 8 vertices at a time; each row's normal and own height repeated over its entries
     X, U = np.ascontiguousarray(V.T), np.ascontiguousarray(N.T)
     h = np.empty(topo.n_entries)
     step = max(HOST_BLOCK // 8, 1)  # vertices per block

@@ -37,7 +37,7 @@ def face_normals(vertices, faces) -> np.ndarray:
     """(m, 3) unit face normals (zero for zero-area faces)."""
     V = np.asarray(vertices, dtype=np.float64)
     F = np.asarray(faces, dtype=np.int64)
-    c = _area_vectors(V, F)
+    c = np.ascontiguousarray(_area_vectors(V, F))  # rows of three, as the caller expects them
     nrm = np.linalg.norm(c, axis=1, keepdims=True)
     return np.divide(c, nrm, out=np.zeros_like(c), where=nrm > 0)
 

@@ -24,7 +24,7 @@ from scipy.sparse.csgraph import connected_components, reverse_cuthill_mckee
 
 #: Items per block where the host's per-edge, per-entry and per-face arithmetic runs in blocks
 #: (:func:`squared_edge_lengths`, the face normals of ``metrics``, the ring heights of
-#: ``estimate``): each temporary then takes half a megabyte, stays in the cache and is reused,
+#: ``estimate``): each temporary then takes a few megabytes at most and the allocator reuses it,
 #: where whole arrays of millions of items would be fresh memory, whose first touch costs more
 #: than the arithmetic on it (docs/design.md §7).
 HOST_BLOCK = 1 << 16
@@ -547,11 +547,13 @@ def squared_edge_lengths(vertices, topo: Topology, scale=1.0) -> np.ndarray:
     """(E,) the squared lengths of the undirected edges of ``topo`` (``topo.edges()``) under
     the coordinates ``vertices``, each edge vector divided by ``scale`` first (a number, or one
     per edge: a divisor near the coordinates' size keeps the squares finite near the float64
-    limits). Coordinate by coordinate (gathers of contiguous 1-D arrays, a third of the time of
-    row gathers), ``HOST_BLOCK`` edges at a time."""
+    limits). Coordinate by coordinate (gathers of contiguous 1-D arrays instead of row gathers),
+    ``HOST_BLOCK`` edges at a time."""
     a, b = topo.edges()
     X = np.ascontiguousarray(np.asarray(vertices, dtype=np.float64).T)
     per_edge = np.ndim(scale) > 0
+    if per_edge and np.shape(scale) != a.shape:
+        raise ValueError(f"Expected one divisor per edge ({a.shape[0]}) for 'scale', but got shape {np.shape(scale)}.")
     sq = np.empty(a.shape[0])
     for lo in range(0, a.shape[0], HOST_BLOCK):
         ia, ib, out = a[lo : lo + HOST_BLOCK], b[lo : lo + HOST_BLOCK], sq[lo : lo + HOST_BLOCK]
