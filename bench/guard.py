@@ -22,7 +22,7 @@ import argparse
 import numpy as np
 
 import warpframe as wf
-from warpframe.estimate import AUTO_RULE, rough_correlation
+from warpframe.estimate import AUTO_RULE
 from warpframe.solver import GUARD_SCREEN_TOL
 from auto_params import split_cells
 from common import md_table, model_name, write_json, write_report
@@ -33,8 +33,6 @@ CHOSEN = ("lam", "nu", "polish", "displacement")
 def cold_guard(dn, noisy) -> dict:
     """The guard as before: a cold solve to ``tol`` per strength, the same stopping rules."""
     pairs, last, runs, kept = 0, None, [], None
-    outliers = bool(AUTO_RULE.has_outliers(wf.estimate_noise(noisy, topology=dn.topology).outlier_ratio))
-    rough = rough_correlation(dn.topology)
     for i, s in enumerate(AUTO_RULE.guard_strengths()):
         r = dn.denoise(noisy, strength=s)
         params = tuple(r.params[k] for k in CHOSEN)
@@ -42,7 +40,8 @@ def cold_guard(dn, noisy) -> dict:
             break
         pairs, last, kept = pairs + r.operator_applications, params, r
         runs.append((s, r.residual_correlation))
-        if r.residual_correlation <= AUTO_RULE.keep_threshold(i, outliers, lambda: rough):
+        outliers = bool(AUTO_RULE.has_outliers(r.noise["outlier_ratio"]))  # the same estimate at every strength
+        if r.residual_correlation <= AUTO_RULE.keep_threshold(i, outliers, dn._rough_correlation):
             break
     return {"pairs": pairs, "runs": runs, "strength": runs[-1][0], "vertices": kept.vertices}
 

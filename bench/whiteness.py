@@ -29,7 +29,7 @@ import time
 import numpy as np
 
 import warpframe as wf
-from warpframe.estimate import AUTO_RULE, residual_correlation, rough_correlation
+from warpframe.estimate import AUTO_RULE, rough_correlation
 from auto_params import FAMILIES, SPLITS, cell_score, split_cells
 from common import RESULTS, md_table, model_name, write_json, write_report
 
@@ -49,15 +49,12 @@ def collect(split: str) -> None:
     for rel, V, F, dn, fam, _, noisy in split_cells(split):
         if rel not in rough:
             rough[rel] = rough_correlation(dn.topology)
-        outliers = bool(AUTO_RULE.has_outliers(wf.estimate_noise(noisy, topology=dn.topology).outlier_ratio))
-        cell = {"model": model_name(rel), "family": list(fam), "snr0": wf.snr(noisy, V),
-                "theta0": wf.normal_error(noisy, F, V), "rough": rough[rel], "outliers": outliers,
-                "runs": []}
-        for s in STRENGTHS:
-            out = dn.denoise(noisy, strength=s).vertices
-            cell["runs"].append([s, wf.snr(out, V), wf.normal_error(out, F, V),
-                                 residual_correlation(noisy, out, dn.topology)])
-        rows.append(cell)
+        results = [dn.denoise(noisy, strength=s) for s in STRENGTHS]  # each with its estimate and correlation
+        rows.append({"model": model_name(rel), "family": list(fam), "snr0": wf.snr(noisy, V),
+                     "theta0": wf.normal_error(noisy, F, V), "rough": rough[rel],
+                     "outliers": bool(AUTO_RULE.has_outliers(results[0].noise["outlier_ratio"])),
+                     "runs": [[s, wf.snr(r.vertices, V), wf.normal_error(r.vertices, F, V), r.residual_correlation]
+                              for s, r in zip(STRENGTHS, results)]})
         print(f"{rel} {fam}: {time.time() - t0:.0f} s", flush=True)
     write_json(out_name(split), rows)
 
