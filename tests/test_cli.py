@@ -270,6 +270,10 @@ def test_ctrl_c_at_any_moment_exits_130_with_one_line(tmp_path, delay):
         proc.kill()
         proc.communicate()
         pytest.fail(f"SIGINT at {delay} s was swallowed: the run was still going 90 s later")
+    if proc.returncode == 1 and "Fatal Python error: init_import_site" in err:
+        # the interpreter's own start-up: `site` (the virtual environment's .pth files) was still
+        # importing, and Python exits 1 with a fatal error there, before any of our code ran
+        pytest.xfail(f"SIGINT at {delay} s landed in Python's start-up (site), before warpframe was imported")
     if proc.returncode == -signal.SIGINT and "Traceback" in err and ", in main" not in err:
         # Python's own KeyboardInterrupt before warpframe.cli.main ran: in the interpreter's
         # start-up, in `import warpframe` (the package __init__, which `-m` and the console script
