@@ -291,6 +291,32 @@ def test_auto_picks_the_cpu_backend_the_committed_measurements_favour():
     assert warpframe.backends.resolve("auto", "cpu") == "warp"
 
 
+def test_auto_without_a_cuda_driver_leaves_warp_unloaded():
+    # "auto" probes for the CUDA driver library before importing Warp: without the library it
+    # picks a CPU backend with Warp never imported, and Warp, once loaded, agrees there is no CUDA
+    import json
+    import subprocess
+    import sys
+    import tempfile
+
+    code = """import json, sys
+from warpframe.backends import resolve, warp as wb
+present, name = wb._cuda_driver_present(), resolve("auto")
+loaded = "warp" in sys.modules
+print(json.dumps(dict(present=present, name=name, loaded=loaded, cuda=wb.cuda_available(),
+                      warp_cuda=wb._warp()[0].is_cuda_available())))"""
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tempfile.gettempdir(),
+                       timeout=300)
+    assert p.returncode == 0, p.stderr
+    got = json.loads(p.stdout)
+    assert got["cuda"] == got["warp_cuda"]
+    if not got["present"]:
+        assert not got["warp_cuda"], "Warp found CUDA where the driver probe found no library"
+        assert not got["loaded"] and got["name"] == ("opencl" if has_opencl() else "warp"), got
+    else:
+        assert got["loaded"] and got["name"] == ("warp" if got["cuda"] else "opencl" if has_opencl() else "warp")
+
+
 def _pd_states(mixed, backend, device, group, odd, fidelity, seed):
     """(topology, noisy input, model keywords, 7 step rows, [the backend's state, the oracle's]) of
     a primal-dual solve in float64 on the mixed mesh."""

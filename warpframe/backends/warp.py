@@ -9,6 +9,7 @@ configuration alone: its kernel module disables the backward pass for itself onl
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import importlib.util
 import os
 import sys
@@ -102,7 +103,28 @@ def kernel_module(layout: str):
     return sys.modules[name]
 
 
+def _cuda_driver_present() -> bool:
+    """Whether the CUDA driver library loads, looked for under the names that Warp's native
+    loader opens (warp/native/cuda_util.cpp, ``init_cuda_driver``). Without it there is no CUDA
+    device, and "auto" need not import and initialise Warp (1.7 s of a CLI run) to learn that."""
+    if sys.platform == "win32":
+        names = ("nvcuda.dll",)
+    elif sys.platform.startswith("linux"):
+        names = ("libcuda.so", "libcuda.so.1")
+    else:  # Warp has no CUDA driver elsewhere (macOS)
+        return False
+    for lib in names:
+        try:
+            ctypes.CDLL(lib)
+        except OSError:
+            continue
+        return True
+    return False
+
+
 def cuda_available() -> bool:
+    if "wp" not in _state and not _cuda_driver_present():
+        return False
     try:
         wp, _ = _warp()
     except ImportError:  # pragma: no cover
