@@ -55,20 +55,21 @@ def test_local_cluster_matches_serial_and_records_failure(collection, tmp_path):
         assert (serial / key).read_bytes() == (out / key).read_bytes(), key
 
 
-def test_rerun_recomputes_only_what_is_missing(collection, tmp_path):
+def test_rerun_recomputes_only_what_is_missing(collection, tmp_path, client):
+    # one cluster for the three runs: what is tested is which meshes each run recomputes
     out = tmp_path / "out"
     paths = [p for p in find_meshes(collection) if "corrupt" not in p.name]
-    first = denoise_many(paths, out, workers=1, input_root=collection)
+    first = denoise_many(paths, out, client, input_root=collection)
     assert all(r["status"] == "ok" and not r["skipped"] for r in first)
     (out / "a.ply").unlink()
-    second = denoise_many(paths, out, workers=1, input_root=collection)
+    second = denoise_many(paths, out, client, input_root=collection)
     recomputed = {r["key"] for r in second if not r["skipped"]}
     assert recomputed == {"a.ply"}
     assert all(r["status"] == "ok" for r in second)
     # a changed input is recomputed too (its hash no longer matches)
     V, F = icosphere(2)
     trimesh.Trimesh(V * 1.1, F, process=False).export(collection / "e.ply")
-    third = denoise_many(paths, out, workers=1, input_root=collection)
+    third = denoise_many(paths, out, client, input_root=collection)
     assert {r["key"] for r in third if not r["skipped"]} == {"e.ply"}
 
 

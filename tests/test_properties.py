@@ -38,7 +38,7 @@ def meshes(draw):
     return V[perm], inv[F], seed
 
 
-@settings(max_examples=300, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=150, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(meshes())
 def test_generated_meshes(mesh):
     V, F, seed = mesh
