@@ -10,6 +10,7 @@ import json
 import math
 import os
 import re
+import secrets
 import signal
 import tempfile
 import threading
@@ -471,13 +472,19 @@ def atomic_write(path, mode: str = "wb"):
     name ``path``, never the temporary file.
     """
     path = Path(path)
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    except OSError as exc:
-        raise OSError(exc.errno, exc.strerror, str(path)) from None
     with _sigterm_raises():
+        tmp = None
         try:
-            # mkstemp creates the file 0600; give it the mode a plain open() would (or the old file's)
+            # the name is known before the file exists, so that an interrupt at any moment after
+            # its creation finds it to remove (mkstemp's name is only known once it returns)
+            while True:
+                tmp = str(path.parent / f".{path.name}.{secrets.token_hex(4)}.tmp")
+                try:
+                    fd = os.open(tmp, os.O_RDWR | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o600)
+                    break
+                except FileExistsError:
+                    continue
+            # created 0600 (as mkstemp would); give it the mode a plain open() would (or the old file's)
             if path.exists():
                 perm = path.stat().st_mode & 0o7777
             else:
@@ -491,13 +498,17 @@ def atomic_write(path, mode: str = "wb"):
                 os.fsync(fh.fileno())
             os.replace(tmp, path)
         except OSError as exc:
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
+            _remove(tmp)
             raise _named(exc, path, tmp) from None
         except BaseException:
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
+            _remove(tmp)
             raise
+
+
+def _remove(tmp: str | None) -> None:
+    if tmp is not None:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
 
 
 # --------------------------------------------------------------------------- writers
