@@ -48,6 +48,10 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from warpframe.normal_filter import (bilateral_filter, bilateral_normals, edge_pairs, entry_rows, face_geometry,
+                                     mean_adjacent_distance, pair_matrix, spatial_weights, square_distances, unit_rows,
+                                     update_vertices)
+
 #: the reference's defaults (module docstring)
 BNF_DEFAULTS = {"normal_iterations": 20, "vertex_iterations": 10, "sigma_s": 1.0, "sigma_r": 0.35,
                 "neighbourhood": "vertex"}
@@ -111,80 +115,7 @@ class _Tables:
         self.ring.sort_indices()
         edge = off & (shared.data == 2) & (shared.row < shared.col)
         self.pairs = np.stack([shared.row[edge], shared.col[edge]], axis=1)
-        self.boundary = _boundary_vertices(F, n)
-
-
-def _boundary_vertices(F: np.ndarray, n: int) -> np.ndarray:
-    """(n,) bool: vertices of an edge that only one face has."""
-    e = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
-    uniq, count = np.unique(e, axis=0, return_counts=True)
-    out = np.zeros(n, dtype=bool)
-    out[uniq[count == 1].ravel()] = True
-    return out
-
-
-def _rows(M: sp.csr_matrix) -> np.ndarray:
-    """The row index of each stored entry of a CSR matrix."""
-    return np.repeat(np.arange(M.shape[0]), np.diff(M.indptr))
-
-
-# ---------------------------------------------------------------- shared steps
-
-
-def _unit(X: np.ndarray, fallback: np.ndarray) -> np.ndarray:
-    """Rows of ``X`` scaled to unit length; rows of zero length are taken from ``fallback``."""
-    length = np.linalg.norm(X, axis=1, keepdims=True)
-    return np.where(length > 0, X / np.where(length > 0, length, 1.0), fallback)
-
-
-def _square_distances(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
-    """Row-wise ``||x - y||²``."""
-    D = X - Y
-    return np.einsum("ij,ij->i", D, D)
-
-
-def _face_geometry(V: np.ndarray, F: np.ndarray):
-    """(unit normals, areas, centroids) of the faces; a zero-area face gets a zero normal."""
-    P = V[F]
-    cross = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0])
-    length = np.linalg.norm(cross, axis=1)
-    return _unit(cross, np.zeros_like(cross)), 0.5 * length, P.mean(axis=1)
-
-
-def _mean_adjacent_distance(C: np.ndarray, pairs: np.ndarray) -> float:
-    """Mean distance between the centroids of faces sharing an edge (the reference's unit of σ_s)."""
-    if not len(pairs):
-        raise ValueError("the mesh has no two faces sharing an edge")
-    return float(np.mean(np.linalg.norm(C[pairs[:, 0]] - C[pairs[:, 1]], axis=1)))
-
-
-def _spatial_weights(nb: sp.csr_matrix, A: np.ndarray, C: np.ndarray, sigma: float) -> np.ndarray:
-    """Per stored entry (i, j) of ``nb``: ``A_j exp(-||c_i - c_j||² / 2σ²)``."""
-    i, j = _rows(nb), nb.indices
-    return A[j] * np.exp(-0.5 * _square_distances(C[i], C[j]) / sigma**2)
-
-
-def _bilateral(nb: sp.csr_matrix, spatial: np.ndarray, guide: np.ndarray, N: np.ndarray, sigma_r: float):
-    """``n_i ← normalize(Σ_j w_ij exp(-||g_i - g_j||² / 2σ_r²) n_j)`` over the pattern of ``nb``."""
-    i, j = _rows(nb), nb.indices
-    w = spatial * np.exp(-0.5 * _square_distances(guide[i], guide[j]) / sigma_r**2)
-    W = sp.csr_matrix((w, nb.indices, nb.indptr), shape=nb.shape)
-    return _unit(W @ N, N)
-
-
-def _update_vertices(V: np.ndarray, F: np.ndarray, N: np.ndarray, vf: sp.csr_matrix, iterations: int,
-                     fixed: np.ndarray | None = None) -> np.ndarray:
-    """Sun et al. 2007: ``iterations`` Jacobi sweeps of ``x_i += 1/|F_i| Σ_f n_f n_f·(c_f - x_i)``,
-    written as ``(Σ_f n_f (n_f·c_f) - (Σ_f n_f n_fᵀ) x_i) / |F_i|``; ``fixed`` vertices stay."""
-    degree = np.asarray(vf.sum(axis=1)).ravel()
-    still = degree == 0 if fixed is None else (degree == 0) | fixed
-    scale = np.where(still, 0.0, 1.0 / np.maximum(degree, 1.0))[:, None]
-    S = (vf @ (N[:, :, None] * N[:, None, :]).reshape(-1, 9)).reshape(-1, 3, 3)
-    for _ in range(iterations):
-        C = V[F].mean(axis=1)
-        b = vf @ (N * np.sum(N * C, axis=1, keepdims=True))
-        V = V + scale * (b - np.matmul(S, V[:, :, None])[:, :, 0])
-    return V
+        self.boundary = edge_pairs(F, n)[1]
 
 
 # ---------------------------------------------------------------- bilateral normal filtering
@@ -202,15 +133,10 @@ def bilateral_normal_filtering(V, F, **params) -> np.ndarray:
     p = _resolve("bilateral_normal_filtering", BNF_DEFAULTS, params)
     V, F = _check_mesh(V, F)
     tables = _Tables(F, len(V))
-    N, A, C = _face_geometry(V, F)
-    nb = tables.ring
-    if p["neighbourhood"] == "edge":
-        edge = sp.csr_matrix((np.ones(len(tables.pairs)), tuple(tables.pairs.T)), shape=nb.shape)
-        nb = (edge + edge.T).tocsr()
-    spatial = _spatial_weights(nb, A, C, p["sigma_s"] * _mean_adjacent_distance(C, tables.pairs))
-    for _ in range(p["normal_iterations"]):
-        N = _bilateral(nb, spatial, N, N, p["sigma_r"])
-    return _update_vertices(V, F, N, tables.vf, p["vertex_iterations"], fixed=tables.boundary)
+    nb = tables.ring if p["neighbourhood"] == "vertex" else pair_matrix(tables.pairs, len(F))
+    return bilateral_filter(V, F, nb, tables.pairs, tables.vf, normal_iterations=p["normal_iterations"],
+                            vertex_iterations=p["vertex_iterations"], sigma_s=p["sigma_s"], sigma_r=p["sigma_r"],
+                            fixed=tables.boundary)
 
 
 # ---------------------------------------------------------------- guided mesh normal filtering
@@ -226,7 +152,7 @@ def _radius_neighbourhood(ring: sp.csr_matrix, C: np.ndarray, radius: float) -> 
     front = sp.identity(m, format="csr")
     while front.nnz:
         reach = (front @ step).tocoo()
-        near = _square_distances(C[reach.row], C[reach.col]) <= radius**2
+        near = square_distances(C[reach.row], C[reach.col]) <= radius**2
         keys = reach.row[near].astype(np.int64) * m + reach.col[near]
         new = keys[~np.isin(keys, known, assume_unique=True)]
         known = np.union1d(known, new)
@@ -250,7 +176,7 @@ class _Patches:
         count = np.diff(ring.indptr)
         self.size = count + 1
         self.padded = np.repeat(np.arange(m)[:, None], count.max(initial=0) + 1, axis=1)
-        self.padded[_rows(ring), np.arange(ring.nnz) - np.repeat(ring.indptr[:-1], count)] = ring.indices
+        self.padded[entry_rows(ring), np.arange(ring.nnz) - np.repeat(ring.indptr[:-1], count)] = ring.indices
         e = len(tables.pairs)
         sides = sp.csr_matrix((np.ones(2 * e), (tables.pairs.T.ravel(), np.tile(np.arange(e), 2))), shape=(m, e))
         inner = (self.members @ sides).tocsr()
@@ -290,7 +216,7 @@ def _edge_saliency(N: np.ndarray, pairs: np.ndarray, inner: sp.csr_matrix) -> np
 def _guidance_normals(N: np.ndarray, A: np.ndarray, tables: _Tables, patches: _Patches) -> np.ndarray:
     """Per face, the area-weighted mean normal of its most consistent candidate patch (least
     H = D · R)."""
-    mean = _unit(patches.members @ (A[:, None] * N), N)
+    mean = unit_rows(patches.members @ (A[:, None] * N), N)
     H = _max_normal_difference(N, patches.padded, patches.size) * _edge_saliency(N, tables.pairs, patches.inner)
     H = np.where(np.isnan(H), np.inf, H)  # D = 0 with R = inf: a flat patch without inner edge
     best = patches.padded[np.arange(len(N)), np.argmin(H[patches.padded], axis=1)]
@@ -312,16 +238,16 @@ def guided_normal_filtering(V, F, **params) -> np.ndarray:
     V, F = _check_mesh(V, F)
     tables = _Tables(F, len(V))
     patches = _Patches(tables)
-    _, _, C = _face_geometry(V, F)
+    _, _, C = face_geometry(V, F)
     if p["neighbourhood"] == "radius":
-        nb = _radius_neighbourhood(tables.ring, C, p["radius"] * _mean_adjacent_distance(C, tables.pairs))
+        nb = _radius_neighbourhood(tables.ring, C, p["radius"] * mean_adjacent_distance(C, tables.pairs))
     else:
         nb = patches.members
     for _ in range(p["normal_iterations"]):
-        N, A, C = _face_geometry(V, F)
-        spatial = _spatial_weights(nb, A, C, p["sigma_s"] * _mean_adjacent_distance(C, tables.pairs))
-        N = _bilateral(nb, spatial, _guidance_normals(N, A, tables, patches), N, p["sigma_r"])
-        V = _update_vertices(V, F, N, tables.vf, p["vertex_iterations"])
+        N, A, C = face_geometry(V, F)
+        spatial = spatial_weights(nb, A, C, p["sigma_s"] * mean_adjacent_distance(C, tables.pairs))
+        N = bilateral_normals(nb, spatial, _guidance_normals(N, A, tables, patches), N, p["sigma_r"])
+        V = update_vertices(V, F, N, tables.vf, p["vertex_iterations"])
     return V
 
 

@@ -553,7 +553,7 @@ def test_estimate_reports_the_noise_and_denoise_json_carries_it(work, tmp_path):
     line = run("estimate", noisy)
     assert line.returncode == 0 and "tangential share" in line.stdout
     stats = json.loads(run("denoise", noisy, "-o", tmp_path / "a.ply", "--json").stdout)
-    assert stats["auto"] == ["displacement", "lam", "nu", "polish"]
+    assert stats["auto"] == ["displacement", "lam", "normal_filter", "nu", "polish"]
     assert stats["noise_estimate"]["sigma"] == pytest.approx(est["sigma"])
     fixed = json.loads(run("denoise", noisy, "-o", tmp_path / "b.ply", "--json", "--no-auto").stdout)
     assert fixed["noise_estimate"] is None and fixed["auto"] is False and (fixed["lam"], fixed["nu"]) == (100.0, 6.0)

@@ -191,6 +191,16 @@ def test_rule_holds_weak_noise_closer_to_the_input():
     assert iso["displacement"] == "free" and AUTO_RULE.parameters(estimate(0.3))["displacement"] == "normal"
 
 
+def test_rule_filters_the_normals_from_its_level_or_with_outliers():
+    at = AUTO_RULE.normal_filter_sigma
+    k = AUTO_RULE.normal_filter_iterations
+    assert k > 0 and AUTO_RULE.sigma_floor < at < AUTO_RULE.full_polish_sigma
+    assert AUTO_RULE.parameters(estimate(at))["normal_filter"] == k
+    assert AUTO_RULE.parameters(estimate(0.99 * at))["normal_filter"] == 0
+    assert AUTO_RULE.parameters(estimate(0.99 * at, ratio=0.2))["normal_filter"] == k  # the outlier branch
+    assert AUTO_RULE.parameters(estimate(at), strength=0.5)["normal_filter"] == 0  # weakened by the guard
+
+
 def test_denoise_chooses_from_the_estimate_and_explicit_values_win():
     V, F = cad_part()
     X = noisy(V, F, 0.2, ratio=0.2, amplitude=1.0)
@@ -203,10 +213,10 @@ def test_denoise_chooses_from_the_estimate_and_explicit_values_win():
     assert (mixed.params["lam"], mixed.params["displacement"]) == (5.0, "free")
     left = AUTO_RULE.parameters(est, mixed.params["strength"])  # the guard may weaken what is left to it
     assert (mixed.params["nu"], mixed.params["polish"]) == (left["nu"], left["polish"])
-    assert auto.params["auto"] == ["displacement", "lam", "nu", "polish"]
-    assert mixed.params["auto"] == ["nu", "polish"]
+    assert auto.params["auto"] == ["displacement", "lam", "normal_filter", "nu", "polish"]
+    assert mixed.params["auto"] == ["normal_filter", "nu", "polish"] and auto.params["normal_filter"] > 0
     fixed = wf.denoise(X, F, auto=False)
-    assert fixed.noise is None and fixed.params["auto"] is False
+    assert fixed.noise is None and fixed.params["auto"] is False and fixed.params["normal_filter"] == 0
     assert (fixed.params["lam"], fixed.params["nu"], fixed.params["polish"]) == (SURFACE.lam, SURFACE.nu["l1+l2"],
                                                                                  SURFACE.polish)
     with pytest.raises(ValueError, match="strength"):

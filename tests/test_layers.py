@@ -14,7 +14,7 @@ LAYER = {
     "kernels": 0,
     "options": 1, "topology": 1, "meshes": 1,
     "model": 2,
-    "metrics": 3, "backends": 3,
+    "metrics": 3, "backends": 3, "normal_filter": 3,
     "refine": 4, "noise": 4, "frame": 4, "estimate": 4,
     "solver": 5,
     "api": 6, "io": 6, "render": 6,

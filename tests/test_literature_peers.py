@@ -15,6 +15,7 @@ import normal_filters as nf  # noqa: E402
 import warpframe as wf  # noqa: E402
 from warpframe.meshes import box, cad_part, tri_grid  # noqa: E402
 from warpframe.metrics import face_normals, mean_edge_length  # noqa: E402
+from warpframe.normal_filter import face_geometry, mean_adjacent_distance  # noqa: E402
 
 FILTERS = [nf.bilateral_normal_filtering, nf.guided_normal_filtering]
 
@@ -68,7 +69,7 @@ def test_gnf_keeps_box_edges_better_than_bnf():
 def test_guidance_is_exact_on_a_clean_box_away_from_corners():
     V, F = box(8)
     tables = nf._Tables(F, len(V))
-    N, A, _ = nf._face_geometry(V, F)
+    N, A, _ = face_geometry(V, F)
     G = nf._guidance_normals(N, A, tables, nf._Patches(tables))
     corner = (np.abs(np.abs(V) - 0.5) < 1e-9).all(axis=1)
     away = ~corner[F].any(axis=1)
@@ -81,7 +82,7 @@ def test_radius_neighbourhood_is_the_reference_breadth_first_search():
     V = noisy(V, F, sigma=0.3)
     tables = nf._Tables(F, len(V))
     C = V[F].mean(axis=1)
-    radius = 2.0 * nf._mean_adjacent_distance(C, tables.pairs)
+    radius = 2.0 * mean_adjacent_distance(C, tables.pairs)
     got = nf._radius_neighbourhood(tables.ring, C, radius)
     ring = tables.ring.tolil().rows
     for i in range(len(F)):
@@ -98,7 +99,10 @@ def test_bnf_keeps_the_boundary_like_the_reference():
     V, F = tri_grid(8, 8)
     X = noisy(V, F)
     out = nf.bilateral_normal_filtering(X, F)
-    boundary = nf._boundary_vertices(F, len(V))
+    E = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    edges, count = np.unique(E, axis=0, return_counts=True)
+    boundary = np.zeros(len(V), dtype=bool)
+    boundary[edges[count == 1].ravel()] = True  # the vertices of an edge that one face has
     np.testing.assert_array_equal(out[boundary], X[boundary])
     assert not np.allclose(out[~boundary], X[~boundary])
 
@@ -125,3 +129,19 @@ def test_bad_parameter_raises(fn, bad):
 def test_grids_use_known_parameters(defaults, grid):
     assert 6 <= len(grid) <= 12
     assert all(set(point) <= set(defaults) for point in grid)
+
+
+def test_the_library_normal_filtering_is_the_edge_neighbourhood_bilateral_filter():
+    # one implementation: warpframe.refine.filter_normals is the peer's filter over the faces
+    # that share an edge, with the reference's σ and sweeps and k normal iterations
+    from warpframe.refine import filter_normals
+    from warpframe.topology import build_topology
+
+    for V, F in (cad_part(10), tri_grid(10, 7)):  # closed, and with a rim that both hold
+        X = noisy(V, F, 0.3, seed=5)
+        topo = build_topology(F, len(V))
+        for k in (1, 2):
+            want = nf.bilateral_normal_filtering(X, F, neighbourhood="edge", normal_iterations=k)
+            got = filter_normals(X, topo, k)
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)  # the pairs in another order
+            assert not np.allclose(got, X)

@@ -1,4 +1,5 @@
-"""The stages after the solve: Taubin polish and the normal-only displacement (warpframe.refine)."""
+"""The stages after the solve: Taubin polish, the normal-only displacement and the normal
+filtering (warpframe.refine)."""
 
 import numpy as np
 import pytest
@@ -6,7 +7,8 @@ import pytest
 import warpframe as wf
 from warpframe.meshes import box, icosphere, torus, tri_grid
 from warpframe.metrics import folded_faces, mean_edge_length, vertex_normals
-from warpframe.refine import normal_displacement, taubin, umbrella, unfold
+from warpframe.normal_filter import edge_pairs
+from warpframe.refine import filter_normals, normal_displacement, taubin, umbrella, unfold
 from warpframe.topology import build_topology
 
 
@@ -101,15 +103,15 @@ def noisy_torus():
 
 def test_normal_displacement_beats_the_free_minimiser(noisy_torus):
     V, F, noisy = noisy_torus
-    free = wf.denoise(noisy, F, displacement="free", polish=0, unfold=False)
-    normal = wf.denoise(noisy, F, displacement="normal", polish=0, unfold=False)
+    free = wf.denoise(noisy, F, displacement="free", polish=0, unfold=False, normal_filter=0)
+    normal = wf.denoise(noisy, F, displacement="normal", polish=0, unfold=False, normal_filter=0)
     assert normal.params["displacement"] == "normal" and free.params["displacement"] == "free"
     # the regulariser evens out the sampling, which costs vertex accuracy: measured +8.2 dB
     assert wf.snr(normal.vertices, V) > wf.snr(free.vertices, V) + 3.0
     # the fast backends run the stage as a kernel on float32 positions in the solver's frame
     np.testing.assert_allclose(normal.vertices, normal_displacement(noisy, free.vertices, F), atol=1e-6)
     # the numpy backend runs this very function on the host in float64: the composition is exact
-    kw = dict(backend="numpy", polish=0, unfold=False, max_outer=5, strength=1.0)  # one solve each
+    kw = dict(backend="numpy", polish=0, unfold=False, max_outer=5, strength=1.0, normal_filter=0)  # one solve each
     free64 = wf.denoise(noisy, F, displacement="free", **kw)
     normal64 = wf.denoise(noisy, F, displacement="normal", **kw)
     np.testing.assert_allclose(normal64.vertices, normal_displacement(noisy, free64.vertices, F), atol=1e-12)
@@ -120,8 +122,8 @@ def test_polish_lowers_the_normal_error_on_a_fine_smooth_surface():
     # 80 x 40 torus the uniform umbrella shrinks thin tubes and a uniform polish loses.)
     V, F = icosphere(4)
     noisy, _ = wf.add_mixed_noise(V, F, impulse_ratio=0.2, sigma=0.2, amplitude=1.0, seed=3)
-    plain = wf.denoise(noisy, F, polish=0)
-    polished = wf.denoise(noisy, F, polish=5)
+    plain = wf.denoise(noisy, F, polish=0, normal_filter=0)
+    polished = wf.denoise(noisy, F, polish=5, normal_filter=0)
     assert polished.params["polish"] == 5
     assert wf.normal_error(polished.vertices, F, V) < wf.normal_error(plain.vertices, F, V) - 0.4
 
@@ -131,7 +133,10 @@ def test_polish_lowers_the_normal_error_on_a_fine_smooth_surface():
                                             ({"displacement": "tangent"}, ValueError, "displacement"),
                                             ({"sharpness": -1.0}, ValueError, "sharpness"),
                                             ({"sharpness": "high"}, TypeError, "sharpness"),
-                                            ({"displacement": 1}, TypeError, "displacement")])
+                                            ({"displacement": 1}, TypeError, "displacement"),
+                                            ({"normal_filter": -1}, ValueError, "normal_filter"),
+                                            ({"normal_filter": 1.5}, ValueError, "normal_filter"),
+                                            ({"normal_filter": True}, ValueError, "normal_filter")])
 def test_refine_parameter_validation(noisy_torus, kw, exc, match):
     V, F, noisy = noisy_torus
     with pytest.raises(exc, match=match):
@@ -173,3 +178,93 @@ def test_fold_guard_keeps_the_folds_of_the_input():
     topo = build_topology(F, len(V))
     assert folded_faces(noisy, F).any()
     np.testing.assert_array_equal(unfold(noisy, noisy, topo), noisy)
+
+
+# ------------------------------------------------------------------ normal filtering
+
+
+def test_normal_filtering_leaves_a_plane_and_its_rim_where_they_are():
+    # filtered normals of a plane are its normal, and the vertex update moves a vertex only
+    # along the normals of its faces, by its height over their centroids: 0 in the plane.
+    # The rim, and an isolated vertex, are held.
+    V, F = tri_grid(12, 9)
+    rng = np.random.default_rng(4)
+    V = np.vstack([V + np.c_[0.2 * rng.standard_normal((len(V), 2)), np.zeros(len(V))], [[5.0, 5.0, 5.0]]])
+    topo = build_topology(F, len(V))
+    out = filter_normals(V, topo, 3)
+    assert np.array_equal(out[:, 2], V[:, 2]) and np.array_equal(out[-1], V[-1])
+    assert np.array_equal(filter_normals(V, topo, 0), V)
+    # a bumpy patch: the interior moves, its rim and the isolated vertex do not
+    B = V.copy()
+    B[:-1, 2] = 0.3 * np.sin(B[:-1, 0]) * np.cos(B[:-1, 1]) + 0.05 * rng.standard_normal(len(B) - 1)
+    out = filter_normals(B, topo, 3)
+    rim = edge_pairs(F, len(V))[1]
+    assert rim.sum() == 2 * (12 + 9) and np.array_equal(out[rim], B[rim]) and np.array_equal(out[-1], B[-1])
+    assert np.all(np.any(out[:-1][~rim[:-1]] != B[:-1][~rim[:-1]], axis=1))
+
+
+def test_normal_filtering_lowers_the_normal_error_and_keeps_the_creases():
+    V, F = box(8)
+    X = wf.add_mixed_noise(V, F, impulse_ratio=0.0, sigma=0.1, amplitude=0.0, scale="edge", seed=2)[0]
+    topo = build_topology(F, len(V))
+    out = filter_normals(X, topo, 2)
+    assert wf.normal_error(out, F, V) < 0.6 * wf.normal_error(X, F, V)
+    assert wf.snr(out, V) > wf.snr(X, V)
+    # across the box's edges the faces come closer to right angles than the noisy input's (a
+    # plain mean of the normals, without the range weights, rounds them: |cos| 0.65 on average)
+    from warpframe.metrics import face_normals
+
+    pairs = edge_pairs(F, len(V))[0]
+    N0 = face_normals(V, F)
+    crease = np.abs(np.sum(N0[pairs[:, 0]] * N0[pairs[:, 1]], axis=1)) < 0.5
+    assert crease.sum() > 50
+
+    def crease_cos(Y):
+        N = face_normals(Y, F)
+        return np.abs(np.sum(N[pairs[crease, 0]] * N[pairs[crease, 1]], axis=1))
+
+    assert np.mean(crease_cos(out)) < 0.6 * np.mean(crease_cos(X)) and np.max(crease_cos(out)) < 0.35
+
+
+def test_edge_pairs_on_damaged_meshes(mixed):
+    # pairs of faces that share two vertices, from the (m, m) count of shared vertices, on a mesh
+    # with a bow-tie and an isolated vertex, and with a fin: an edge of three faces
+    import scipy.sparse as sp
+
+    V, F = mixed
+    E = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    edges, count = np.unique(E, axis=0, return_counts=True)
+    fin = np.array([[*edges[count == 2][0], len(V)]])  # a third face on an inner edge
+    for Vx, Fx in ((V, F), (np.vstack([V, [[9.0, 9.0, 9.0]]]), np.vstack([F, fin]))):
+        m, n = len(Fx), len(Vx)
+        fv = sp.csr_matrix((np.ones(3 * m), (np.repeat(np.arange(m), 3), Fx.ravel())), shape=(m, n))
+        shared = (fv @ fv.T).tocoo()
+        two = (shared.data == 2) & (shared.row < shared.col)
+        want = np.unique(np.stack([shared.row[two], shared.col[two]], axis=1), axis=0)
+        pairs, rim = edge_pairs(Fx, n)
+        assert np.array_equal(pairs, want)
+        E = np.sort(np.concatenate([Fx[:, [0, 1]], Fx[:, [1, 2]], Fx[:, [2, 0]]]), axis=1)
+        edges, count = np.unique(E, axis=0, return_counts=True)
+        want_rim = np.zeros(n, dtype=bool)
+        want_rim[edges[count == 1].ravel()] = True
+        assert np.array_equal(rim, want_rim)
+    assert {tuple(p) for p in pairs} >= {(a, len(Fx) - 1) for a in range(len(Fx) - 1) if set(Fx[a]) >= set(fin[0, :2])}
+
+
+def test_denoise_filters_the_normals_when_the_estimate_asks_and_not_when_told_not_to():
+    from warpframe.meshes import cad_part
+
+    V, F = cad_part(12)
+    X = wf.add_mixed_noise(V, F, impulse_ratio=0.1, sigma=0.2, amplitude=1.0, seed=0)[0]
+    auto = wf.denoise(X, F)
+    off = wf.denoise(X, F, normal_filter=0)
+    assert auto.params["normal_filter"] > 0 and off.params["normal_filter"] == 0
+    # with the solve's parameters given (the paper's model among them) the estimate is off, and so
+    # is the normal filtering
+    given = wf.denoise(X, F, lam=11.0, nu=2.0, polish=0, displacement="free")
+    assert given.params["auto"] is False and given.params["normal_filter"] == 0 and given.noise is None
+    assert wf.normal_error(auto.vertices, F, V) < wf.normal_error(off.vertices, F, V)
+    # the stage comes after the solve and the refine stages, on the same solve
+    topo = build_topology(F, len(V))
+    np.testing.assert_allclose(auto.vertices, filter_normals(off.vertices, topo, auto.params["normal_filter"]),
+                               rtol=0, atol=1e-12)

@@ -84,6 +84,9 @@ def _add_solver_options(p):
     g.add_argument("--displacement", default=None, choices=DISPLACEMENTS,
                    help="'normal': vertices move only along the denoised normals, keeping the input's sampling "
                         f"(default: from the noise estimate; with --no-auto {SURFACE.displacement})")
+    g.add_argument("--normal-filter", type=int, default=None,
+                   help="iterations of bilateral normal filtering after the other stages, the boundary held "
+                        "(default: from the noise estimate; with --no-auto 0)")
     g.add_argument("--unfold", default=None, action=argparse.BooleanOptionalAction,
                    help="the fold guard: no folded face that the input does not have (default off: it costs "
                         "sharp parts accuracy)")
@@ -104,8 +107,9 @@ def _add_solver_options(p):
     g.add_argument("--inner-iters", type=int, default=None,
                    help="iterations per outer iteration (default: 10 primal-dual, 5 'fast', 25 'paper')")
     g.add_argument("--auto", default=None, action=argparse.BooleanOptionalAction,
-                   help="choose --lam, --nu, --polish and --displacement (those not given) from the input's noise "
-                        "estimate ('warpframe estimate'); --no-auto takes the fixed defaults (default on)")
+                   help="choose --lam, --nu, --polish, --displacement and --normal-filter (those not given) from the "
+                        "input's noise estimate ('warpframe estimate'); --no-auto takes the fixed defaults "
+                        "(default on)")
     g.add_argument("--strength", type=_number, default=None,
                    help="with --auto: treat the noise as this many times its estimate; above 1 smooths more, "
                         "below 1 keeps more detail (default: 1, and when what it removes is structure rather than "
@@ -118,7 +122,7 @@ def _add_solver_options(p):
 #: The command-line options that are fields of warpframe.Options.
 _OPTION_ARGS = ("lam", "nu", "fidelity", "group", "odd_weight", "polish", "sharpness", "displacement", "unfold",
                 "backend", "device", "dtype", "tol", "max_outer", "inner_iters", "schedule", "auto", "strength",
-                "pin_boundary")
+                "pin_boundary", "normal_filter")
 
 
 def _solver_kwargs(args) -> dict:

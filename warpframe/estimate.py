@@ -463,7 +463,11 @@ class AutoRule:
       irregularity of a clean mesh's sampling, which reads up to 0.17), or when at least a
       fraction ``free_isolated`` of the vertices are isolated outliers whose offsets across the
       normal reach ``free_outlier_tangent`` times their heights (impulses in every direction,
-      which leave a tangential error that moving along the normals cannot undo); else ``"normal"``.
+      which leave a tangential error that moving along the normals cannot undo); else ``"normal"``;
+    - ``normal_filter_iterations`` of bilateral normal filtering after the other stages
+      (:func:`warpframe.refine.filter_normals`) from ``s ≥ normal_filter_sigma`` or with
+      outliers, else none: below that level what is left of the noise is finer than the detail
+      that the filter would round.
 
     The **whiteness guard** (:meth:`guard_strengths` and :meth:`keep_threshold`, applied by the
     Denoiser when the user leaves ``strength`` unset): what a denoiser removes from white noise
@@ -477,7 +481,9 @@ class AutoRule:
 
     The constants are fitted by ``bench/auto_params.py`` on a training split of models, seeds
     and noise families, and reported on the rest (``bench/results/auto_params.md``); the guard's
-    two thresholds by ``bench/whiteness.py`` (``bench/results/whiteness.md``).
+    two thresholds by ``bench/whiteness.py`` (``bench/results/whiteness.md``); the normal
+    filtering's level and iterations, on the same training split with the other choices fixed,
+    by ``bench/normal_stage.py`` (``bench/results/normal_stage.md``).
     """
 
     lam_log10_at_unit: float
@@ -497,12 +503,24 @@ class AutoRule:
     guard_halvings: int = 6
     sigma_floor: float = 0.02
     lam_range: tuple = (10.0, 1e5)
+    normal_filter_sigma: float = np.inf
+    normal_filter_iterations: int = 0
 
     def parameters(self, estimate: NoiseEstimate, strength: float = 1.0) -> dict:
-        """The keywords ``lam``, ``nu``, ``polish`` and ``displacement`` for ``estimate``;
-        ``strength`` > 1 treats the noise as that much stronger (smoother results), < 1 weaker."""
-        lam, nu, polish, free = self.choices({k: np.asarray(v) for k, v in estimate.as_dict().items()}, strength)
-        return {"lam": float(lam), "nu": float(nu), "polish": int(polish), "displacement": "free" if free else "normal"}
+        """The keywords ``lam``, ``nu``, ``polish``, ``displacement`` and ``normal_filter`` for
+        ``estimate``; ``strength`` > 1 treats the noise as that much stronger (smoother
+        results), < 1 weaker."""
+        e = {k: np.asarray(v) for k, v in estimate.as_dict().items()}
+        lam, nu, polish, free = self.choices(e, strength)
+        return {"lam": float(lam), "nu": float(nu), "polish": int(polish), "displacement": "free" if free else "normal",
+                "normal_filter": int(self.normal_filtering(e, strength))}
+
+    def normal_filtering(self, e: dict, strength: float = 1.0) -> np.ndarray:
+        """The iterations of normal filtering for the arrays of estimates ``e``, element by
+        element (as :meth:`choices`)."""
+        s = np.maximum(e["sigma"], self.sigma_floor) * strength
+        on = (s >= self.normal_filter_sigma) | self.has_outliers(e["outlier_ratio"])
+        return np.where(on, self.normal_filter_iterations, 0)
 
     def choices(self, e: dict, strength: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(λ, ν, polish, free displacement?) for the arrays of estimates ``e`` (the keys of
@@ -651,7 +669,7 @@ def automatic_field_estimate(values: np.ndarray, topology: Topology) -> FieldNoi
 AUTO_RULE = AutoRule(lam_log10_at_unit=1.75, lam_slope=-1.0, outlier_ratio=0.06, lam_outliers=30.0, nu_inliers=6.0,
                      nu_outliers=4.0, light_polish_sigma=0.05, full_polish_sigma=0.15, free_share=0.45,
                      free_tangential=0.2, free_isolated=0.01, free_outlier_tangent=0.45, max_residual_correlation=0.0,
-                     settle_fraction=0.5)
+                     settle_fraction=0.5, normal_filter_sigma=0.1, normal_filter_iterations=2)
 
 #: The fitted rule for functions on meshes (bench/results/field_params.md).
 FIELD_RULE = FieldRule(isolated_outliers=0.005, lam_inliers=3.0, nu_inliers=8.0, lam_outliers=0.001, nu_outliers=2.0)

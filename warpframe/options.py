@@ -4,12 +4,14 @@
 :func:`warpframe.denoise_field`, :class:`warpframe.Denoiser`, the CLI, the batch driver and the
 benchmarks read. A field left ``None`` takes its measured default when the options are
 resolved for a kind of input (:meth:`Options.resolve`). For surfaces with the ``"l1+l2"``
-fidelity, ``auto`` (on by default) first fills λ, ν, the polish and the displacement from the
-input's noise estimate (:mod:`warpframe.estimate`, docs/design.md §8), and for functions on
-meshes λ and ν from theirs; the fixed defaults below are what ``auto=False`` gives:
+fidelity, ``auto`` (on by default) first fills λ, ν, the polish, the displacement and the
+normal filtering from the input's noise estimate (:mod:`warpframe.estimate`, docs/design.md
+§8), and for functions on meshes λ and ν from theirs; the fixed defaults below are what
+``auto=False`` gives:
 
 - **surfaces** (vertex positions, ``"l1+l2"``): ω = 0, λ = 100, ν = 6, 8 polish steps of
-  sharpness 8, normal displacement (``bench/results/defaults.md``, docs/design.md §5);
+  sharpness 8, normal displacement, no normal filtering (``bench/results/defaults.md``,
+  docs/design.md §5);
 - **the paper's model** (fields, and the ``"l1"``/``"l2"`` fidelities on surfaces): λ = 11,
   ν = 2 (0.005 for ``"l2"``), ω = 1 for fields (docs/design.md §2).
 """
@@ -28,8 +30,13 @@ DISPLACEMENTS = ("normal", "free")
 BACKEND_CHOICES = ("auto", "warp", "opencl", "numpy")
 DTYPE_CHOICES = ("float32", "float64")
 KINDS = ("surface", "field")
-#: The fields that the noise estimate fills when ``auto`` is on (warpframe.estimate.AutoRule).
-AUTO_FIELDS = ("lam", "nu", "polish", "displacement")
+#: The fields of the solve and its refine stages that the noise estimate fills when ``auto`` is
+#: on (warpframe.estimate.AutoRule); leaving one of them ``None`` is what turns the estimate on.
+AUTO_SOLVE_FIELDS = ("lam", "nu", "polish", "displacement")
+#: Every field that the estimate fills: those, and the normal filtering after the whiteness
+#: guard, which alone does not turn the estimate on (given λ, ν, polish and displacement, as
+#: the paper's model is, it stays at its fixed default 0).
+AUTO_FIELDS = AUTO_SOLVE_FIELDS + ("normal_filter",)
 #: The same for functions on meshes (warpframe.estimate.FieldRule).
 AUTO_FIELD_FIELDS = ("lam", "nu")
 
@@ -45,6 +52,7 @@ class ModelDefaults:
     sharpness: float = 0.0
     displacement: str = "free"
     unfold: bool = False
+    normal_filter: int = 0
 
     def keywords(self, fidelity: str = "l1+l2") -> dict:
         """The model keywords ``lam``, ``nu`` and ``odd_weight`` of these defaults."""
@@ -239,6 +247,10 @@ class Options:
         Exponent p of the polish's neighbour weights ``max(n_i·n_j, 0)^p`` (0: uniform).
     displacement : {"normal", "free"}, optional
         ``"normal"`` keeps only each vertex's motion along the denoised normal (surfaces only).
+    normal_filter : int ≥ 0, optional
+        Iterations of bilateral normal filtering after the other stages (surfaces only;
+        :func:`warpframe.refine.filter_normals`): the face normals are filtered over the faces
+        that share an edge, and the vertices moved to fit them, the boundary held.
     unfold : bool, optional
         The fold guard (surfaces only; default off): the result gets no folded face that the
         input does not have (:func:`warpframe.refine.unfold`). Off by default because it costs
@@ -264,7 +276,8 @@ class Options:
     normalize : bool
         Solve in the normalised frame (docs/design.md §2).
     auto : bool
-        With the ``"l1+l2"`` fidelity: derive λ, ν, the polish and the displacement (surfaces),
+        With the ``"l1+l2"`` fidelity: derive λ, ν, the polish, the displacement and the normal
+        filtering (surfaces),
         or λ and ν (functions, with ``normalize``), that are left ``None`` from the input's noise
         estimate (default on). ``False`` gives the fixed defaults of the module docstring.
     strength : float > 0, optional
@@ -286,6 +299,7 @@ class Options:
     displacement: str | None = None
     unfold: bool | None = None
     pin_boundary: bool = False
+    normal_filter: int | None = None
     backend: str = "auto"
     device: object = None
     dtype: object = None
@@ -325,6 +339,7 @@ class Options:
             displacement=check_choice(pick(self.displacement, d.displacement), DISPLACEMENTS, "displacement"),
             unfold=check_flag(pick(self.unfold, d.unfold), "unfold"),
             pin_boundary=check_flag(self.pin_boundary, "pin_boundary"),
+            normal_filter=check_count(pick(self.normal_filter, d.normal_filter), "normal_filter", minimum=0),
             backend=check_choice(self.backend, BACKEND_CHOICES, "backend"),
             device=self.device,
             dtype=self.dtype,
@@ -344,13 +359,13 @@ class Options:
     def automatic(self, kind: str) -> bool:
         """Whether the noise estimate chooses the parameters for ``kind``: ``auto`` on, the
         ``"l1+l2"`` fidelity, and at least one of the parameters it fills left ``None`` (for a
-        surface λ, ν, polish, displacement; for a field λ and ν, with ``normalize`` on)."""
+        surface λ, ν, polish, displacement, normal filtering; for a field λ and ν, with ``normalize`` on)."""
         check_choice(kind, KINDS, "kind")
         if not (check_flag(self.auto, "auto") and self.fidelity == "l1+l2"):
             return False
         if kind == "field":
             return bool(self.normalize) and any(getattr(self, k) is None for k in AUTO_FIELD_FIELDS)
-        return any(getattr(self, k) is None for k in AUTO_FIELDS)
+        return any(getattr(self, k) is None for k in AUTO_SOLVE_FIELDS)
 
     def model(self) -> dict:
         """The keywords of :func:`warpframe.energy` that define the minimised model."""

@@ -1,4 +1,4 @@
-"""Two optional stages after the variational solve, for vertex positions (beyond the paper).
+"""Optional stages after the variational solve, for vertex positions (beyond the paper).
 
 - **polish**: a few Taubin λ|μ iterations (λ = 0.5, μ = −0.53), the non-shrinking low-pass of
   Taubin (1995), over feature-aware umbrella weights ``w_ij = max(n_i·n_j, 0)^p`` from the
@@ -12,8 +12,14 @@
   moves per-vertex attributes off the points they belong to; noise from a scanner, and the
   paper's noise model, act along the normal. With this stage the sampling of the input surface
   is kept.
+- **normal filtering** (:func:`filter_normals`, after the other stages): a few iterations of
+  bilateral normal filtering (Zheng et al. 2011) over the faces that share an edge, then the
+  vertex update of Sun et al. (2007) with the boundary held (:mod:`warpframe.normal_filter`).
+  What the ℓ1 model leaves of the noise is a small, nearly flat roughness of the face normals;
+  two iterations of the range-weighted mean remove it without crossing the creases, whose
+  normals differ by far more than the range σ (docs/design.md §5). Host only, in float64.
 
-Both stages are O(n), here on the host in float64 (SciPy sparse): the numpy backend's path, and
+The first two stages are O(n), here on the host in float64 (SciPy sparse): the numpy backend's path, and
 the oracle of the kernels that the fast backends run instead (``DeviceSolver.refined``,
 docs/design.md §5). They are measured against the plain model in ``bench/results/quality.md``.
 """
@@ -25,12 +31,19 @@ import scipy.sparse as sp
 
 from .metrics import folded_faces, vertex_normals
 from .model import power_squarings
+from .normal_filter import bilateral_filter, edge_pairs, pair_matrix, vertex_faces
 from .topology import BOUNDARY, Topology
 
 TAUBIN_LAMBDA = 0.5
 TAUBIN_MU = -0.53
 #: Rounds of the fold guard's local averaging before it falls back on the input's positions.
 UNFOLD_ROUNDS = 10
+#: The normal filtering's range σ (on ``||n_i - n_j||``), spatial σ (in mean distances between
+#: the centroids of faces that share an edge) and vertex-update sweeps: the defaults of the
+#: bilateral filter's reference implementation (bench/normal_filters.py says where they are).
+NORMAL_FILTER_SIGMA_R = 0.35
+NORMAL_FILTER_SIGMA_S = 1.0
+NORMAL_FILTER_SWEEPS = 10
 
 
 def umbrella(topo: Topology, normals: np.ndarray | None = None, sharpness: float = 0.0) -> sp.csr_matrix:
@@ -99,6 +112,26 @@ def refine(S_noisy: np.ndarray, S: np.ndarray, topo: Topology, *, polish: int, s
     if unfold_folds:
         X = unfold(S_noisy, X, topo)
     return X
+
+
+def filter_normals(S: np.ndarray, topo: Topology, iterations: int) -> np.ndarray:
+    """``iterations`` of bilateral normal filtering over the faces that share an edge, then
+    :data:`NORMAL_FILTER_SWEEPS` sweeps of the vertex update that fits the mesh to the filtered
+    normals; the vertices of open boundaries (an edge of one face) and isolated ones do not
+    move. The spatial σ is in each component's own unit (its mean distance between the
+    centroids of edge-adjacent faces), so that a component comes out as it would alone.
+    Returns (n, 3) float64 (a copy of ``S`` when there is nothing to filter)."""
+    X = np.array(S, dtype=np.float64)
+    F = topo.faces
+    if iterations <= 0 or len(F) == 0:
+        return X
+    pairs, rim = edge_pairs(F, topo.n_vertices)
+    if not len(pairs):
+        return X
+    return bilateral_filter(X, F, pair_matrix(pairs, len(F)), pairs, vertex_faces(F, topo.n_vertices),
+                            normal_iterations=iterations, vertex_iterations=NORMAL_FILTER_SWEEPS,
+                            sigma_s=NORMAL_FILTER_SIGMA_S, sigma_r=NORMAL_FILTER_SIGMA_R, fixed=rim,
+                            face_component=topo.components()[1][F[:, 0]])
 
 
 def unfold(S_noisy: np.ndarray, S: np.ndarray, topo: Topology, rounds: int = UNFOLD_ROUNDS) -> np.ndarray:

@@ -29,8 +29,8 @@ from .estimate import (AUTO_RULE, FIELD_RULE, automatic_estimate, automatic_fiel
                        rough_correlation)
 from .metrics import surface_changes
 from .model import component_normalization, denormalize, field_normalization, normalize
-from .options import RESIDUAL_TOL, SCHEDULES, Options, Schedule, check_positive, fidelity_weights
-from .refine import TAUBIN_LAMBDA, TAUBIN_MU, refine, unfold
+from .options import AUTO_SOLVE_FIELDS, RESIDUAL_TOL, SCHEDULES, Options, Schedule, check_positive, fidelity_weights
+from .refine import TAUBIN_LAMBDA, TAUBIN_MU, filter_normals, refine, unfold
 from .topology import Topology, build_topology, validate_vertices
 
 __all__ = ["DenoiseResult", "Denoiser", "DivergenceError", "SCHEDULES", "Schedule", "denoise", "denoise_field"]
@@ -89,7 +89,8 @@ class DenoiseResult:
         when it chose none: ``auto=False``, every one of them given, another fidelity, or a
         mesh too small to estimate).
     residual_correlation : float or None
-        Surfaces: :func:`warpframe.estimate.residual_correlation` of what the denoise removed.
+        Surfaces: :func:`warpframe.estimate.residual_correlation` of what the solve that the
+        whiteness guard kept, with its refine stages, removed (the normal filtering comes after).
     solves : int
         Surfaces: the solves run, the whiteness guard's repeats included (``params["strength"]``
         is that of the last, the one returned); the statistics other than ``operator_applications``
@@ -162,7 +163,8 @@ def _params(opts: Options, kind: str) -> dict:
            "inner_iters": opts.schedule.inner_iters}
     if kind == "surface":
         out.update(polish=opts.polish, sharpness=opts.sharpness, displacement=opts.displacement, unfold=opts.unfold,
-                   pin_boundary=opts.pin_boundary, strength=opts.strength)  # "auto": Denoiser.denoise
+                   pin_boundary=opts.pin_boundary, normal_filter=opts.normal_filter,
+                   strength=opts.strength)  # "auto": Denoiser.denoise
     return out
 
 
@@ -452,17 +454,18 @@ class Denoiser:
         # the gap GUARD_SCREEN_TOL, and the one kept is then finished to ``tol``. The first
         # solve, which most inputs keep, runs to ``tol`` at once (screening it would refine
         # twice).
-        pairs, solves, used, last, warm, tried = 0, 0, None, None, None, None
+        pairs, solves, used, last, last_solve, warm, tried = 0, 0, None, None, None, None, None
         outliers = noise is not None and bool(AUTO_RULE.has_outliers(noise.outlier_ratio))
         for i, strength in enumerate(strengths):
             chosen = {} if strength is None else AUTO_RULE.parameters(noise, strength)
             left = {k: v for k, v in chosen.items() if getattr(given, k) is None}
-            if solves and left == last:
+            solve = {k: v for k, v in left.items() if k in AUTO_SOLVE_FIELDS}  # the normal filter comes after
+            if solves and solve == last_solve:
                 break
             tried = given.filled(chosen)
             screen = GUARD_SCREEN_TOL if 0 < i < len(strengths) - 1 else 0.0
             res, warm = self._surface_once(V, frame, tried, progress, callback, warm, screen)
-            solves, used, last = solves + 1, strength, left
+            solves, used, last, last_solve = solves + 1, strength, left, solve
             pairs += res.operator_applications
             res.residual_correlation = residual_correlation(V, res.vertices, self.topology, frame=frame)
             keep_at = AUTO_RULE.keep_threshold(i, outliers, self._rough_correlation)
@@ -475,6 +478,11 @@ class Denoiser:
             pairs += res.operator_applications - screened
             res.residual_correlation = residual_correlation(V, res.vertices, self.topology, frame=frame)
         res.solves, res.operator_applications = solves, pairs
+        kept = tried.resolve("surface")
+        if kept.normal_filter:  # after the guard, which judges the solve and its refine stages (no fold guard)
+            res.vertices = filter_normals(res.vertices, self.topology, kept.normal_filter)
+            if kept.unfold:
+                res.vertices = unfold(V, res.vertices, self.topology)
         res.noise = None if noise is None else noise.as_dict()
         res.params["auto"] = sorted(last) if last else False
         res.params["strength"] = given.strength if noise is None else used
@@ -494,12 +502,13 @@ class Denoiser:
         stages = {"polish": opts.polish, "sharpness": opts.sharpness, "displacement": opts.displacement,
                   "pin_boundary": opts.pin_boundary}
         on_device = getattr(warm.state, "refined", None)  # the fast backends run the stages as kernels
+        last = opts.unfold and not opts.normal_filter  # else the fold guard runs after the normal filter
         if on_device is None or not opts.normalize or not (opts.polish or opts.displacement == "normal"
                                                              or opts.pin_boundary):
-            res.vertices = refine(V, res.vertices, self.topology, **stages, unfold_folds=opts.unfold)
+            res.vertices = refine(V, res.vertices, self.topology, **stages, unfold_folds=last)
         else:  # in the solver's frame, where the working precision holds the positions well
             res.vertices = V + on_device(**stages, lam=TAUBIN_LAMBDA, mu=TAUBIN_MU) * res.model["frame"][1]
-            if opts.unfold:
+            if last:
                 res.vertices = unfold(V, res.vertices, self.topology)
         return res, warm
 
@@ -614,10 +623,11 @@ class _Tables:
 def denoise(vertices, faces, options: Options | None = None, *, progress: bool = False, callback=None,
             **overrides) -> DenoiseResult:
     """Denoise vertex positions with the ℓ1+ℓ2 wavelet-frame model (paper eq. 6), by default
-    without its first-difference rows, with λ, ν, the polish and the displacement chosen from
-    the input's noise estimate (``auto``; docs/design.md §8), and followed by the refine stages
-    (``odd_weight=1, lam=11, nu=2, polish=0, displacement="free", unfold=False`` is the paper's
-    model).
+    without its first-difference rows, with λ, ν, the polish, the displacement and the normal
+    filtering chosen from the input's noise estimate (``auto``; docs/design.md §8), and followed
+    by the refine stages (``odd_weight=1, lam=11, nu=2, polish=0, displacement="free",
+    unfold=False`` is the paper's model: with those four given, the estimate is off and so is the
+    normal filtering).
 
     .. math::
 
@@ -645,7 +655,8 @@ def denoise(vertices, faces, options: Options | None = None, *, progress: bool =
         the whiteness guard, which halves it, when what strength 1 removed is structure, until
         the removed part is mostly rough; a given strength is used as it is),
         ``fidelity``, ``group``, ``odd_weight`` (default 0), ``sharpness`` (8), ``unfold``,
-        ``pin_boundary``, ``backend``, ``device``, ``dtype`` (working precision of the fast
+        ``pin_boundary``, ``normal_filter`` (default: from the estimate; 0 without it),
+        ``backend``, ``device``, ``dtype`` (working precision of the fast
         backends, default float32; NumPy is float64), ``tol``, ``max_outer``,
         ``inner_iters``, ``schedule``, ``normalize``.
 

@@ -1,0 +1,159 @@
+"""Fit the normal filtering after the solve (warpframe.refine.filter_normals) on the training split.
+
+    python bench/normal_stage.py collect   # every training cell: the automatic denoise, then 0-4 iterations
+    python bench/normal_stage.py fit       # the rule's level and iterations, from the stored cells
+
+The cells are those of ``auto_params.SPLITS["train"]`` (six models, 21 noise families, seed 11).
+Each is denoised with the automatic parameters and the normal filtering off (``normal_filter=0``:
+the fitted λ, ν, polish, displacement and the whiteness guard as they are), and the result then
+filtered with 1-4 iterations (and with 2 over the reference's vertex neighbourhood) and scored
+against the clean model (``auto_params.cell_score``: SNR gain plus θ gain in dB, losses against
+the input counted three times). ``fit`` tries the rule
+"``k`` iterations when the estimate's level times the strength the guard kept reaches ``σ_f``,
+or when it takes the outlier branch" (``AutoRule.normal_filtering``) for every ``k`` and ``σ_f``.
+It keeps a ``k`` only when none of its levels leaves a training cell worse than its input (a
+margin for noise the training split does not have: more iterations start to lose at the lower
+levels first), and among the rules of those ``k`` the best mean score, a tie going to the higher
+level, which filters fewer inputs. The held-out cells of ``bench/matrix.py`` report the result
+against the peers.
+Writes bench/results/normal_stage.{json,md}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+
+import numpy as np
+
+import warpframe as wf
+from auto_params import cell_score, split_cells
+from common import RESULTS, md_table, model_name, write_json, write_report
+from normal_filters import bilateral_normal_filtering
+from warpframe.estimate import AUTO_RULE
+from warpframe.refine import filter_normals
+
+ITERATIONS = (0, 1, 2, 3, 4)
+LEVELS = (0.05, 0.08, 0.1, 0.15, 0.2, 0.3, np.inf)  # σ_f; inf: only with outliers
+VERTEX_ITERATIONS = 2  # compared over the reference's vertex neighbourhood, on every cell
+
+
+def collect() -> None:
+    rows, t0 = [], time.time()
+    for rel, V, F, dn, fam, amp, noisy in split_cells("train"):
+        res = dn.denoise(noisy, normal_filter=0)
+        cell = {"model": model_name(rel), "direction": fam[0], "sigma": fam[1], "ratio": fam[2],
+                "snr0": wf.snr(noisy, V), "theta0": wf.normal_error(noisy, F, V), "estimate": res.noise,
+                "strength": res.params["strength"], "results": []}
+        for k in ITERATIONS:
+            out = filter_normals(res.vertices, dn.topology, k)
+            cell["results"].append([k, wf.snr(out, V), wf.normal_error(out, F, V)])
+        # the same 2 iterations over the reference's neighbourhood (faces that share a vertex)
+        out = bilateral_normal_filtering(res.vertices, F, normal_iterations=VERTEX_ITERATIONS)
+        cell["vertex_neighbourhood"] = [VERTEX_ITERATIONS, wf.snr(out, V), wf.normal_error(out, F, V)]
+        rows.append(cell)
+        print(f"{rel} {fam}: {time.time() - t0:.0f} s", flush=True)
+    write_json("normal_stage.json", {"cells": rows})
+
+
+def chosen(cells, rule) -> list[int]:
+    """The iterations ``rule`` picks for each stored cell."""
+    out = []
+    for c in cells:
+        e = {k: np.asarray(v) for k, v in c["estimate"].items()} if c["estimate"] else None
+        out.append(0 if e is None else int(rule.normal_filtering(e, c["strength"] or 1.0)))
+    return out
+
+
+def evaluate(cells, picks) -> dict:
+    """Total score, cells better on both SNR and θ than without the stage, worse on both, and
+    worse than the input."""
+    base = {"score": 0.0, "better": 0, "worse": 0, "worse_than_input": 0}
+    for c, k in zip(cells, picks):
+        _, snr, theta = c["results"][k]
+        _, s0, t0 = c["results"][0]
+        base["score"] += cell_score(c, snr, theta)
+        base["better"] += int(k > 0 and snr > s0 and theta < t0)
+        base["worse"] += int(k > 0 and snr < s0 and theta > t0)
+        base["worse_than_input"] += int(snr < c["snr0"] or theta > c["theta0"])
+    return base
+
+
+def neighbourhoods(cells) -> str:
+    """On every cell, the same iterations over edge and over vertex neighbours, each against no filtering."""
+    rows = []
+    for name, res in (("edge (the stage)", [c["results"][VERTEX_ITERATIONS] for c in cells]),
+                      ("vertex (the reference's)", [c["vertex_neighbourhood"] for c in cells])):
+        base = [c["results"][0] for c in cells]
+        better = sum(r[1] > b[1] and r[2] < b[2] for r, b in zip(res, base))
+        worse = sum(r[1] < b[1] and r[2] > b[2] for r, b in zip(res, base))
+        below = sum(r[1] < c["snr0"] or r[2] > c["theta0"] for r, c in zip(res, cells))
+        rows.append([name, VERTEX_ITERATIONS, better, worse, below,
+                     f"{np.mean([cell_score(c, r[1], r[2]) for r, c in zip(res, cells)]):.3f}"])
+    return md_table(["neighbours", "iterations", "better on both", "worse on both", "worse than input",
+                     "mean score"], rows)
+
+
+def fit() -> None:
+    cells = json.loads((RESULTS / "normal_stage.json").read_text())["cells"]
+    rows, best, top = [], None, None
+    for k in ITERATIONS[1:]:
+        row = []
+        for level in LEVELS:
+            rule = dataclasses.replace(AUTO_RULE, normal_filter_sigma=level, normal_filter_iterations=k)
+            ev = evaluate(cells, chosen(cells, rule))
+            rows.append([k, f"{level:g}", f"{ev['score'] / len(cells):.3f}", ev["better"], ev["worse"],
+                         ev["worse_than_input"]])
+            row.append((ev, k, level))
+            if top is None or ev["score"] > top[0]["score"]:
+                top = (ev, k, level)
+        if all(ev["worse_than_input"] == 0 for ev, _, _ in row):
+            for cand in row:  # levels ascending: >= hands a tie to the higher level
+                if best is None or cand[0]["score"] >= best[0]["score"]:
+                    best = cand
+    off = evaluate(cells, [0] * len(cells))
+    ev, k, level = best
+    shipped = evaluate(cells, chosen(cells, AUTO_RULE))
+    lines = [
+        __doc__.split("\n\n", 2)[2].strip(), "",
+        f"Training cells: {len(cells)}. Without the stage: mean score {off['score'] / len(cells):.3f}, "
+        f"{off['worse_than_input']} cells worse than the input.", "",
+        f"**Fitted:** {k} iterations from σ_f = {level:g} (or with outliers): mean score "
+        f"{ev['score'] / len(cells):.3f}, better on both SNR and θ than without the stage in {ev['better']} "
+        f"cells, worse on both in {ev['worse']}, worse than the input in {ev['worse_than_input']}. (The best "
+        f"score of all, without the margin: {top[1]} iterations from σ_f = {top[2]:g}, "
+        f"{top[0]['score'] / len(cells):.3f}, worse on both in {top[0]['worse']} cells.)", "",
+        f"**Shipped** (`AUTO_RULE`: {AUTO_RULE.normal_filter_iterations} iterations from σ_f = "
+        f"{AUTO_RULE.normal_filter_sigma:g}): mean score {shipped['score'] / len(cells):.3f}, better in "
+        f"{shipped['better']}, worse in {shipped['worse']}, worse than the input in {shipped['worse_than_input']}.",
+        "", "## Edge against vertex neighbours", "",
+        neighbourhoods(cells), "", "## Every rule tried", "",
+        md_table(["iterations", "σ_f", "mean score", "better on both", "worse on both", "worse than input"], rows),
+        "", "## Per model, the shipped rule", "",
+    ]
+    picks = chosen(cells, AUTO_RULE)
+    per = []
+    for m in dict.fromkeys(c["model"] for c in cells):
+        sel = [(c, p) for c, p in zip(cells, picks) if c["model"] == m]
+        d_snr = np.mean([c["results"][p][1] - c["results"][0][1] for c, p in sel])
+        d_theta = np.mean([c["results"][p][2] - c["results"][0][2] for c, p in sel])
+        e = evaluate([c for c, _ in sel], [p for _, p in sel])
+        per.append([m, len(sel), sum(p > 0 for _, p in sel), f"{d_snr:+.2f}", f"{d_theta:+.2f}", e["better"],
+                    e["worse"]])
+    lines.append(md_table(["model", "cells", "filtered", "mean ΔSNR (dB)", "mean Δθ (°)", "better on both",
+                           "worse on both"], per))
+    write_report("normal_stage.md", "Normal filtering after the solve: the rule fitted on the training split", lines)
+    print("\n".join(lines))
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("step", choices=("collect", "fit"))
+    a = ap.parse_args()
+    collect() if a.step == "collect" else fit()
+
+
+if __name__ == "__main__":
+    main()

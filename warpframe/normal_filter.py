@@ -1,0 +1,152 @@
+"""Bilateral filtering of face normals, and the vertex update that fits a mesh to filtered normals.
+
+- **Bilateral normal filtering** (Zheng, Fu, Au, Tai, IEEE TVCG 2011, local scheme): each face
+  normal becomes the normalised sum over its neighbour faces j of
+  ``A_j exp(-||c_i - c_j||² / 2σ_s²) exp(-||n_i - n_j||² / 2σ_r²) n_j`` (areas A, centroids c
+  and the spatial weights of the mesh the filter starts from).
+- **Vertex update** (Sun, Rosin, Martin, Langbein, IEEE TVCG 2007): Jacobi sweeps of
+  ``x_i += 1/|F_i| Σ_{f∈F_i} n_f (n_f · (c_f - x_i))``, centroids refreshed every sweep.
+
+:func:`warpframe.refine.filter_normals` runs them after the variational solve (docs/design.md
+§5), over the faces that share an edge; the literature peers of ``bench/normal_filters.py``
+(bilateral and guided normal filtering, with the reference implementation's neighbourhoods)
+are built from the same steps. Host code, float64, SciPy sparse, O(faces) per step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+
+def unit_rows(X: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """Rows of ``X`` scaled to unit length; rows of zero length are taken from ``fallback``."""
+    length = np.linalg.norm(X, axis=1, keepdims=True)
+    return np.where(length > 0, X / np.where(length > 0, length, 1.0), fallback)
+
+
+def square_distances(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """Row-wise ``||x - y||²``."""
+    D = X - Y
+    return np.einsum("ij,ij->i", D, D)
+
+
+def entry_rows(M: sp.csr_matrix) -> np.ndarray:
+    """The row index of each stored entry of a CSR matrix."""
+    return np.repeat(np.arange(M.shape[0]), np.diff(M.indptr))
+
+
+def face_geometry(V: np.ndarray, F: np.ndarray):
+    """(unit normals, areas, centroids) of the faces; a zero-area face gets a zero normal."""
+    P = V[F]
+    cross = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0])
+    length = np.linalg.norm(cross, axis=1)
+    return unit_rows(cross, np.zeros_like(cross)), 0.5 * length, P.mean(axis=1)
+
+
+def vertex_faces(F: np.ndarray, n: int) -> sp.csr_matrix:
+    """(n, m) vertex-face incidence (1 where the vertex is a corner of the face)."""
+    m = len(F)
+    return sp.csr_matrix((np.ones(3 * m), (F.ravel(), np.repeat(np.arange(m), 3))), shape=(n, m))
+
+
+def edge_pairs(F: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """((e, 2) pairs of faces that share an edge, each pair once, lower index first; (n,) bool,
+    the vertices of an edge that only one face has). An edge of k > 2 faces gives every pair of
+    them, and a duplicated face is paired with its copy. One sort of the 3m edges of the faces,
+    no (m, m) product."""
+    m = len(F)
+    E = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1).astype(np.int64)
+    face = np.tile(np.arange(m), 3)
+    order = np.argsort(E[:, 0] * n + E[:, 1], kind="stable")
+    key, face = (E[:, 0] * n + E[:, 1])[order], face[order]
+    start = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+    count = np.diff(np.r_[start, len(key)])
+    boundary = np.zeros(n, dtype=bool)
+    boundary[E[order[start[count == 1]]].ravel()] = True
+    pairs = []
+    for c in np.unique(count[count > 1]):  # one pass per run length (2; more at non-manifold edges)
+        i, j = np.triu_indices(c, 1)
+        s = start[count == c][:, None]
+        pairs.append(np.stack([face[s + i].ravel(), face[s + j].ravel()], axis=1))
+    if not pairs:
+        return np.zeros((0, 2), dtype=np.int64), boundary
+    pairs = np.sort(np.concatenate(pairs), axis=1)
+    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+    return np.unique(pairs, axis=0), boundary
+
+
+def pair_matrix(pairs: np.ndarray, m: int) -> sp.csr_matrix:
+    """The symmetric (m, m) pattern of ``pairs``, sorted indices."""
+    P = sp.csr_matrix((np.ones(len(pairs)), tuple(pairs.T)), shape=(m, m))
+    P = (P + P.T).tocsr()
+    P.sort_indices()
+    return P
+
+
+def mean_adjacent_distance(C: np.ndarray, pairs: np.ndarray) -> float:
+    """Mean distance between the centroids of faces sharing an edge (the unit of σ_s)."""
+    if not len(pairs):
+        raise ValueError("The mesh has no two faces that share an edge.")
+    return float(np.mean(np.linalg.norm(C[pairs[:, 0]] - C[pairs[:, 1]], axis=1)))
+
+
+def component_distances(C: np.ndarray, pairs: np.ndarray, face_component: np.ndarray) -> np.ndarray:
+    """Per face, the mean distance between the centroids of the faces that share an edge in its
+    own component (``face_component``: a label per face); 1 where a component has no such pair
+    or where that mean is 0."""
+    d = np.linalg.norm(C[pairs[:, 0]] - C[pairs[:, 1]], axis=1)
+    comp = face_component[pairs[:, 0]]
+    k = int(face_component.max()) + 1 if len(face_component) else 0
+    count = np.bincount(comp, minlength=k)
+    mean = np.bincount(comp, weights=d, minlength=k) / np.maximum(count, 1)
+    return np.where(mean > 0, mean, 1.0)[face_component]  # no pair, or all centroids in one point: 1
+
+
+def spatial_weights(nb: sp.csr_matrix, A: np.ndarray, C: np.ndarray, sigma) -> np.ndarray:
+    """Per stored entry (i, j) of ``nb``: ``A_j exp(-||c_i - c_j||² / 2σ²)``; ``sigma`` is one
+    number or one per face (σ of face i)."""
+    i, j = entry_rows(nb), nb.indices
+    s = sigma if np.ndim(sigma) == 0 else np.asarray(sigma)[i]
+    return A[j] * np.exp(-0.5 * square_distances(C[i], C[j]) / s**2)
+
+
+def bilateral_normals(nb: sp.csr_matrix, spatial: np.ndarray, guide: np.ndarray, N: np.ndarray,
+                      sigma_r: float) -> np.ndarray:
+    """``n_i ← normalize(Σ_j w_ij exp(-||g_i - g_j||² / 2σ_r²) n_j)`` over the pattern of ``nb``
+    (``w``: :func:`spatial_weights`); a face whose sum vanishes keeps its normal."""
+    i, j = entry_rows(nb), nb.indices
+    w = spatial * np.exp(-0.5 * square_distances(guide[i], guide[j]) / sigma_r**2)
+    W = sp.csr_matrix((w, nb.indices, nb.indptr), shape=nb.shape)
+    return unit_rows(W @ N, N)
+
+
+def update_vertices(V: np.ndarray, F: np.ndarray, N: np.ndarray, vf: sp.csr_matrix, iterations: int,
+                    fixed: np.ndarray | None = None) -> np.ndarray:
+    """Sun et al. 2007: ``iterations`` Jacobi sweeps of ``x_i += 1/|F_i| Σ_f n_f n_f·(c_f - x_i)``,
+    written as ``(Σ_f n_f (n_f·c_f) - (Σ_f n_f n_fᵀ) x_i) / |F_i|``; ``fixed`` vertices stay."""
+    degree = np.asarray(vf.sum(axis=1)).ravel()
+    still = degree == 0 if fixed is None else (degree == 0) | fixed
+    scale = np.where(still, 0.0, 1.0 / np.maximum(degree, 1.0))[:, None]
+    S = (vf @ (N[:, :, None] * N[:, None, :]).reshape(-1, 9)).reshape(-1, 3, 3)
+    for _ in range(iterations):
+        C = V[F].mean(axis=1)
+        b = vf @ (N * np.sum(N * C, axis=1, keepdims=True))
+        V = V + scale * (b - np.matmul(S, V[:, :, None])[:, :, 0])
+    return V
+
+
+def bilateral_filter(V: np.ndarray, F: np.ndarray, nb: sp.csr_matrix, pairs: np.ndarray, vf: sp.csr_matrix, *,
+                     normal_iterations: int, vertex_iterations: int, sigma_s: float, sigma_r: float,
+                     fixed: np.ndarray | None = None, face_component: np.ndarray | None = None) -> np.ndarray:
+    """Bilateral normal filtering over the neighbour pattern ``nb`` (σ_s in mean distances
+    between the centroids of the face ``pairs`` that share an edge: over the whole mesh, or
+    within each component when ``face_component`` labels the faces), then the vertex update
+    with ``fixed`` vertices held. Areas, centroids and spatial weights are those of ``V``
+    throughout. Returns the new (n, 3) float64 vertices."""
+    N, A, C = face_geometry(V, F)
+    unit = mean_adjacent_distance(C, pairs) if face_component is None else component_distances(C, pairs, face_component)
+    spatial = spatial_weights(nb, A, C, sigma_s * unit)
+    for _ in range(normal_iterations):
+        N = bilateral_normals(nb, spatial, N, N, sigma_r)
+    return update_vertices(V, F, N, vf, vertex_iterations, fixed=fixed)
