@@ -246,7 +246,8 @@ class Options:
     sharpness : float ≥ 0, optional
         Exponent p of the polish's neighbour weights ``max(n_i·n_j, 0)^p`` (0: uniform).
     displacement : {"normal", "free"}, optional
-        ``"normal"`` keeps only each vertex's motion along the denoised normal (surfaces only).
+        ``"normal"`` keeps only each vertex's motion along the denoised normal (surfaces only);
+        the normal filtering, when on, comes after it and moves vertices along face normals.
     normal_filter : int ≥ 0, optional
         Iterations of bilateral normal filtering after the other stages (surfaces only;
         :func:`warpframe.refine.filter_normals`): the face normals are filtered over the faces
