@@ -12,7 +12,6 @@ import os
 import re
 import secrets
 import signal
-import tempfile
 import threading
 from pathlib import Path
 
@@ -416,14 +415,10 @@ def check_output(path, *, inputs=(), force: bool = False, formats=None) -> Path:
     if not parent.is_dir():
         raise MeshFileError(f"{out}: {parent} is not a folder")
     try:
-        fd, probe = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=parent)
+        with _temporary_file(out) as (fd, _):  # the probe never outlives the check, interrupted or not
+            os.close(fd)
     except OSError as exc:
         raise MeshFileError(f"{out}: cannot write to the folder {parent} ({exc.strerror or exc})") from None
-    try:
-        os.close(fd)
-    finally:  # an interrupt here too: the probe never outlives the check
-        with contextlib.suppress(OSError):
-            os.unlink(probe)
     return out
 
 
@@ -472,18 +467,8 @@ def atomic_write(path, mode: str = "wb"):
     name ``path``, never the temporary file.
     """
     path = Path(path)
-    with _sigterm_raises():
-        tmp = None
+    with _sigterm_raises(), _temporary_file(path) as (fd, tmp):
         try:
-            # the name is known before the file exists, so that an interrupt at any moment after
-            # its creation finds it to remove (mkstemp's name is only known once it returns)
-            while True:
-                tmp = str(path.parent / f".{path.name}.{secrets.token_hex(4)}.tmp")
-                try:
-                    fd = os.open(tmp, os.O_RDWR | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o600)
-                    break
-                except FileExistsError:
-                    continue
             # created 0600 (as mkstemp would); give it the mode a plain open() would (or the old file's)
             if path.exists():
                 perm = path.stat().st_mode & 0o7777
@@ -498,17 +483,31 @@ def atomic_write(path, mode: str = "wb"):
                 os.fsync(fh.fileno())
             os.replace(tmp, path)
         except OSError as exc:
-            _remove(tmp)
             raise _named(exc, path, tmp) from None
-        except BaseException:
-            _remove(tmp)
-            raise
 
 
-def _remove(tmp: str | None) -> None:
-    if tmp is not None:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
+@contextlib.contextmanager
+def _temporary_file(path: Path):
+    """A new file beside ``path``, mode 0600, as (descriptor, name), removed when the block
+    ends unless it was renamed away. Its name is chosen before the file is created, inside the
+    block that removes it, so that an interrupt at any moment leaves nothing behind (mkstemp's
+    name is only known once it returns). Errors name ``path``."""
+    tmp = None
+    try:
+        while True:
+            tmp = str(path.parent / f".{path.name}.{secrets.token_hex(4)}.tmp")
+            try:
+                fd = os.open(tmp, os.O_RDWR | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o600)
+                break
+            except FileExistsError:
+                continue
+            except OSError as exc:
+                raise _named(exc, path, tmp) from None
+        yield fd, tmp
+    finally:
+        if tmp is not None:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
 
 
 # --------------------------------------------------------------------------- writers
