@@ -454,18 +454,17 @@ class Denoiser:
         # the gap GUARD_SCREEN_TOL, and the one kept is then finished to ``tol``. The first
         # solve, which most inputs keep, runs to ``tol`` at once (screening it would refine
         # twice).
-        pairs, solves, used, last, last_solve, warm, tried = 0, 0, None, None, None, None, None
+        pairs, solves, used, last, warm, tried = 0, 0, None, None, None, None
         outliers = noise is not None and bool(AUTO_RULE.has_outliers(noise.outlier_ratio))
         for i, strength in enumerate(strengths):
             chosen = {} if strength is None else AUTO_RULE.parameters(noise, strength)
             left = {k: v for k, v in chosen.items() if getattr(given, k) is None}
-            solve = {k: v for k, v in left.items() if k in AUTO_SOLVE_FIELDS}  # the normal filter comes after
-            if solves and solve == last_solve:
+            if solves and _solve_choices(left) == _solve_choices(last):  # the normal filter comes after
                 break
             tried = given.filled(chosen)
             screen = GUARD_SCREEN_TOL if 0 < i < len(strengths) - 1 else 0.0
             res, warm = self._surface_once(V, frame, tried, progress, callback, warm, screen)
-            solves, used, last, last_solve = solves + 1, strength, left, solve
+            solves, used, last = solves + 1, strength, left
             pairs += res.operator_applications
             res.residual_correlation = residual_correlation(V, res.vertices, self.topology, frame=frame)
             keep_at = AUTO_RULE.keep_threshold(i, outliers, self._rough_correlation)
@@ -615,6 +614,11 @@ class _Tables:
     backend: object
     mesh: object
     lipschitz_w: float | None = None
+
+
+def _solve_choices(chosen: dict) -> dict:
+    """The automatic choices that change the solve or its refine stages (not the normal filter)."""
+    return {k: v for k, v in chosen.items() if k in AUTO_SOLVE_FIELDS}
 
 
 # --------------------------------------------------------------------------- one-shot wrappers
