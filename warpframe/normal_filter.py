@@ -31,17 +31,40 @@ def square_distances(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
     return np.einsum("ij,ij->i", D, D)
 
 
+def columns(X: np.ndarray) -> np.ndarray:
+    """The columns of an (k, d) array as the rows of a C-contiguous (d, k) float64 array: the
+    host's gathers then read contiguous 1-D arrays, several times faster than row gathers of
+    the (k, d) array (docs/design.md §7)."""
+    return np.ascontiguousarray(np.asarray(X, dtype=np.float64).T)
+
+
+def pair_square_distances(X: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """``||X[i] - X[j]||²`` for index arrays ``i`` and ``j``, coordinate by coordinate."""
+    out = np.zeros(len(i))
+    for x in columns(X):
+        d = x[i]
+        d -= x[j]
+        d *= d
+        out += d
+    return out
+
+
 def entry_rows(M: sp.csr_matrix) -> np.ndarray:
     """The row index of each stored entry of a CSR matrix."""
     return np.repeat(np.arange(M.shape[0]), np.diff(M.indptr))
 
 
 def face_geometry(V: np.ndarray, F: np.ndarray):
-    """(unit normals, areas, centroids) of the faces; a zero-area face gets a zero normal."""
-    P = V[F]
-    cross = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0])
+    """(unit normals, areas, centroids) of the faces; a zero-area face gets a zero normal.
+    Coordinate by coordinate (:func:`columns`)."""
+    P = [[x[F[:, k]] for x in columns(V)] for k in range(3)]  # P[corner][coordinate], each (m,)
+    e1 = [p1 - p0 for p0, p1 in zip(P[0], P[1])]
+    e2 = [p2 - p0 for p0, p2 in zip(P[0], P[2])]
+    cross = np.stack([e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2],
+                      e1[0] * e2[1] - e1[1] * e2[0]], axis=1)
     length = np.linalg.norm(cross, axis=1)
-    return unit_rows(cross, np.zeros_like(cross)), 0.5 * length, P.mean(axis=1)
+    centroid = np.stack([(P[0][c] + P[1][c] + P[2][c]) / 3.0 for c in range(3)], axis=1)
+    return unit_rows(cross, np.zeros_like(cross)), 0.5 * length, centroid
 
 
 def vertex_faces(F: np.ndarray, n: int) -> sp.csr_matrix:
@@ -51,19 +74,22 @@ def vertex_faces(F: np.ndarray, n: int) -> sp.csr_matrix:
 
 
 def edge_pairs(F: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """((e, 2) pairs of faces that share an edge, each pair once, lower index first; (n,) bool,
-    the vertices of an edge that only one face has). An edge of k > 2 faces gives every pair of
-    them, and a duplicated face is paired with its copy. One sort of the 3m edges of the faces,
-    no (m, m) product."""
+    """((e, 2) pairs of faces that share an edge, each pair once, lower index first, sorted; (n,)
+    bool, the vertices of an edge that only one face has). An edge of k > 2 faces gives every
+    pair of them, and a duplicated face is paired with its copy. One sort of the 3m edges of the
+    faces, no (m, m) product."""
     m = len(F)
-    E = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1).astype(np.int64)
-    face = np.tile(np.arange(m), 3)
-    order = np.argsort(E[:, 0] * n + E[:, 1], kind="stable")
-    key, face = (E[:, 0] * n + E[:, 1])[order], face[order]
+    a = np.concatenate([F[:, 0], F[:, 1], F[:, 2]]).astype(np.int64)
+    b = np.concatenate([F[:, 1], F[:, 2], F[:, 0]]).astype(np.int64)
+    key = np.minimum(a, b) * n + np.maximum(a, b)
+    order = np.argsort(key, kind="stable")
+    key, face = key[order], (order % m if m else order)
     start = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
     count = np.diff(np.r_[start, len(key)])
     boundary = np.zeros(n, dtype=bool)
-    boundary[E[order[start[count == 1]]].ravel()] = True
+    single = key[start[count == 1]]
+    boundary[single // n] = True
+    boundary[single % n] = True
     pairs = []
     for c in np.unique(count[count > 1]):  # one pass per run length (2; more at non-manifold edges)
         i, j = np.triu_indices(c, 1)
@@ -71,9 +97,11 @@ def edge_pairs(F: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
         pairs.append(np.stack([face[s + i].ravel(), face[s + j].ravel()], axis=1))
     if not pairs:
         return np.zeros((0, 2), dtype=np.int64), boundary
-    pairs = np.sort(np.concatenate(pairs), axis=1)
-    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
-    return np.unique(pairs, axis=0), boundary
+    pairs = np.concatenate(pairs)
+    lo, hi = np.minimum(pairs[:, 0], pairs[:, 1]), np.maximum(pairs[:, 0], pairs[:, 1])
+    keys = np.sort(lo[lo != hi] * m + hi[lo != hi])  # a sort, not np.unique: far faster on these keys
+    keys = keys[np.r_[True, keys[1:] != keys[:-1]]]
+    return np.stack([keys // m, keys % m], axis=1), boundary
 
 
 def pair_matrix(pairs: np.ndarray, m: int) -> sp.csr_matrix:
@@ -108,15 +136,14 @@ def spatial_weights(nb: sp.csr_matrix, A: np.ndarray, C: np.ndarray, sigma) -> n
     number or one per face (σ of face i)."""
     i, j = entry_rows(nb), nb.indices
     s = sigma if np.ndim(sigma) == 0 else np.asarray(sigma)[i]
-    return A[j] * np.exp(-0.5 * square_distances(C[i], C[j]) / s**2)
+    return A[j] * np.exp(-0.5 * pair_square_distances(C, i, j) / s**2)
 
 
 def bilateral_normals(nb: sp.csr_matrix, spatial: np.ndarray, guide: np.ndarray, N: np.ndarray,
                       sigma_r: float) -> np.ndarray:
     """``n_i ← normalize(Σ_j w_ij exp(-||g_i - g_j||² / 2σ_r²) n_j)`` over the pattern of ``nb``
     (``w``: :func:`spatial_weights`); a face whose sum vanishes keeps its normal."""
-    i, j = entry_rows(nb), nb.indices
-    w = spatial * np.exp(-0.5 * square_distances(guide[i], guide[j]) / sigma_r**2)
+    w = spatial * np.exp(-0.5 * pair_square_distances(guide, entry_rows(nb), nb.indices) / sigma_r**2)
     W = sp.csr_matrix((w, nb.indices, nb.indptr), shape=nb.shape)
     return unit_rows(W @ N, N)
 
@@ -124,15 +151,23 @@ def bilateral_normals(nb: sp.csr_matrix, spatial: np.ndarray, guide: np.ndarray,
 def update_vertices(V: np.ndarray, F: np.ndarray, N: np.ndarray, vf: sp.csr_matrix, iterations: int,
                     fixed: np.ndarray | None = None) -> np.ndarray:
     """Sun et al. 2007: ``iterations`` Jacobi sweeps of ``x_i += 1/|F_i| Σ_f n_f n_f·(c_f - x_i)``,
-    written as ``(Σ_f n_f (n_f·c_f) - (Σ_f n_f n_fᵀ) x_i) / |F_i|``; ``fixed`` vertices stay."""
+    written as ``(Σ_f n_f (n_f·c_f) - (Σ_f n_f n_fᵀ) x_i) / |F_i|``; ``fixed`` vertices stay.
+    The centroids' dot products are taken coordinate by coordinate (:func:`columns`)."""
     degree = np.asarray(vf.sum(axis=1)).ravel()
     still = degree == 0 if fixed is None else (degree == 0) | fixed
     scale = np.where(still, 0.0, 1.0 / np.maximum(degree, 1.0))[:, None]
     S = (vf @ (N[:, :, None] * N[:, None, :]).reshape(-1, 9)).reshape(-1, 3, 3)
+    corners, normal = [np.ascontiguousarray(F[:, k]) for k in range(3)], columns(N)
+    V = np.array(V, dtype=np.float64)
     for _ in range(iterations):
-        C = V[F].mean(axis=1)
-        b = vf @ (N * np.sum(N * C, axis=1, keepdims=True))
-        V = V + scale * (b - np.matmul(S, V[:, :, None])[:, :, 0])
+        along = np.zeros(len(F))  # n_f · c_f
+        for x, n_c in zip(columns(V), normal):
+            c = x[corners[0]]
+            c += x[corners[1]]
+            c += x[corners[2]]
+            c *= n_c / 3.0
+            along += c
+        V += scale * (vf @ (N * along[:, None]) - np.einsum("nij,nj->ni", S, V))
     return V
 
 
