@@ -19,6 +19,8 @@ that run them (whichever of them the package in use has):
 - refine: `refine`, the normals, polish and displacement stages (on the host), or
   `DeviceSolver.refined` (their kernels on the backend);
 - whiteness: `residual_correlation`, the whiteness guard's test after each solve;
+- normal filter: the normal filtering after the guard, `Denoiser._filter_normals` (its kernels,
+  and their tables on first use) or, before it, `filter_normals` on the host;
 - other: the rest of the wall time (normalisation, validation, downloads).
 
 ``--baseline PKGDIR`` runs the same measurement, in the same run and mesh by mesh before this
@@ -42,7 +44,7 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 STAGES = ("topology", "estimate", "tables", "operator norm", "solver setup", "initial energy", "solve", "refine",
-          "whiteness")
+          "whiteness", "normal filter")
 #: (stage, module, attribute) wrapped when present; nested calls of one stage count once
 WRAPPED = (
     ("topology", "warpframe.solver", "build_topology"),
@@ -57,6 +59,8 @@ WRAPPED = (
     ("refine", "warpframe.solver", "refine"),
     ("refine", "warpframe.backends.core", "DeviceSolver.refined"),
     ("whiteness", "warpframe.solver", "residual_correlation"),
+    ("normal filter", "warpframe.solver", "Denoiser._filter_normals"),
+    ("normal filter", "warpframe.solver", "filter_normals"),
 )
 
 

@@ -727,6 +727,86 @@ __kernel void taubin_step(int n, __global const REAL *P, __global const int *off
     STORE(p, out, v);
 }
 
+/* ------------------------------------------------------------------ normal filtering */
+/* Bilateral normal filtering over the faces that share an edge, then the vertex update that
+ * fits the mesh to the filtered normals (warpframe/normal_filter.py is their float64 oracle;
+ * one lane each, in the solver's frame). fa_offsets/fa_faces: each face's edge neighbours as
+ * CSR rows. */
+
+/* Unit normal (zero for a zero-area face), area and centroid of each face of P. */
+__kernel void face_geometry(int m, __global const REAL *P, __global const int *tri, __global REAL *FN,
+                            __global REAL *FA, __global REAL *FC) {
+    int f = get_global_id(0);
+    if (f >= m) return;
+    real3 a = LOAD(P, tri[3 * f]), b = LOAD(P, tri[3 * f + 1]), c = LOAD(P, tri[3 * f + 2]);
+    real3 s = cross(b - a, c - a);
+    REAL r = length(s);
+    STORE(r > (REAL)0 ? s / r : (real3)(0), FN, f);
+    FA[f] = (REAL)0.5 * r;
+    STORE((a + b + c) / (REAL)3, FC, f);
+}
+
+/* dsum[f] = sum over f's edge neighbours g of ||c_f - c_g||: the host divides the sums of a
+ * component by its entries for the spatial sigma's unit. */
+__kernel void face_spacing(int m, __global const REAL *FC, __global const int *fa_offsets,
+                           __global const int *fa_faces, __global ACC *dsum) {
+    int f = get_global_id(0);
+    if (f >= m) return;
+    real3 c = LOAD(FC, f);
+    ACC s = 0;
+    for (int k = fa_offsets[f]; k < fa_offsets[f + 1]; ++k) s += (ACC)length(c - LOAD(FC, fa_faces[k]));
+    dsum[f] = s;
+}
+
+/* out_i = normalize(sum_j A_j exp(-||c_i - c_j||^2 / 2 sigma_i^2) exp(-||n_i - n_j||^2 / 2 sigma_r^2) n_j)
+ * over i's edge neighbours j (areas and centroids of the mesh the filter started from); n_i
+ * where the sum vanishes. */
+__kernel void bilateral_normals(int m, __global const REAL *FN, __global const REAL *FA, __global const REAL *FC,
+                                __global const int *fa_offsets, __global const int *fa_faces,
+                                __global const REAL *sigma, REAL sigma_r, __global REAL *out) {
+    int i = get_global_id(0);
+    if (i >= m) return;
+    real3 ni = LOAD(FN, i), ci = LOAD(FC, i), s = (real3)(0);
+    REAL ks = (REAL)-0.5 / (sigma[i] * sigma[i]), kr = (REAL)-0.5 / (sigma_r * sigma_r);
+    for (int k = fa_offsets[i]; k < fa_offsets[i + 1]; ++k) {
+        int j = fa_faces[k];
+        real3 nj = LOAD(FN, j), dc = ci - LOAD(FC, j), dn = ni - nj;
+        s += FA[j] * exp(ks * dot(dc, dc) + kr * dot(dn, dn)) * nj;
+    }
+    REAL r = length(s);
+    STORE(r > (REAL)0 ? s / r : ni, out, i);
+}
+
+/* d[f] = n_f . c_f, the offset of face f's plane, with c_f the centroid of P. */
+__kernel void face_plane(int m, __global const REAL *P, __global const int *tri, __global const REAL *FN,
+                         __global REAL *d) {
+    int f = get_global_id(0);
+    if (f >= m) return;
+    real3 c = (LOAD(P, tri[3 * f]) + LOAD(P, tri[3 * f + 1]) + LOAD(P, tri[3 * f + 2])) / (REAL)3;
+    d[f] = dot(LOAD(FN, f), c);
+}
+
+/* One Jacobi sweep of the vertex update: out_v = p_v + (1/|F_v|) sum_f n_f (d_f - n_f . p_v) over
+ * v's faces; p_v at a fixed vertex and at one without faces. */
+__kernel void plane_update(int n, __global const REAL *P, __global const int *vf_offsets,
+                           __global const int *vf_faces, __global const REAL *FN, __global const REAL *d,
+                           __global const int *fixed, __global REAL *out) {
+    int v = get_global_id(0);
+    if (v >= n) return;
+    real3 p = LOAD(P, v);
+    int start = vf_offsets[v], deg = vf_offsets[v + 1] - start;
+    if (deg > 0 && fixed[v] == 0) {
+        real3 s = (real3)(0);
+        for (int k = start; k < start + deg; ++k) {
+            int f = vf_faces[k];
+            real3 nf = LOAD(FN, f);
+            s += (d[f] - dot(nf, p)) * nf;
+        }
+        p += s / (REAL)deg;
+    }
+    STORE(p, out, v);
+}
+
 /* ------------------------------------------------------------------ Lanczos */
 /* Three Lanczos recurrences at once, one per component of a lane (the operator norm's three
  * random starts); coef = [a0, a1, a2, b0, b1, b2, s0, s1, s2], written by the host. */

@@ -1023,6 +1023,107 @@ def taubin_step(n: int, P: wp.array2d(dtype=Any), offsets: IntArray, nbrs: IntAr
     out[v, 0] = p
 
 
+# ----------------------------------------------------------------------------- normal filtering
+# Bilateral normal filtering over the faces that share an edge, then the vertex update that fits
+# the mesh to the filtered normals (warpframe/normal_filter.py is their float64 oracle; one lane
+# each, in the solver's frame). fa_offsets/fa_faces: each face's edge neighbours as CSR rows.
+
+
+@wp.kernel
+def face_geometry(m: int, P: wp.array2d(dtype=Any), tri: IntArray, FN: wp.array2d(dtype=Any),
+                  FA: wp.array(dtype=Any), FC: wp.array2d(dtype=Any)):
+    """Unit normal (zero for a zero-area face), area and centroid of each face of P."""
+    f = wp.tid()
+    if f >= m:
+        return
+    a = P[tri[3 * f], 0]
+    b = P[tri[3 * f + 1], 0]
+    c = P[tri[3 * f + 2], 0]
+    s = wp.cross(b - a, c - a)
+    r = wp.length(s)
+    if r > type(r)(0.0):
+        s = s / r
+    FN[f, 0] = s
+    FA[f] = type(r)(0.5) * r
+    FC[f, 0] = (a + b + c) / type(r)(3.0)
+
+
+@wp.kernel
+def face_spacing(m: int, FC: wp.array2d(dtype=Any), fa_offsets: IntArray, fa_faces: IntArray,
+                 dsum: wp.array(dtype=wp.float64)):
+    """dsum[f] = Σ over f's edge neighbours g of ||c_f − c_g||: the host divides the sums of a
+    component by its entries for the spatial σ's unit."""
+    f = wp.tid()
+    if f >= m:
+        return
+    c = FC[f, 0]
+    s = wp.float64(0.0)
+    for k in range(fa_offsets[f], fa_offsets[f + 1]):
+        s += wp.float64(wp.length(c - FC[fa_faces[k], 0]))
+    dsum[f] = s
+
+
+@wp.kernel
+def bilateral_normals(m: int, FN: wp.array2d(dtype=Any), FA: wp.array(dtype=Any), FC: wp.array2d(dtype=Any),
+                      fa_offsets: IntArray, fa_faces: IntArray, sigma: wp.array(dtype=Any), sigma_r: Any,
+                      out: wp.array2d(dtype=Any)):
+    """out_i = normalize(Σ_j A_j exp(−||c_i − c_j||²/2σ_i²) exp(−||n_i − n_j||²/2σ_r²) n_j) over i's
+    edge neighbours j (areas and centroids of the mesh the filter started from); n_i where the
+    sum vanishes."""
+    i = wp.tid()
+    if i >= m:
+        return
+    ni = FN[i, 0]
+    ci = FC[i, 0]
+    ks = type(sigma_r)(-0.5) / (sigma[i] * sigma[i])
+    kr = type(sigma_r)(-0.5) / (sigma_r * sigma_r)
+    s = FN.dtype()
+    for k in range(fa_offsets[i], fa_offsets[i + 1]):
+        j = fa_faces[k]
+        nj = FN[j, 0]
+        dc = ci - FC[j, 0]
+        dn = ni - nj
+        s += FA[j] * wp.exp(ks * wp.dot(dc, dc) + kr * wp.dot(dn, dn)) * nj
+    r = wp.length(s)
+    if r > type(r)(0.0):
+        out[i, 0] = s / r
+    else:
+        out[i, 0] = ni
+
+
+@wp.kernel
+def face_plane(m: int, P: wp.array2d(dtype=Any), tri: IntArray, FN: wp.array2d(dtype=Any),
+               d: wp.array(dtype=Any)):
+    """d[f] = n_f·c_f, the offset of face f's plane, with c_f the centroid of P."""
+    f = wp.tid()
+    if f >= m:
+        return
+    nf = FN[f, 0]
+    c = (P[tri[3 * f], 0] + P[tri[3 * f + 1], 0] + P[tri[3 * f + 2], 0]) / type(nf[0])(3.0)
+    d[f] = wp.dot(nf, c)
+
+
+@wp.kernel
+def plane_update(n: int, P: wp.array2d(dtype=Any), vf_offsets: IntArray, vf_faces: IntArray,
+                 FN: wp.array2d(dtype=Any), d: wp.array(dtype=Any), fixed: IntArray, out: wp.array2d(dtype=Any)):
+    """One Jacobi sweep of the vertex update: out_v = p_v + (1/|F_v|) Σ_f n_f (d_f − n_f·p_v) over
+    v's faces; p_v at a fixed vertex and at one without faces."""
+    v = wp.tid()
+    if v >= n:
+        return
+    p = P[v, 0]
+    start = vf_offsets[v]
+    deg = vf_offsets[v + 1] - start
+    if deg > 0 and fixed[v] == 0:
+        s = P.dtype()
+        for k in range(start, start + deg):
+            f = vf_faces[k]
+            nf = FN[f, 0]
+            s += (d[f] - wp.dot(nf, p)) * nf
+        p = p + s / type(p[0])(deg)
+    out[v, 0] = p
+
+
 # ----------------------------------------------------------------------------- Lanczos
 # Three Lanczos recurrences at once, one per component of a lane (the operator norm's three
 # random starts); coef = [α0, α1, α2, β0, β1, β2, s0, s1, s2], written by the host.
@@ -1109,6 +1210,11 @@ def _declare_overloads():
         wp.overload(normal_displacement, {"St": v2, "P": v2, "N": v2, "out": v2})
         wp.overload(umbrella_weights, {"N": v2, "sharpness": T, "wts": a1})
         wp.overload(taubin_step, {"P": v2, "wts": a1, "c": T, "out": v2})
+        wp.overload(face_geometry, {"P": v2, "FN": v2, "FA": a1, "FC": v2})
+        wp.overload(face_spacing, {"FC": v2})
+        wp.overload(bilateral_normals, {"FN": v2, "FA": a1, "FC": v2, "sigma": a1, "sigma_r": T, "out": v2})
+        wp.overload(face_plane, {"P": v2, "FN": v2, "d": a1})
+        wp.overload(plane_update, {"P": v2, "FN": v2, "d": a1, "out": v2})
         wp.overload(lanczos_dots, {"x": v2, "w": v2})
         wp.overload(lanczos_update, {"w": v2, "x": v2, "prev": v2, "coef": a1})
         wp.overload(lanczos_scale, {"w": v2, "coef": a1})

@@ -10,9 +10,12 @@ from warpframe.backends import warp as wb
 from warpframe.backends.core import neighbour_tables, reverse_codes
 from warpframe.kernels.layout import ELL_K, ELL_SLICE, LAYOUTS
 from warpframe.meshes import icosphere
-from warpframe.model import FrameOps, energy_terms, largest_eigenvalue, odd_weights, project
+from warpframe.model import (FrameOps, component_normalization, energy_terms, largest_eigenvalue, normalize, odd_weights,
+                             project)
+from warpframe.normal_filter import edge_pairs
 from warpframe.options import fidelity_weights
-from warpframe.refine import TAUBIN_LAMBDA, TAUBIN_MU, refine
+from warpframe.refine import (NORMAL_FILTER_SIGMA_R, NORMAL_FILTER_SIGMA_S, NORMAL_FILTER_SWEEPS, TAUBIN_LAMBDA, TAUBIN_MU,
+                              filter_normals, refine)
 from warpframe.solver import LANCZOS_STEPS, pd_steps
 from warpframe.topology import build_topology
 
@@ -621,3 +624,35 @@ def test_refine_stages_on_the_device_match_the_host_oracle(backend, device, layo
         assert rel(got - solved, want - solved) < tol, stages
         assert np.array_equal(got[alone], noisy[alone]) and np.array_equal(want[alone], noisy[alone])
     assert np.array_equal(st.result(), solved)
+
+
+@pytest.mark.parametrize("backend, device", BACKENDS, ids=IDS)
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_normal_filtering_on_the_device_matches_the_host_oracle(backend, device, dtype):
+    # bilateral normal filtering and the vertex update as kernels, in the solver's frame, against
+    # warpframe.refine.filter_normals in float64: rims (held), a non-manifold vertex, an isolated
+    # one, fans of valence 9 and 20, and a second copy of the mesh 1000 times as large and far
+    # off, whose spatial σ is in its own unit; the faces in the device's order
+    _skip_no_fp64(backend, device, dtype)
+    V, F = high_valence_mesh()
+    V = np.concatenate([V, 1000.0 * V + 5e4])
+    F = np.concatenate([F, F + len(V) // 2])
+    topo = build_topology(F, len(V))
+    size = np.where(np.arange(len(V)) < len(V) // 2, 1.0, 1000.0)[:, None]
+    noisy = V + 0.05 * size * np.random.default_rng(3).standard_normal(V.shape)
+    centre, scale = component_normalization(noisy, topo)
+    be = warpframe.backends.get(backend)
+    mesh = be.mesh(topo, device=device, dtype=dtype)
+    tol = {np.float32: 2e-4, np.float64: 1e-10}[dtype]
+    rim = edge_pairs(F, len(V))[1]
+    assert np.count_nonzero(rim) > 10 and np.count_nonzero(topo.valence == 0) == 2
+    for k in (1, 2):
+        want = filter_normals(noisy, topo, k)
+        got = noisy + scale * mesh.filter_normals(normalize(noisy, centre, scale), k, sweeps=NORMAL_FILTER_SWEEPS,
+                                                  sigma_s=NORMAL_FILTER_SIGMA_S, sigma_r=NORMAL_FILTER_SIGMA_R)
+        for half in (slice(0, len(V) // 2), slice(len(V) // 2, None)):  # each copy against its own motion
+            assert np.abs(want[half] - noisy[half]).max() > 0.02 * size[half].max()  # it moves
+            assert rel(got[half] - noisy[half], want[half] - noisy[half]) < tol, (k, half)
+        still = rim | (topo.valence == 0)
+        assert np.array_equal(got[still], noisy[still]) and np.array_equal(want[still], noisy[still])
+    assert mesh.filter_normals(noisy, 0, sweeps=NORMAL_FILTER_SWEEPS, sigma_s=1.0, sigma_r=0.35).max() == 0

@@ -264,7 +264,11 @@ def test_denoise_filters_the_normals_when_the_estimate_asks_and_not_when_told_no
     given = wf.denoise(X, F, lam=11.0, nu=2.0, polish=0, displacement="free")
     assert given.params["auto"] is False and given.params["normal_filter"] == 0 and given.noise is None
     assert wf.normal_error(auto.vertices, F, V) < wf.normal_error(off.vertices, F, V)
-    # the stage comes after the solve and the refine stages, on the same solve
+    # the stage comes after the solve and the refine stages, on the same solve: on the host in
+    # float64 with the numpy backend, as kernels in float32 with the fast one (coordinates ~1)
     topo = build_topology(F, len(V))
-    np.testing.assert_allclose(auto.vertices, filter_normals(off.vertices, topo, auto.params["normal_filter"]),
-                               rtol=0, atol=1e-12)
+    k = auto.params["normal_filter"]
+    np.testing.assert_allclose(auto.vertices, filter_normals(off.vertices, topo, k), rtol=0, atol=2e-5)
+    host = wf.denoise(X, F, backend="numpy"), wf.denoise(X, F, backend="numpy", normal_filter=0)
+    assert host[0].params["normal_filter"] == k
+    np.testing.assert_allclose(host[0].vertices, filter_normals(host[1].vertices, topo, k), rtol=0, atol=1e-12)

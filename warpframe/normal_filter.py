@@ -10,7 +10,8 @@
 :func:`warpframe.refine.filter_normals` runs them after the variational solve (docs/design.md
 §5), over the faces that share an edge; the literature peers of ``bench/normal_filters.py``
 (bilateral and guided normal filtering, with the reference implementation's neighbourhoods)
-are built from the same steps. Host code, float64, SciPy sparse, O(faces) per step.
+are built from the same steps. Host code, float64, SciPy sparse, O(faces) per step: the oracle
+of the kernels of ``DeviceMesh.filter_normals``.
 """
 
 from __future__ import annotations

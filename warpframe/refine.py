@@ -17,7 +17,9 @@
   vertex update of Sun et al. (2007) with the boundary held (:mod:`warpframe.normal_filter`).
   What the ℓ1 model leaves of the noise is a small, nearly flat roughness of the face normals;
   two iterations of the range-weighted mean remove it without crossing the creases, whose
-  normals differ by far more than the range σ (docs/design.md §5). Host only, in float64.
+  normals differ by far more than the range σ (docs/design.md §5). Here in float64 on the host:
+  the numpy backend's path, and the oracle of the kernels that the fast backends run instead
+  (``DeviceMesh.filter_normals``).
 
 The first two stages are O(n), here on the host in float64 (SciPy sparse): the numpy backend's path, and
 the oracle of the kernels that the fast backends run instead (``DeviceSolver.refined``,

@@ -30,7 +30,8 @@ from .estimate import (AUTO_RULE, FIELD_RULE, automatic_estimate, automatic_fiel
 from .metrics import surface_changes
 from .model import component_normalization, denormalize, field_normalization, normalize
 from .options import AUTO_SOLVE_FIELDS, RESIDUAL_TOL, SCHEDULES, Options, Schedule, check_positive, fidelity_weights
-from .refine import TAUBIN_LAMBDA, TAUBIN_MU, filter_normals, refine, unfold
+from .refine import (NORMAL_FILTER_SIGMA_R, NORMAL_FILTER_SIGMA_S, NORMAL_FILTER_SWEEPS, TAUBIN_LAMBDA, TAUBIN_MU,
+                     filter_normals, refine, unfold)
 from .topology import Topology, build_topology, validate_vertices
 
 __all__ = ["DenoiseResult", "Denoiser", "DivergenceError", "SCHEDULES", "Schedule", "denoise", "denoise_field"]
@@ -479,7 +480,7 @@ class Denoiser:
         res.solves, res.operator_applications = solves, pairs
         kept = tried.resolve("surface")
         if kept.normal_filter:  # after the guard, which judges the solve and its refine stages (no fold guard)
-            res.vertices = filter_normals(res.vertices, self.topology, kept.normal_filter)
+            res.vertices = self._filter_normals(res.vertices, frame, kept)
             if kept.unfold:
                 res.vertices = unfold(V, res.vertices, self.topology)
         res.noise = None if noise is None else noise.as_dict()
@@ -490,6 +491,18 @@ class Denoiser:
         res.seconds = time.perf_counter() - t0
         res._surface_inputs = (V, res.vertices, self.topology)
         return res
+
+    def _filter_normals(self, S: np.ndarray, frame, opts: Options) -> np.ndarray:
+        """:func:`~warpframe.refine.filter_normals` of the kept positions ``S``: as kernels in
+        the solver's frame ``frame`` on the fast backends (their tables, built once per
+        Denoiser), else on the host in float64 (its oracle)."""
+        on_device = getattr(self._tables(opts).mesh, "filter_normals", None)
+        if on_device is None or not opts.normalize:
+            return filter_normals(S, self.topology, opts.normal_filter)
+        centre, scale = frame
+        moved = on_device(normalize(S, centre, scale), opts.normal_filter, sweeps=NORMAL_FILTER_SWEEPS,
+                          sigma_s=NORMAL_FILTER_SIGMA_S, sigma_r=NORMAL_FILTER_SIGMA_R)
+        return S + moved * scale
 
     def _surface_once(self, V: np.ndarray, frame, given: Options, progress, callback, warm=None,
                       stop_tol: float = 0.0) -> tuple[DenoiseResult, "_Warm"]:

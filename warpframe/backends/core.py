@@ -26,6 +26,7 @@ import scipy.sparse as sp
 from ..kernels.filterbank import N_HIGH, N_ROWS, transposed_table
 from ..kernels.layout import ELL_K, ELL_SLICE, GROUP_CODES, LAYOUTS, PARAM_INDEX, PARAMS, STEPS
 from ..model import power_squarings, ritz_max, unit_columns
+from ..normal_filter import edge_pairs, pair_matrix
 from ..options import check_choice
 from ..topology import BOUNDARY, REGULAR, Topology, locality_permutation
 
@@ -252,16 +253,25 @@ class DeviceMesh:
         self.regular = dev.array((t.kind == REGULAR).astype(np.int32))
         self.MT = dev.array(transposed_table(dev.real))
         self._faces = None
+        self._face_pairs = None
+        self.face_order = None  #: (m,) the caller's face at each device face, where they differ
 
     def face_tables(self):
         """(tri, vf_offsets, vf_faces) int32 on the device, built on first use: the faces'
         corners in the device's vertex order, and each vertex's faces as CSR rows (the refine
-        stages' vertex normals)."""
+        stages' vertex normals, the normal filtering). With the vertices renumbered for
+        locality, the faces are put in the order of their lowest corner too
+        (:attr:`face_order`): a face's corners and a vertex's faces are then near in memory,
+        which makes the face kernels two to three times faster at 655k vertices."""
         if self._faces is None:
             n, F = self.n, self.topo.faces
             if 3 * len(F) >= INT32_MAX:
                 raise ValueError(f"Mesh too large for 32-bit kernel indices ({len(F)} faces).")
-            corners = (F if self._new_of_old is None else self._new_of_old[F]).astype(np.int32).reshape(-1)
+            tri = (F if self._new_of_old is None else self._new_of_old[F]).astype(np.int32)
+            if self.perm is not None:
+                self.face_order = np.argsort(tri.min(axis=1), kind="stable")
+                tri = tri[self.face_order]
+            corners = tri.reshape(-1)
             # each vertex's corners, in face order: SciPy's compressed assembly is a counting sort
             # (32-bit indices throughout, which SciPy keeps: half the traffic of 64-bit ones)
             by_vertex = sp.csr_array((np.ones(len(corners), dtype=np.int8),
@@ -270,6 +280,62 @@ class DeviceMesh:
             tables = (corners, by_vertex.indptr, by_vertex.indices // 3)
             self._faces = tuple(self.dev.array(a.astype(np.int32, copy=False)) for a in tables)
         return self._faces
+
+    def face_pair_tables(self):
+        """(fa_offsets, fa_faces, held) int32 on the device and (label, count) on the host, built on
+        first use, or None where no two faces share an edge: each face's edge neighbours as CSR
+        rows (:func:`~warpframe.normal_filter.edge_pairs`), the vertices of open boundaries (the
+        normal filtering holds them), each face's component and its number of edge neighbours."""
+        if self._face_pairs is None:
+            self.face_tables()  # the faces' device order
+            F = self.topo.faces if self.face_order is None else self.topo.faces[self.face_order]
+            pairs, rim = edge_pairs(F, self.topo.n_vertices)
+            if not len(pairs):
+                self._face_pairs = ()
+            else:
+                adj = pair_matrix(pairs, len(F))
+                tables = (adj.indptr, adj.indices, self.to_device_order(rim))
+                self._face_pairs = (tuple(self.dev.array(a.astype(np.int32)) for a in tables)
+                                    + (self.topo.components()[1][F[:, 0]], np.diff(adj.indptr)))
+        return self._face_pairs or None
+
+    def filter_normals(self, S: np.ndarray, iterations: int, *, sweeps: int, sigma_s: float,
+                       sigma_r: float) -> np.ndarray:
+        """The normal filtering of :func:`warpframe.refine.filter_normals` (its float64 oracle,
+        :func:`~warpframe.normal_filter.bilateral_filter`) on the device, from (n, 3) positions
+        ``S`` in the caller's order, in a frame where the working precision holds them well:
+        ``iterations`` of bilateral normal filtering over the faces that share an edge (σ_s in
+        each component's mean distance between the centroids of edge-adjacent faces), then
+        ``sweeps`` of the vertex update with the open boundaries held. Returns the (n, 3)
+        float64 displacement of the filtered positions from ``S`` in the working precision,
+        which is exact (0 at a vertex that does not move)."""
+        dev, n, m = self.dev, self.n, len(self.topo.faces)
+        tables = self.face_pair_tables()
+        if iterations <= 0 or tables is None:
+            return np.zeros((len(S), 3))
+        fa_offsets, fa_faces, held, label, count = tables
+        tri, vf_offsets, vf_faces = self.face_tables()
+        S32 = to_lanes(self.to_device_order(np.asarray(S, dtype=np.float64)), dev.real)
+        P, Q = dev.lanes(S32), dev.zeros((n, 1), dev.real, lanes=True)
+        FN, FN2, FC = (dev.zeros((m, 1), dev.real, lanes=True) for _ in range(3))
+        FA, plane, sigma = (dev.zeros(m, dev.real) for _ in range(3))
+        spacing = dev.zeros(m, dev.acc)
+        dev.bind("face_geometry", m, [m, P, tri, FN, FA, FC]).run()
+        dev.bind("face_spacing", m, [m, FC, fa_offsets, fa_faces, spacing]).run()
+        k = int(label.max()) + 1
+        entries = np.bincount(label, weights=count, minlength=k)
+        mean = np.bincount(label, weights=dev.read(spacing).astype(np.float64), minlength=k) / np.maximum(entries, 1)
+        dev.write(sigma, (sigma_s * np.where(mean > 0, mean, 1.0)[label]).astype(dev.real))
+        for _ in range(iterations):
+            dev.bind("bilateral_normals", m, [m, FN, FA, FC, fa_offsets, fa_faces, sigma, float(sigma_r), FN2]).run()
+            FN, FN2 = FN2, FN
+        steps = [(dev.bind("face_plane", m, [m, a, tri, FN, plane]),
+                  dev.bind("plane_update", n, [n, a, vf_offsets, vf_faces, FN, plane, held, b])) for a, b in ((P, Q), (Q, P))]
+        for i in range(sweeps):
+            for launch in steps[i % 2]:
+                launch.run()
+        moved = dev.read(Q if sweeps % 2 else P).reshape(n, 1, 3).astype(np.float64) - S32
+        return self.to_caller_order(from_lanes(moved, 3))
 
     def to_device_order(self, a: np.ndarray) -> np.ndarray:
         return a if self.perm is None else a[self.perm]
@@ -290,7 +356,8 @@ class DeviceMesh:
         return self.to_caller_order(from_lanes(self.dev.read(h), d))
 
     def nbytes(self) -> int:
-        tables = (self.offsets, self.nbrs, self.rcode, self.regular, self.MT) + (self._faces or ())
+        tables = (self.offsets, self.nbrs, self.rcode, self.regular, self.MT) + (self._faces or ()) \
+            + (self._face_pairs or ())[:3]
         return sum(self.dev.nbytes(h) for h in tables)
 
     # one-shot operators (Frame): W and Wᵀ with all seven rows
