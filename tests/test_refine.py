@@ -272,3 +272,13 @@ def test_denoise_filters_the_normals_when_the_estimate_asks_and_not_when_told_no
     host = wf.denoise(X, F, backend="numpy"), wf.denoise(X, F, backend="numpy", normal_filter=0)
     assert host[0].params["normal_filter"] == k
     np.testing.assert_allclose(host[0].vertices, filter_normals(host[1].vertices, topo, k), rtol=0, atol=1e-12)
+
+
+def test_keys_sorted_with_their_slots_packed_or_not_agree_with_a_stable_argsort():
+    from warpframe.normal_filter import _sorted_with_slots
+
+    key = np.random.default_rng(0).integers(0, 50, 1000)  # many ties: the slots must stay in order
+    order = np.argsort(key, kind="stable")
+    for bound in (50, 2**61):  # packed into one int64, and too large for that
+        got_key, got_order = _sorted_with_slots(key, bound)
+        assert np.array_equal(got_order, order) and np.array_equal(got_key, key[order])

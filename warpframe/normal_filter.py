@@ -82,9 +82,8 @@ def edge_pairs(F: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     m = len(F)
     a = np.concatenate([F[:, 0], F[:, 1], F[:, 2]]).astype(np.int64)
     b = np.concatenate([F[:, 1], F[:, 2], F[:, 0]]).astype(np.int64)
-    key = np.minimum(a, b) * n + np.maximum(a, b)
-    order = np.argsort(key, kind="stable")
-    key, face = key[order], (order % m if m else order)
+    key, order = _sorted_with_slots(np.minimum(a, b) * n + np.maximum(a, b), n * n)
+    face = order % m if m else order
     start = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
     count = np.diff(np.r_[start, len(key)])
     boundary = np.zeros(n, dtype=bool)
@@ -103,6 +102,19 @@ def edge_pairs(F: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     keys = np.sort(lo[lo != hi] * m + hi[lo != hi])  # a sort, not np.unique: far faster on these keys
     keys = keys[np.r_[True, keys[1:] != keys[:-1]]]
     return np.stack([keys // m, keys % m], axis=1), boundary
+
+
+def _sorted_with_slots(key: np.ndarray, bound: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(key[order], order)`` for the stable ascending ``order`` of the non-negative int64
+    ``key`` (each below ``bound``). Where key and slot fit in one int64 they are sorted packed
+    together: NumPy sorts int64 values several times faster than it argsorts them (0.09 s
+    against 0.72 s for 3.9M shuffled keys here)."""
+    k = len(key)
+    if bound * max(k, 1) < 2**62:
+        packed = np.sort(key * k + np.arange(k))
+        return packed // k, packed % k
+    order = np.argsort(key, kind="stable")
+    return key[order], order
 
 
 def pair_matrix(pairs: np.ndarray, m: int) -> sp.csr_matrix:
