@@ -58,6 +58,20 @@ def test_metrics():
     assert 30 < wf.snr(V + 0.01, V) < 50
 
 
+def test_mean_edge_length_from_faces_counts_each_edge_once():
+    # from the faces (a sort of the edge keys) as from the topology's edges, on a mesh with a rim,
+    # a non-manifold edge, a duplicated face and an isolated vertex; and by hand on two triangles
+    from conftest import high_valence_mesh
+    from warpframe.topology import build_topology
+
+    V, F = high_valence_mesh()
+    V = np.concatenate([V, [[9.0, 9.0, 9.0]]])
+    F = np.concatenate([F, F[:1], [[F[0, 0], F[0, 1], len(V) - 2]]])
+    assert mean_edge_length(V, F) == pytest.approx(mean_edge_length(V, build_topology(F, len(V))), rel=1e-12)
+    square = np.array([[0.0, 0, 0], [1, 0, 0], [1, 2, 0], [0, 2, 0]])
+    assert mean_edge_length(square, np.array([[0, 1, 2], [0, 2, 3]])) == pytest.approx((2 + 4 + np.sqrt(5)) / 5)
+
+
 @pytest.mark.parametrize(
     "kw, match",
     [

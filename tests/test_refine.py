@@ -277,8 +277,11 @@ def test_denoise_filters_the_normals_when_the_estimate_asks_and_not_when_told_no
 def test_keys_sorted_with_their_slots_packed_or_not_agree_with_a_stable_argsort():
     from warpframe.normal_filter import _sorted_with_slots
 
-    key = np.random.default_rng(0).integers(0, 50, 1000)  # many ties: the slots must stay in order
-    order = np.argsort(key, kind="stable")
-    for bound in (50, 2**61):  # packed into one int64, and too large for that
+    small = np.random.default_rng(0).integers(0, 50, 1000)  # many ties: the slots must stay in order
+    small[0] = 49
+    order = np.argsort(small, kind="stable")
+    # packed into one int64 (the largest key up to its last value at the middle bound), and not
+    for bound in (50, 2**63 // 1000, 2**63 // 1000 + 1):
+        key = small * (bound // 50)
         got_key, got_order = _sorted_with_slots(key, bound)
         assert np.array_equal(got_order, order) and np.array_equal(got_key, key[order])

@@ -69,9 +69,11 @@ def mean_edge_length(vertices, faces) -> float:
         return float(np.mean(np.sqrt(squared_edge_lengths(vertices, faces))))
     V = np.asarray(vertices, dtype=np.float64)
     F = np.asarray(faces, dtype=np.int64)
-    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    e = np.unique(np.sort(e, axis=1), axis=0)
-    return float(np.mean(np.linalg.norm(np.take(V, e[:, 0], axis=0) - np.take(V, e[:, 1], axis=0), axis=1)))
+    a, b = np.concatenate([F[:, 0], F[:, 1], F[:, 2]]), np.concatenate([F[:, 1], F[:, 2], F[:, 0]])
+    n = max(len(V), 1)
+    key = np.sort(np.minimum(a, b) * n + np.maximum(a, b))  # a sort and a mask: np.unique is far slower
+    key = key[np.r_[True, key[1:] != key[:-1]]]
+    return float(np.mean(np.linalg.norm(np.take(V, key // n, axis=0) - np.take(V, key % n, axis=0), axis=1)))
 
 
 def folded_faces(vertices, faces) -> np.ndarray:

@@ -106,11 +106,12 @@ def edge_pairs(F: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
 
 def _sorted_with_slots(key: np.ndarray, bound: int) -> tuple[np.ndarray, np.ndarray]:
     """``(key[order], order)`` for the stable ascending ``order`` of the non-negative int64
-    ``key`` (each below ``bound``). Where key and slot fit in one int64 they are sorted packed
-    together: NumPy sorts int64 values several times faster than it argsorts them (0.09 s
-    against 0.72 s for 3.9M shuffled keys here)."""
+    ``key`` (each below ``bound``). Where key and slot fit in one int64 (``key * k + slot``
+    at most 2^63 - 1: up to about 1.2M vertices for edge keys) they are sorted packed together:
+    NumPy sorts int64 values several times faster than it argsorts them (0.09 s against 0.72 s
+    for 3.9M shuffled keys here)."""
     k = len(key)
-    if bound * max(k, 1) < 2**62:
+    if bound * max(k, 1) <= 2**63:
         packed = np.sort(key * k + np.arange(k))
         return packed // k, packed % k
     order = np.argsort(key, kind="stable")

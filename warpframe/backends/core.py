@@ -262,7 +262,7 @@ class DeviceMesh:
         stages' vertex normals, the normal filtering). With the vertices renumbered for
         locality, the faces are put in the order of their lowest corner too
         (:attr:`face_order`): a face's corners and a vertex's faces are then near in memory,
-        which makes the face kernels two to three times faster at 655k vertices."""
+        which makes the face kernels 1.2–8 times faster at 655k vertices (docs/design.md §5)."""
         if self._faces is None:
             n, F = self.n, self.topo.faces
             if 3 * len(F) >= INT32_MAX:
@@ -313,29 +313,39 @@ class DeviceMesh:
         tables = self.face_pair_tables()
         if iterations <= 0 or tables is None:
             return np.zeros((len(S), 3))
-        fa_offsets, fa_faces, held, label, count = tables
+        fa_offsets, fa_faces, held = tables[:3]
         tri, vf_offsets, vf_faces = self.face_tables()
         S32 = to_lanes(self.to_device_order(np.asarray(S, dtype=np.float64)), dev.real)
         P, Q = dev.lanes(S32), dev.zeros((n, 1), dev.real, lanes=True)
         FN, FN2, FC = (dev.zeros((m, 1), dev.real, lanes=True) for _ in range(3))
         FA, plane, sigma = (dev.zeros(m, dev.real) for _ in range(3))
-        spacing = dev.zeros(m, dev.acc)
         dev.bind("face_geometry", m, [m, P, tri, FN, FA, FC]).run()
-        dev.bind("face_spacing", m, [m, FC, fa_offsets, fa_faces, spacing]).run()
-        k = int(label.max()) + 1
-        entries = np.bincount(label, weights=count, minlength=k)
-        mean = np.bincount(label, weights=dev.read(spacing).astype(np.float64), minlength=k) / np.maximum(entries, 1)
-        dev.write(sigma, (sigma_s * np.where(mean > 0, mean, 1.0)[label]).astype(dev.real))
+        dev.write(sigma, (sigma_s * self._component_spacing(FC)).astype(dev.real))
         for _ in range(iterations):
             dev.bind("bilateral_normals", m, [m, FN, FA, FC, fa_offsets, fa_faces, sigma, float(sigma_r), FN2]).run()
             FN, FN2 = FN2, FN
         steps = [(dev.bind("face_plane", m, [m, a, tri, FN, plane]),
-                  dev.bind("plane_update", n, [n, a, vf_offsets, vf_faces, FN, plane, held, b])) for a, b in ((P, Q), (Q, P))]
+                  dev.bind("plane_update", n, [n, a, vf_offsets, vf_faces, FN, plane, held, b]))
+                 for a, b in ((P, Q), (Q, P))]
         for i in range(sweeps):
             for launch in steps[i % 2]:
                 launch.run()
         moved = dev.read(Q if sweeps % 2 else P).reshape(n, 1, 3).astype(np.float64) - S32
         return self.to_caller_order(from_lanes(moved, 3))
+
+    def _component_spacing(self, FC) -> np.ndarray:
+        """Per device face, the mean distance between the centroids ``FC`` of the faces that share
+        an edge in its component (:func:`~warpframe.normal_filter.component_distances`: 1 where
+        that mean is 0), from each face's summed distances to its edge neighbours (every pair
+        counted from both sides, in the sums and in the counts alike)."""
+        fa_offsets, fa_faces, _, label, count = self.face_pair_tables()
+        m = len(label)
+        spacing = self.dev.zeros(m, self.dev.acc)
+        self.dev.bind("face_spacing", m, [m, FC, fa_offsets, fa_faces, spacing]).run()
+        k = int(label.max()) + 1
+        total = np.bincount(label, weights=self.dev.read(spacing).astype(np.float64), minlength=k)
+        mean = total / np.maximum(np.bincount(label, weights=count, minlength=k), 1)
+        return np.where(mean > 0, mean, 1.0)[label]
 
     def to_device_order(self, a: np.ndarray) -> np.ndarray:
         return a if self.perm is None else a[self.perm]
