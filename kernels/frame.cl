@@ -420,6 +420,29 @@ __kernel void high_pass_adjoint(int n, int q, __global const REAL *alpha, __cons
     for (int b = 0; b < q; ++b) STORE(adjoint_at(alpha, q, MT, offsets, nbrs, rcode, m, b, 6), out, LANE(m, b));
 }
 
+/* cb = the per-vertex columns of W_high^T h for h = W_high S (rows 1-6, the odd rows unweighted),
+ * ready to gather (see prox_cols): W_high^T W_high S is then gather_adjoint's one lane per
+ * neighbour instead of high_pass_adjoint's six rows (the Lanczos steps of the operator norm). */
+__kernel void high_pass_columns(int n, int q, __global const REAL *S, __global const int *offsets,
+                                __global const int *nbrs, __global const int *regular, __global REAL *cb) {
+    int v = get_global_id(0);
+    if (v >= n) return;
+    int deg = offsets[v + 1] - offsets[v];
+    for (int b = 0; b < q; ++b) {
+        real3 h[6];
+        high_coeffs(S, q, offsets, nbrs, regular, v, b, h);
+        store_columns(cb, q, v, b, regular[v], deg, (REAL)1, h);
+    }
+}
+
+/* out = W_high^T h from the per-vertex columns of h (high_pass_columns). */
+__kernel void gather_adjoint(int n, int q, __global const REAL *cb, __global const int *offsets,
+                             __global const int *nbrs, __global const int *rcode, __global REAL *out) {
+    int v = get_global_id(0);
+    if (v >= n) return;
+    for (int b = 0; b < q; ++b) STORE(gather_columns(cb, q, offsets, nbrs, rcode, v, b), out, LANE(v, b));
+}
+
 /* ------------------------------------------------------------------ solver kernels */
 /* Every iterate (X, Yb, Xb) is the displacement from St, and Ht = W_high St (rows 1-6): the
  * fidelity is evaluated on small numbers, so float32 keeps its relative precision on meshes whose

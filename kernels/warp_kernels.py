@@ -503,6 +503,48 @@ def high_pass_adjoint(
         out[m, b] = adjoint_at(alpha, MT, offsets, nbrs, rcode, m, b, 6)
 
 
+@wp.kernel
+def high_pass_columns(
+    n: int,
+    q: int,
+    S: wp.array2d(dtype=Any),
+    offsets: IntArray,
+    nbrs: IntArray,
+    regular: IntArray,
+    cb: wp.array3d(dtype=Any),
+):
+    """cb = the per-vertex columns of W_highᵀ h for h = W_high S (rows 1-6, the odd rows
+    unweighted), ready to gather (see prox_cols): W_highᵀ W_high S is then gather_adjoint's one
+    lane per neighbour instead of high_pass_adjoint's six rows (the Lanczos steps of the
+    operator norm)."""
+    v = wp.tid()
+    if v >= n:
+        return
+    deg = offsets[v + 1] - offsets[v]
+    one = S.dtype.dtype(1.0)
+    for b in range(q):
+        h1, h2, h3, h4, h5, h6 = high_coeffs(S, offsets, nbrs, regular, v, b)
+        store_columns(cb, v, b, regular[v], deg, one, h1, h2, h3, h4, h5, h6)
+
+
+@wp.kernel
+def gather_adjoint(
+    n: int,
+    q: int,
+    cb: wp.array3d(dtype=Any),
+    offsets: IntArray,
+    nbrs: IntArray,
+    rcode: IntArray,
+    out: wp.array2d(dtype=Any),
+):
+    """out = W_highᵀ h from the per-vertex columns of h (high_pass_columns)."""
+    v = wp.tid()
+    if v >= n:
+        return
+    for b in range(q):
+        out[v, b] = gather_columns(cb, offsets, nbrs, rcode, v, b)
+
+
 @wp.func
 def split_difference(S: wp.array2d(dtype=Any), R: wp.array2d(dtype=Any), k: int, v: int, b: int):
     """(S̃(k) − S̃(v)) for S̃ = S + R held as a sum of two arrays: each part's difference first,
@@ -1198,6 +1240,8 @@ def _declare_overloads():
         wp.overload(adjoint, {"alpha": v3, "MT": t2, "out": v2})
         wp.overload(high_pass, {"S": v2, "out": v3})
         wp.overload(high_pass_adjoint, {"alpha": v3, "MT": t2, "out": v2})
+        wp.overload(high_pass_columns, {"S": v2, "cb": v3})
+        wp.overload(gather_adjoint, {"cb": v3, "out": v2})
         wp.overload(noisy_high_pass, {"S": v2, "R": v2, "out": v3})
         wp.overload(dual_step, {"Ht": v3, "X": v2, "y1": v2, "y2": v3, "params": a1, "cb": v3})
         wp.overload(prox_cols, {"Ht": v3, "Yb": v2, "y2": v3, "params": a1, "cb": v3})

@@ -95,6 +95,27 @@ def test_analysis_and_adjoint_match_oracle(mixed, backend, device, dtype, d):
 
 
 @parametrize_backends
+@pytest.mark.parametrize("layout", LAYOUTS)
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_the_lanczos_steps_normal_operator_from_gathered_columns_matches_the_oracle(backend, device, layout, dtype):
+    # W_highᵀ W_high x as op_norm_sq forms it (high_pass_columns, then gather_adjoint), against
+    # the oracle's two operators, in the device's vertex order: rims, a non-manifold vertex, an
+    # isolated one and rows longer than the padded table's slots
+    _skip_no_fp64(backend, device, dtype)
+    V, F = high_valence_mesh()
+    topo = build_topology(F, len(V))
+    x = np.random.default_rng(4).standard_normal((len(V), 3))
+    ops = FrameOps(topo)
+    want = ops.high_adjoint(ops.high(x))
+    mesh = warpframe.backends.get(backend).mesh(topo, device=device, dtype=dtype, layout=layout)
+    dev, n = mesh.dev, mesh.n
+    cb, out = dev.zeros((n, 1, 7), dev.real, lanes=True), dev.zeros((n, 1), dev.real, lanes=True)
+    dev.bind("high_pass_columns", n, [n, 1, mesh.upload(x), mesh.offsets, mesh.nbrs, mesh.regular, cb]).run()
+    dev.bind("gather_adjoint", n, [n, 1, cb, mesh.offsets, mesh.nbrs, mesh.rcode, out]).run()
+    assert rel(mesh.download(out, 3), want) < RTOL[dtype]
+
+
+@parametrize_backends
 def test_adjoint_identity_float64(mixed, backend, device):
     _skip_no_fp64(backend, device, np.float64)
     V, F = mixed

@@ -391,7 +391,10 @@ class DeviceMesh:
         with every vector on the device: three random columns in one lane, each step's two dot
         products per column summed in blocks on the device (in float64 where it has it) and the
         host reading only the block sums (n/1024 numbers each); the tridiagonals' largest Ritz
-        value on the host (:func:`~warpframe.model.ritz_max`). Runs in the device's vertex order:
+        value on the host (:func:`~warpframe.model.ritz_max`). Each step forms W_highᵀ W_high x as
+        the solver's dual step does, from per-vertex columns of W_high x gathered one lane per
+        neighbour (``high_pass_columns``, ``gather_adjoint``): at 655k on PoCL 24 ms against
+        53–66 ms for ``high_pass`` and ``high_pass_adjoint``. Runs in the device's vertex order:
         the renumbered operator has the same spectrum. Nothing of size n crosses to the host
         after the starts, which on a GPU at 10M vertices would be 15 round trips of 120 MB and
         float64 work on the host."""
@@ -399,7 +402,7 @@ class DeviceMesh:
         x0 = unit_columns(np.random.default_rng(seed).standard_normal((n, 3)))
         vec = [dev.lanes(x0.reshape(n, 1, 3)), dev.zeros((n, 1), dev.real, lanes=True),
                dev.zeros((n, 1), dev.real, lanes=True)]
-        a = dev.zeros((n, 1, N_HIGH), dev.real, lanes=True)
+        cb = dev.zeros((n, 1, N_ROWS), dev.real, lanes=True)  # the columns of W_high x, gathered for W_highᵀ
         d = [dev.zeros(n, dev.acc) for _ in range(3)]
         coef_host = np.zeros(9, dtype=dev.real)
         coef = dev.array(coef_host)
@@ -408,8 +411,8 @@ class DeviceMesh:
         for xi, pi, wi in ((0, 1, 2), (2, 0, 1), (1, 2, 0)):
             x, prev, w = vec[xi], vec[pi], vec[wi]
             rotations.append((
-                dev.bind("high_pass", n, [n, 1, x, self.offsets, self.nbrs, self.regular, a]),
-                dev.bind("high_pass_adjoint", n, [n, 1, a, self.MT, self.offsets, self.nbrs, self.rcode, w]),
+                dev.bind("high_pass_columns", n, [n, 1, x, self.offsets, self.nbrs, self.regular, cb]),
+                dev.bind("gather_adjoint", n, [n, 1, cb, self.offsets, self.nbrs, self.rcode, w]),
                 dev.bind("lanczos_dots", n, [n, x, w, *d]),
                 dev.bind("lanczos_update", n, [n, w, x, prev, coef, *d]),
                 dev.bind("lanczos_scale", n, [n, w, coef])))
