@@ -648,14 +648,19 @@ def test_refine_stages_on_the_device_match_the_host_oracle(backend, device, layo
 
 
 @pytest.mark.parametrize("backend, device", BACKENDS, ids=IDS)
+@pytest.mark.parametrize("layout", LAYOUTS)
 @pytest.mark.parametrize("dtype", DTYPES)
-def test_normal_filtering_on_the_device_matches_the_host_oracle(backend, device, dtype):
+def test_normal_filtering_on_the_device_matches_the_host_oracle(backend, device, layout, dtype):
     # bilateral normal filtering and the vertex update as kernels, in the solver's frame, against
     # warpframe.refine.filter_normals in float64: rims (held), a non-manifold vertex, an isolated
-    # one, fans of valence 9 and 20, and a second copy of the mesh 1000 times as large and far
-    # off, whose spatial σ is in its own unit; the faces in the device's order
+    # one, fans of valence 9 and 20, a fin on an edge (three faces) and a duplicated face, a lone
+    # triangle (a component without edge pairs), and a second copy of the mesh 1000 times as
+    # large and far off, whose spatial σ is in its own unit; the faces in the device's order
     _skip_no_fp64(backend, device, dtype)
     V, F = high_valence_mesh()
+    fin = np.array([[F[0, 0], F[0, 1], len(V)]])
+    V = np.concatenate([V, V[F[0, 2]][None] + [0.0, 0.0, 0.5], [[30.0, 0, 0], [31, 0, 0], [30, 1, 0]]])
+    F = np.concatenate([F, fin, F[:1], [[len(V) - 3, len(V) - 2, len(V) - 1]]])
     V = np.concatenate([V, 1000.0 * V + 5e4])
     F = np.concatenate([F, F + len(V) // 2])
     topo = build_topology(F, len(V))
@@ -663,7 +668,7 @@ def test_normal_filtering_on_the_device_matches_the_host_oracle(backend, device,
     noisy = V + 0.05 * size * np.random.default_rng(3).standard_normal(V.shape)
     centre, scale = component_normalization(noisy, topo)
     be = warpframe.backends.get(backend)
-    mesh = be.mesh(topo, device=device, dtype=dtype)
+    mesh = be.mesh(topo, device=device, dtype=dtype, layout=layout)
     tol = {np.float32: 2e-4, np.float64: 1e-10}[dtype]
     rim = edge_pairs(F, len(V))[1]
     assert np.count_nonzero(rim) > 10 and np.count_nonzero(topo.valence == 0) == 2

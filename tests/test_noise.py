@@ -70,6 +70,7 @@ def test_mean_edge_length_from_faces_counts_each_edge_once():
     assert mean_edge_length(V, F) == pytest.approx(mean_edge_length(V, build_topology(F, len(V))), rel=1e-12)
     square = np.array([[0.0, 0, 0], [1, 0, 0], [1, 2, 0], [0, 2, 0]])
     assert mean_edge_length(square, np.array([[0, 1, 2], [0, 2, 3]])) == pytest.approx((2 + 4 + np.sqrt(5)) / 5)
+    assert np.isnan(mean_edge_length(square, np.zeros((0, 3), dtype=int)))  # no faces, no edges
 
 
 @pytest.mark.parametrize(

@@ -285,3 +285,7 @@ def test_keys_sorted_with_their_slots_packed_or_not_agree_with_a_stable_argsort(
         key = small * (bound // 50)
         got_key, got_order = _sorted_with_slots(key, bound)
         assert np.array_equal(got_order, order) and np.array_equal(got_key, key[order])
+    # a NumPy integer bound whose product with the count would wrap in int64
+    key = small * (2**62 // 50)
+    got_key, got_order = _sorted_with_slots(key, np.int64(2**62))
+    assert np.array_equal(got_order, order) and np.array_equal(got_key, key[order])

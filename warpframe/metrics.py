@@ -72,6 +72,8 @@ def mean_edge_length(vertices, faces) -> float:
     a, b = np.concatenate([F[:, 0], F[:, 1], F[:, 2]]), np.concatenate([F[:, 1], F[:, 2], F[:, 0]])
     n = max(len(V), 1)
     key = np.sort(np.minimum(a, b) * n + np.maximum(a, b))  # a sort and a mask: np.unique is far slower
+    if not key.size:
+        return float("nan")  # no faces: no edges
     key = key[np.r_[True, key[1:] != key[:-1]]]
     return float(np.mean(np.linalg.norm(np.take(V, key // n, axis=0) - np.take(V, key % n, axis=0), axis=1)))
 

@@ -79,7 +79,7 @@ def edge_pairs(F: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     bool, the vertices of an edge that only one face has). An edge of k > 2 faces gives every
     pair of them, and a duplicated face is paired with its copy. One sort of the 3m edges of the
     faces, no (m, m) product."""
-    m = len(F)
+    m, n = len(F), int(n)  # a Python int: n * n below must not wrap
     a = np.concatenate([F[:, 0], F[:, 1], F[:, 2]]).astype(np.int64)
     b = np.concatenate([F[:, 1], F[:, 2], F[:, 0]]).astype(np.int64)
     key, order = _sorted_with_slots(np.minimum(a, b) * n + np.maximum(a, b), n * n)
@@ -111,7 +111,7 @@ def _sorted_with_slots(key: np.ndarray, bound: int) -> tuple[np.ndarray, np.ndar
     NumPy sorts int64 values several times faster than it argsorts them (0.09 s against 0.72 s
     for 3.9M shuffled keys here)."""
     k = len(key)
-    if bound * max(k, 1) <= 2**63:
+    if int(bound) * max(k, 1) <= 2**63:
         packed = np.sort(key * k + np.arange(k))
         return packed // k, packed % k
     order = np.argsort(key, kind="stable")
