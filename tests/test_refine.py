@@ -274,18 +274,15 @@ def test_denoise_filters_the_normals_when_the_estimate_asks_and_not_when_told_no
     np.testing.assert_allclose(host[0].vertices, filter_normals(host[1].vertices, topo, k), rtol=0, atol=1e-12)
 
 
-def test_keys_sorted_with_their_slots_packed_or_not_agree_with_a_stable_argsort():
-    from warpframe.normal_filter import _sorted_with_slots
+def test_the_edges_of_the_faces_come_in_key_order_each_with_its_slot():
+    from conftest import high_valence_mesh
+    from warpframe.normal_filter import _edges_in_order
 
-    small = np.random.default_rng(0).integers(0, 50, 1000)  # many ties: the slots must stay in order
-    small[0] = 49
-    order = np.argsort(small, kind="stable")
-    # packed into one int64 (the largest key up to its last value at the middle bound), and not
-    for bound in (50, 2**63 // 1000, 2**63 // 1000 + 1):
-        key = small * (bound // 50)
-        got_key, got_order = _sorted_with_slots(key, bound)
-        assert np.array_equal(got_order, order) and np.array_equal(got_key, key[order])
-    # a NumPy integer bound whose product with the count would wrap in int64
-    key = small * (2**62 // 50)
-    got_key, got_order = _sorted_with_slots(key, np.int64(2**62))
-    assert np.array_equal(got_order, order) and np.array_equal(got_key, key[order])
+    V, F = high_valence_mesh()
+    F = np.concatenate([F, F[:3]])[np.random.default_rng(2).permutation(len(F) + 3)]  # shuffled, 3 duplicated
+    n, m = len(V), len(F)
+    key, slot = _edges_in_order(F, n)
+    a, b = np.concatenate([F[:, 0], F[:, 1], F[:, 2]]), np.concatenate([F[:, 1], F[:, 2], F[:, 0]])
+    assert np.array_equal(np.sort(slot), np.arange(3 * m))  # every edge once
+    assert np.array_equal(key, (np.minimum(a, b) * n + np.maximum(a, b))[slot])
+    assert np.all(np.diff(key) >= 0)

@@ -77,13 +77,11 @@ def vertex_faces(F: np.ndarray, n: int) -> sp.csr_matrix:
 def edge_pairs(F: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     """((e, 2) pairs of faces that share an edge, each pair once, lower index first, sorted; (n,)
     bool, the vertices of an edge that only one face has). An edge of k > 2 faces gives every
-    pair of them, and a duplicated face is paired with its copy. One sort of the 3m edges of the
-    faces, no (m, m) product."""
-    m, n = len(F), int(n)  # a Python int: n * n below must not wrap
-    a = np.concatenate([F[:, 0], F[:, 1], F[:, 2]]).astype(np.int64)
-    b = np.concatenate([F[:, 1], F[:, 2], F[:, 0]]).astype(np.int64)
-    key, order = _sorted_with_slots(np.minimum(a, b) * n + np.maximum(a, b), n * n)
-    face = order % m if m else order
+    pair of them, and a duplicated face is paired with its copy. The 3m edges of the faces are
+    grouped by :func:`_edges_in_order`, no (m, m) product."""
+    m, n = len(F), int(n)
+    key, slot = _edges_in_order(F, n)
+    face = slot % m if m else slot
     start = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
     count = np.diff(np.r_[start, len(key)])
     boundary = np.zeros(n, dtype=bool)
@@ -99,23 +97,27 @@ def edge_pairs(F: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
         return np.zeros((0, 2), dtype=np.int64), boundary
     pairs = np.concatenate(pairs)
     lo, hi = np.minimum(pairs[:, 0], pairs[:, 1]), np.maximum(pairs[:, 0], pairs[:, 1])
-    keys = np.sort(lo[lo != hi] * m + hi[lo != hi])  # a sort, not np.unique: far faster on these keys
+    keys = np.sort(lo[lo != hi] * m + hi[lo != hi])  # a sort and a mask: NumPy 2.4's np.unique is far slower
     keys = keys[np.r_[True, keys[1:] != keys[:-1]]]
     return np.stack([keys // m, keys % m], axis=1), boundary
 
 
-def _sorted_with_slots(key: np.ndarray, bound: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(key[order], order)`` for the stable ascending ``order`` of the non-negative int64
-    ``key`` (each below ``bound``). Where key and slot fit in one int64 (``key * k + slot``
-    at most 2^63 - 1: up to about 1.2M vertices for edge keys) they are sorted packed together:
-    NumPy sorts int64 values several times faster than it argsorts them (0.09 s against 0.72 s
-    for 3.9M shuffled keys here)."""
-    k = len(key)
-    if int(bound) * max(k, 1) <= 2**63:
-        packed = np.sort(key * k + np.arange(k))
-        return packed // k, packed % k
-    order = np.argsort(key, kind="stable")
-    return key[order], order
+def _edges_in_order(F: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(key, slot) of the 3m edges ``F[:, i] -> F[:, i+1]`` (slot ``i·m + f``), the key
+    ``min·n + max`` (int64), in ascending key order, with no global sort: SciPy's compressed
+    assembly groups them by their lower vertex (a counting sort), and a sort within each row
+    orders a row's edges by their higher one, as the topology's edge table does. With it,
+    :func:`edge_pairs` takes 2.6 s at 2.6M vertices (shuffled faces) where an argsort of the
+    keys made it 5.1 s (docs/design.md §7)."""
+    m = len(F)
+    idx = np.int32 if max(n, 3 * m) < 2**31 else np.int64
+    a = np.concatenate([F[:, 0], F[:, 1], F[:, 2]]).astype(idx)
+    b = np.concatenate([F[:, 1], F[:, 2], F[:, 0]]).astype(idx)
+    by_row = sp.csr_array((np.maximum(a, b), (np.minimum(a, b), np.arange(3 * m, dtype=idx))), shape=(n, 3 * m))
+    grouped = sp.csr_array((by_row.indices, by_row.data, by_row.indptr), shape=(n, n))
+    grouped.sort_indices()  # within each row, by the higher vertex; data: the slot of each edge
+    rows = np.repeat(np.arange(n, dtype=np.int64), np.diff(grouped.indptr))
+    return rows * n + grouped.indices, grouped.data.astype(np.int64)
 
 
 def pair_matrix(pairs: np.ndarray, m: int) -> sp.csr_matrix:
