@@ -138,13 +138,21 @@ def mean_adjacent_distance(C: np.ndarray, pairs: np.ndarray) -> float:
 def component_distances(C: np.ndarray, pairs: np.ndarray, face_component: np.ndarray) -> np.ndarray:
     """Per face, the mean distance between the centroids of the faces that share an edge in its
     own component (``face_component``: a label per face); 1 where a component has no such pair
-    or where that mean is 0."""
+    or where that mean is 0 (:func:`component_means`)."""
     d = np.linalg.norm(C[pairs[:, 0]] - C[pairs[:, 1]], axis=1)
-    comp = face_component[pairs[:, 0]]
+    return component_means(face_component, face_component[pairs[:, 0]], d)
+
+
+def component_means(face_component: np.ndarray, comp: np.ndarray, values: np.ndarray,
+                    counts: np.ndarray | None = None) -> np.ndarray:
+    """Per face, the mean of ``values`` over its component (``face_component``: a label per
+    face; ``comp``: the component of each value; ``counts``: how many items each value sums,
+    1 each when None); 1 where a component has no value or where that mean is 0 (no pair, or
+    all centroids in one point). The spatial σ's unit, on the host and from the device's sums."""
     k = int(face_component.max()) + 1 if len(face_component) else 0
-    count = np.bincount(comp, minlength=k)
-    mean = np.bincount(comp, weights=d, minlength=k) / np.maximum(count, 1)
-    return np.where(mean > 0, mean, 1.0)[face_component]  # no pair, or all centroids in one point: 1
+    count = np.bincount(comp, minlength=k) if counts is None else np.bincount(comp, weights=counts, minlength=k)
+    mean = np.bincount(comp, weights=values, minlength=k) / np.maximum(count, 1)
+    return np.where(mean > 0, mean, 1.0)[face_component]
 
 
 def spatial_weights(nb: sp.csr_matrix, A: np.ndarray, C: np.ndarray, sigma) -> np.ndarray:

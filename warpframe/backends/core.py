@@ -26,7 +26,7 @@ import scipy.sparse as sp
 from ..kernels.filterbank import N_HIGH, N_ROWS, transposed_table
 from ..kernels.layout import ELL_K, ELL_SLICE, GROUP_CODES, LAYOUTS, PARAM_INDEX, PARAMS, STEPS
 from ..model import power_squarings, ritz_max, unit_columns
-from ..normal_filter import edge_pairs, pair_matrix
+from ..normal_filter import component_means, edge_pairs, pair_matrix
 from ..options import check_choice
 from ..topology import BOUNDARY, REGULAR, Topology, locality_permutation
 
@@ -342,10 +342,7 @@ class DeviceMesh:
         m = len(label)
         spacing = self.dev.zeros(m, self.dev.acc)
         self.dev.bind("face_spacing", m, [m, FC, fa_offsets, fa_faces, spacing]).run()
-        k = int(label.max()) + 1
-        total = np.bincount(label, weights=self.dev.read(spacing).astype(np.float64), minlength=k)
-        mean = total / np.maximum(np.bincount(label, weights=count, minlength=k), 1)
-        return np.where(mean > 0, mean, 1.0)[label]
+        return component_means(label, label, self.dev.read(spacing).astype(np.float64), counts=count)
 
     def to_device_order(self, a: np.ndarray) -> np.ndarray:
         return a if self.perm is None else a[self.perm]
