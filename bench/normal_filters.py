@@ -48,9 +48,10 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from warpframe.normal_filter import (bilateral_filter, bilateral_normals, edge_pairs, entry_rows, face_geometry,
-                                     mean_adjacent_distance, pair_matrix, spatial_weights, square_distances, unit_rows,
-                                     update_vertices)
+from warpframe.normal_filter import (adjacent_pairs, bilateral_filter, bilateral_normals, entry_rows, face_adjacency,
+                                     face_geometry, mean_adjacent_distance, spatial_weights, square_distances,
+                                     unit_rows, update_vertices)
+from warpframe.topology import build_topology
 
 #: the reference's defaults (module docstring)
 BNF_DEFAULTS = {"normal_iterations": 20, "vertex_iterations": 10, "sigma_s": 1.0, "sigma_r": 0.35,
@@ -101,21 +102,20 @@ class _Tables:
     """Connectivity of a triangle mesh, fixed while the vertices move.
 
     ``vf``: (n, m) vertex-face incidence; ``ring``: (m, m) faces sharing at least one vertex,
-    self excluded, sorted indices; ``pairs``: (e, 2) faces sharing an edge, each pair once;
-    ``boundary``: (n,) vertices on an edge of a single face.
+    self excluded, sorted indices; ``edge``: (m, m) faces sharing an edge, and ``pairs``: (e, 2)
+    the same, each pair once; ``boundary``: (n,) vertices on an edge of a single face.
     """
 
     def __init__(self, F: np.ndarray, n: int):
         m = len(F)
         fv = sp.csr_matrix((np.ones(3 * m), (np.repeat(np.arange(m), 3), F.ravel())), shape=(m, n))
         self.vf = fv.T.tocsr()
-        shared = (fv @ self.vf).tocoo()  # shared vertex counts: 3 on the diagonal, 2 across an edge
+        shared = (fv @ self.vf).tocoo()  # shared vertex counts: 3 on the diagonal
         off = shared.row != shared.col
         self.ring = sp.csr_matrix((np.ones(off.sum()), (shared.row[off], shared.col[off])), shape=(m, m))
         self.ring.sort_indices()
-        edge = off & (shared.data == 2) & (shared.row < shared.col)
-        self.pairs = np.stack([shared.row[edge], shared.col[edge]], axis=1)
-        self.boundary = edge_pairs(F, n)[1]
+        self.edge, self.boundary = face_adjacency(build_topology(F, n))
+        self.pairs = adjacent_pairs(self.edge)
 
 
 # ---------------------------------------------------------------- bilateral normal filtering
@@ -133,7 +133,7 @@ def bilateral_normal_filtering(V, F, **params) -> np.ndarray:
     p = _resolve("bilateral_normal_filtering", BNF_DEFAULTS, params)
     V, F = _check_mesh(V, F)
     tables = _Tables(F, len(V))
-    nb = tables.ring if p["neighbourhood"] == "vertex" else pair_matrix(tables.pairs, len(F))
+    nb = tables.ring if p["neighbourhood"] == "vertex" else tables.edge
     return bilateral_filter(V, F, nb, tables.pairs, tables.vf, normal_iterations=p["normal_iterations"],
                             vertex_iterations=p["vertex_iterations"], sigma_s=p["sigma_s"], sigma_r=p["sigma_r"],
                             fixed=tables.boundary)

@@ -12,7 +12,7 @@ from warpframe.kernels.layout import ELL_K, ELL_SLICE, LAYOUTS
 from warpframe.meshes import icosphere
 from warpframe.model import (FrameOps, component_normalization, energy_terms, largest_eigenvalue, normalize, odd_weights,
                              project)
-from warpframe.normal_filter import edge_pairs
+from warpframe.normal_filter import face_adjacency
 from warpframe.options import fidelity_weights
 from warpframe.refine import (NORMAL_FILTER_SIGMA_R, NORMAL_FILTER_SIGMA_S, NORMAL_FILTER_SWEEPS, TAUBIN_LAMBDA, TAUBIN_MU,
                               filter_normals, refine)
@@ -670,7 +670,7 @@ def test_normal_filtering_on_the_device_matches_the_host_oracle(backend, device,
     be = warpframe.backends.get(backend)
     mesh = be.mesh(topo, device=device, dtype=dtype, layout=layout)
     tol = {np.float32: 2e-4, np.float64: 1e-10}[dtype]
-    rim = edge_pairs(F, len(V))[1]
+    rim = face_adjacency(topo)[1]
     assert np.count_nonzero(rim) > 10 and np.count_nonzero(topo.valence == 0) == 2
     for k in (1, 2):
         want = filter_normals(noisy, topo, k)

@@ -7,7 +7,7 @@ import pytest
 import warpframe as wf
 from warpframe.meshes import box, icosphere, torus, tri_grid
 from warpframe.metrics import folded_faces, mean_edge_length, vertex_normals
-from warpframe.normal_filter import edge_pairs
+from warpframe.normal_filter import adjacent_pairs, face_adjacency
 from warpframe.refine import filter_normals, normal_displacement, taubin, umbrella, unfold
 from warpframe.topology import build_topology
 
@@ -198,7 +198,7 @@ def test_normal_filtering_leaves_a_plane_and_its_rim_where_they_are():
     B = V.copy()
     B[:-1, 2] = 0.3 * np.sin(B[:-1, 0]) * np.cos(B[:-1, 1]) + 0.05 * rng.standard_normal(len(B) - 1)
     out = filter_normals(B, topo, 3)
-    rim = edge_pairs(F, len(V))[1]
+    rim = face_adjacency(topo)[1]
     assert rim.sum() == 2 * (12 + 9) and np.array_equal(out[rim], B[rim]) and np.array_equal(out[-1], B[-1])
     assert np.all(np.any(out[:-1][~rim[:-1]] != B[:-1][~rim[:-1]], axis=1))
 
@@ -214,7 +214,7 @@ def test_normal_filtering_lowers_the_normal_error_and_keeps_the_creases():
     # plain mean of the normals, without the range weights, rounds them: |cos| 0.65 on average)
     from warpframe.metrics import face_normals
 
-    pairs = edge_pairs(F, len(V))[0]
+    pairs = adjacent_pairs(face_adjacency(topo)[0])
     N0 = face_normals(V, F)
     crease = np.abs(np.sum(N0[pairs[:, 0]] * N0[pairs[:, 1]], axis=1)) < 0.5
     assert crease.sum() > 50
@@ -226,29 +226,55 @@ def test_normal_filtering_lowers_the_normal_error_and_keeps_the_creases():
     assert np.mean(crease_cos(out)) < 0.6 * np.mean(crease_cos(X)) and np.max(crease_cos(out)) < 0.35
 
 
-def test_edge_pairs_on_damaged_meshes(mixed):
-    # pairs of faces that share two vertices, from the (m, m) count of shared vertices, on a mesh
-    # with a bow-tie and an isolated vertex, and with a fin: an edge of three faces
+def _brute_adjacency(F: np.ndarray, n: int):
+    """The faces that share two vertices or more (an edge), from the (m, m) count of shared vertices, and
+    the vertices of an edge of one face, from a count of the sorted edges."""
     import scipy.sparse as sp
+
+    m = len(F)
+    fv = sp.csr_matrix((np.ones(3 * m), (np.repeat(np.arange(m), 3), F.ravel())), shape=(m, n))
+    shared = (fv @ fv.T).tocoo()
+    two = (shared.data >= 2) & (shared.row < shared.col)
+    pairs = np.unique(np.stack([shared.row[two], shared.col[two]], axis=1), axis=0)
+    E = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    edges, count = np.unique(E, axis=0, return_counts=True)
+    rim = np.zeros(n, dtype=bool)
+    rim[edges[count == 1].ravel()] = True
+    return pairs, rim
+
+
+def test_face_adjacency_matches_shared_vertex_counts_on_damaged_meshes(mixed):
+    # a bow-tie, an isolated vertex and a pillow (two faces on the same three edges; every edge
+    # has one half-edge each way); then a fin (an edge of three faces); then a duplicated face and a
+    # face turned over (flipped edges), the faces shuffled; each also in a given face order
+    from conftest import high_valence_mesh
 
     V, F = mixed
     E = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
     edges, count = np.unique(E, axis=0, return_counts=True)
-    fin = np.array([[*edges[count == 2][0], len(V)]])  # a third face on an inner edge
-    for Vx, Fx in ((V, F), (np.vstack([V, [[9.0, 9.0, 9.0]]]), np.vstack([F, fin]))):
-        m, n = len(Fx), len(Vx)
-        fv = sp.csr_matrix((np.ones(3 * m), (np.repeat(np.arange(m), 3), Fx.ravel())), shape=(m, n))
-        shared = (fv @ fv.T).tocoo()
-        two = (shared.data == 2) & (shared.row < shared.col)
-        want = np.unique(np.stack([shared.row[two], shared.col[two]], axis=1), axis=0)
-        pairs, rim = edge_pairs(Fx, n)
-        assert np.array_equal(pairs, want)
-        E = np.sort(np.concatenate([Fx[:, [0, 1]], Fx[:, [1, 2]], Fx[:, [2, 0]]]), axis=1)
-        edges, count = np.unique(E, axis=0, return_counts=True)
-        want_rim = np.zeros(n, dtype=bool)
-        want_rim[edges[count == 1].ravel()] = True
+    fin = np.array([[*edges[count == 2][0], len(V)]])
+    pillow = np.array([[0, 1, 2], [0, 2, 1]]) + len(V)
+    Vh, Fh = high_valence_mesh()
+    turned = Fh.copy()
+    turned[5] = turned[5, ::-1]
+    shuffle = np.random.default_rng(2).permutation(len(Fh) + 3)
+    cases = [(len(V) + 3, np.vstack([F, pillow])), (len(V) + 1, np.vstack([F, fin])),
+             (len(Vh), np.vstack([turned, Fh[:3]])[shuffle])]
+    for n, Fx in cases:
+        topo = build_topology(Fx, n)
+        adj, rim = face_adjacency(topo)
+        want_pairs, want_rim = _brute_adjacency(Fx, n)
+        assert adj.has_sorted_indices and (adj != adj.T).nnz == 0 and np.all(adj.diagonal() == 0)
+        assert np.array_equal(adjacent_pairs(adj), want_pairs)
         assert np.array_equal(rim, want_rim)
-    assert {tuple(p) for p in pairs} >= {(a, len(Fx) - 1) for a in range(len(Fx) - 1) if set(Fx[a]) >= set(fin[0, :2])}
+        order = np.random.default_rng(1).permutation(len(Fx))
+        moved, moved_rim = face_adjacency(topo, order)
+        assert np.array_equal(moved_rim, rim) and moved.has_sorted_indices
+        assert (moved != adj[order][:, order]).nnz == 0
+    pillow_rows = face_adjacency(build_topology(cases[0][1], cases[0][0]))[0][len(F):]
+    assert pillow_rows.indices.tolist() == [len(F) + 1, len(F)]  # each other, once
+    fin_pairs = {tuple(p) for p in adjacent_pairs(face_adjacency(build_topology(cases[1][1], cases[1][0]))[0])}
+    assert fin_pairs >= {(a, len(F)) for a in range(len(F)) if set(F[a]) >= set(fin[0, :2])}
 
 
 def test_denoise_filters_the_normals_when_the_estimate_asks_and_not_when_told_not_to():
@@ -272,17 +298,3 @@ def test_denoise_filters_the_normals_when_the_estimate_asks_and_not_when_told_no
     host = wf.denoise(X, F, backend="numpy"), wf.denoise(X, F, backend="numpy", normal_filter=0)
     assert host[0].params["normal_filter"] == k
     np.testing.assert_allclose(host[0].vertices, filter_normals(host[1].vertices, topo, k), rtol=0, atol=1e-12)
-
-
-def test_the_edges_of_the_faces_come_in_key_order_each_with_its_slot():
-    from conftest import high_valence_mesh
-    from warpframe.normal_filter import _edges_in_order
-
-    V, F = high_valence_mesh()
-    F = np.concatenate([F, F[:3]])[np.random.default_rng(2).permutation(len(F) + 3)]  # shuffled, 3 duplicated
-    n, m = len(V), len(F)
-    key, slot = _edges_in_order(F, n)
-    a, b = np.concatenate([F[:, 0], F[:, 1], F[:, 2]]), np.concatenate([F[:, 1], F[:, 2], F[:, 0]])
-    assert np.array_equal(np.sort(slot), np.arange(3 * m))  # every edge once
-    assert np.array_equal(key, (np.minimum(a, b) * n + np.maximum(a, b))[slot])
-    assert np.all(np.diff(key) >= 0)

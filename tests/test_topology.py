@@ -101,6 +101,8 @@ def test_permuted_topology_is_a_relabelling(mixed):
         assert np.array_equal(tp.ring(new), inv[t.ring(perm[new])])
     rows = tp.row_of_entries()
     assert np.array_equal(tp.neighbors[tp.reverse], rows)
+    _assert_face_entries(t)
+    _assert_face_entries(tp)
     for bad in (np.r_[perm[:-1], perm[0]], np.r_[perm[:-1], len(V)], perm[:-1], np.r_[perm[:-1], -1]):
         with pytest.raises(ValueError, match="permutation of range"):
             t.permuted(bad)
@@ -250,6 +252,14 @@ def test_tables_match_a_per_vertex_reference_on_damaged_meshes(seed):
     rows = t.row_of_entries()
     np.testing.assert_array_equal(t.neighbors[t.reverse], rows)
     np.testing.assert_array_equal(rows[t.reverse], t.neighbors)
+    _assert_face_entries(t)
+
+
+def _assert_face_entries(t):
+    # each face's half-edge f[i] -> f[i+1] is the entry of the row f[i] that holds f[i+1]
+    assert t.face_entries.shape == t.faces.shape and t.face_entries.dtype == np.int32
+    np.testing.assert_array_equal(t.row_of_entries()[t.face_entries], t.faces)
+    np.testing.assert_array_equal(t.neighbors[t.face_entries], np.roll(t.faces, -1, axis=1))
 
 
 def test_two_closed_fans_on_one_vertex_are_non_manifold():

@@ -19,6 +19,8 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from .topology import Topology
+
 
 def unit_rows(X: np.ndarray, fallback: np.ndarray) -> np.ndarray:
     """Rows of ``X`` scaled to unit length; rows of zero length are taken from ``fallback``."""
@@ -74,58 +76,75 @@ def vertex_faces(F: np.ndarray, n: int) -> sp.csr_matrix:
     return sp.csr_matrix((np.ones(3 * m), (F.ravel(), np.repeat(np.arange(m), 3))), shape=(n, m))
 
 
-def edge_pairs(F: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """((e, 2) pairs of faces that share an edge, each pair once, lower index first, sorted; (n,)
-    bool, the vertices of an edge that only one face has). An edge of k > 2 faces gives every
-    pair of them, and a duplicated face is paired with its copy. The 3m edges of the faces are
-    grouped by :func:`_edges_in_order`, no (m, m) product."""
-    m, n = len(F), int(n)
-    key, slot = _edges_in_order(F, n)
-    face = slot % m if m else slot
+def face_adjacency(topo: Topology, order: np.ndarray | None = None) -> tuple[sp.csr_matrix, np.ndarray]:
+    """((m, m) CSR pattern of the faces that share an edge, symmetric, no diagonal, each row
+    sorted; (n,) bool, the vertices of an edge that only one face has), with face ``k`` of the
+    pattern ``topo.faces[order[k]]`` when ``order`` is given. An edge of k > 2 faces links every
+    two of them, and a duplicated face is linked to its copy.
+
+    From the topology's half-edge entries (:attr:`~warpframe.topology.Topology.face_entries`),
+    with no sort of the edges: where each of an edge's two entries holds one half-edge (an
+    interior edge of a consistently oriented manifold), the face across a half-edge is the face
+    of the reverse entry's half-edge, and each face's row is its (at most three) faces across,
+    sorted and deduplicated in an (m, 3) table. The other edges (non-manifold, flipped,
+    duplicated) are grouped by a sort of their few half-edges, and their pairs merged in by
+    SciPy's assembly. 0.1 s at 655k vertices, where grouping the 3m edges took 0.6 s
+    (docs/design.md §7)."""
+    he = (topo.face_entries if order is None else topo.face_entries[order]).reshape(-1)
+    m, n = len(he) // 3, topo.n_vertices
+    face = np.repeat(np.arange(m, dtype=np.int32), 3)
+    # half-edges per entry, 2 standing for more (a small table: the gathers below stay in cache)
+    per_entry = np.minimum(np.bincount(he, minlength=topo.n_entries), 2).astype(np.int8)
+    rev = topo.reverse[he]
+    here, there = per_entry[he], per_entry[rev]
+    alone = here + there == 1  # the one face of its edge
+    simple = (here == 1) & (there == 1)
+    owner = np.empty(topo.n_entries, dtype=np.int32)
+    owner[he] = face  # the face of an entry's half-edge (read only where it has one)
+    across = np.where(simple, owner[rev], -1).reshape(m, 3)
+    rim = np.zeros(n, dtype=bool)
+    open_side = np.flatnonzero(alone)
+    f, i = open_side // 3, open_side % 3
+    if order is not None:
+        f = order[f]
+    rim[topo.faces[f, i]] = True
+    rim[topo.faces[f, (i + 1) % 3]] = True
+    tangled = np.flatnonzero(~simple & ~alone)
+    if not tangled.size:
+        across.sort(axis=1)  # -1 (no face across) first; a face met twice (two shared edges) kept once
+        keep = across >= 0
+        keep[:, 1:] &= across[:, 1:] != across[:, :-1]
+        if keep.all():  # a closed manifold: three faces across each
+            return sp.csr_matrix((np.ones(3 * m), across.reshape(-1), np.arange(0, 3 * m + 1, 3)), shape=(m, m)), rim
+        indptr = np.zeros(m + 1, dtype=np.int64)
+        np.cumsum(keep.view(np.int8).sum(axis=1, dtype=np.int64), out=indptr[1:])
+        return sp.csr_matrix((np.ones(int(indptr[-1])), across[keep], indptr), shape=(m, m)), rim
+    # the tangled edges: their half-edges grouped by edge (its lower entry), every two faces of a group
+    key = np.minimum(he[tangled], rev[tangled])
+    by_key = np.argsort(key, kind="stable")
+    key, faces_of = key[by_key], face[tangled][by_key]
     start = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
     count = np.diff(np.r_[start, len(key)])
-    boundary = np.zeros(n, dtype=bool)
-    single = key[start[count == 1]]
-    boundary[single // n] = True
-    boundary[single % n] = True
-    pairs = []
-    for c in np.unique(count[count > 1]):  # one pass per run length (2; more at non-manifold edges)
+    rows, cols = [face[simple]], [across.reshape(-1)[simple]]
+    for c in np.unique(count[count > 1]):  # one pass per group size
         i, j = np.triu_indices(c, 1)
         s = start[count == c][:, None]
-        pairs.append(np.stack([face[s + i].ravel(), face[s + j].ravel()], axis=1))
-    if not pairs:
-        return np.zeros((0, 2), dtype=np.int64), boundary
-    pairs = np.concatenate(pairs)
-    lo, hi = np.minimum(pairs[:, 0], pairs[:, 1]), np.maximum(pairs[:, 0], pairs[:, 1])
-    keys = np.sort(lo[lo != hi] * m + hi[lo != hi])  # a sort and a mask: NumPy 2.4's np.unique is far slower
-    keys = keys[np.r_[True, keys[1:] != keys[:-1]]]
-    return np.stack([keys // m, keys % m], axis=1), boundary
+        a, b = faces_of[s + i].ravel(), faces_of[s + j].ravel()
+        rows += [a, b]
+        cols += [b, a]
+    rows, cols = np.concatenate(rows), np.concatenate(cols)  # no face is on one edge twice: no diagonal
+    adj = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(m, m))
+    adj.data[:] = 1.0  # the assembly summed the repeats
+    adj.sort_indices()
+    return adj, rim
 
 
-def _edges_in_order(F: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """(key, slot) of the 3m edges ``F[:, i] -> F[:, i+1]`` (slot ``i·m + f``), the key
-    ``min·n + max`` (int64), in ascending key order, with no global sort: SciPy's compressed
-    assembly groups them by their lower vertex (a counting sort), and a sort within each row
-    orders a row's edges by their higher one, as the topology's edge table does. With it,
-    :func:`edge_pairs` takes 2.6 s at 2.6M vertices (shuffled faces) where an argsort of the
-    keys made it 5.1 s (docs/design.md §7)."""
-    m = len(F)
-    idx = np.int32 if max(n, 3 * m) < 2**31 else np.int64
-    a = np.concatenate([F[:, 0], F[:, 1], F[:, 2]]).astype(idx)
-    b = np.concatenate([F[:, 1], F[:, 2], F[:, 0]]).astype(idx)
-    by_row = sp.csr_array((np.maximum(a, b), (np.minimum(a, b), np.arange(3 * m, dtype=idx))), shape=(n, 3 * m))
-    grouped = sp.csr_array((by_row.indices, by_row.data, by_row.indptr), shape=(n, n))
-    grouped.sort_indices()  # within each row, by the higher vertex; data: the slot of each edge
-    rows = np.repeat(np.arange(n, dtype=np.int64), np.diff(grouped.indptr))
-    return rows * n + grouped.indices, grouped.data.astype(np.int64)
-
-
-def pair_matrix(pairs: np.ndarray, m: int) -> sp.csr_matrix:
-    """The symmetric (m, m) pattern of ``pairs``, sorted indices."""
-    P = sp.csr_matrix((np.ones(len(pairs)), tuple(pairs.T)), shape=(m, m))
-    P = (P + P.T).tocsr()
-    P.sort_indices()
-    return P
+def adjacent_pairs(adj: sp.csr_matrix) -> np.ndarray:
+    """(e, 2) the pairs ``(i, j)``, ``i < j``, of a symmetric pattern (:func:`face_adjacency`),
+    each once, in ascending order."""
+    i = entry_rows(adj)
+    upper = i < adj.indices
+    return np.stack([i[upper], adj.indices[upper].astype(np.int64)], axis=1)
 
 
 def mean_adjacent_distance(C: np.ndarray, pairs: np.ndarray) -> float:

@@ -33,7 +33,7 @@ import scipy.sparse as sp
 
 from .metrics import folded_faces, vertex_normals
 from .model import power_squarings
-from .normal_filter import bilateral_filter, edge_pairs, pair_matrix, vertex_faces
+from .normal_filter import adjacent_pairs, bilateral_filter, face_adjacency, vertex_faces
 from .topology import BOUNDARY, Topology
 
 TAUBIN_LAMBDA = 0.5
@@ -127,10 +127,10 @@ def filter_normals(S: np.ndarray, topo: Topology, iterations: int) -> np.ndarray
     F = topo.faces
     if iterations <= 0 or len(F) == 0:
         return X
-    pairs, rim = edge_pairs(F, topo.n_vertices)
-    if not len(pairs):
+    adj, rim = face_adjacency(topo)
+    if not adj.nnz:
         return X
-    return bilateral_filter(X, F, pair_matrix(pairs, len(F)), pairs, vertex_faces(F, topo.n_vertices),
+    return bilateral_filter(X, F, adj, adjacent_pairs(adj), vertex_faces(F, topo.n_vertices),
                             normal_iterations=iterations, vertex_iterations=NORMAL_FILTER_SWEEPS,
                             sigma_s=NORMAL_FILTER_SIGMA_S, sigma_r=NORMAL_FILTER_SIGMA_R, fixed=rim,
                             face_component=topo.components()[1][F[:, 0]])

@@ -132,6 +132,10 @@ class Topology:
     ring_ordered : (n,) bool
         Whether the row follows the face orientation (all single-fan, consistently oriented
         vertices; otherwise the row is sorted by index).
+    face_entries : (m, 3) int32
+        ``face_entries[f, i]`` is the CSR position of the half-edge ``faces[f, i] -> faces[f, (i+1) % 3]``
+        in the row of ``faces[f, i]``: the faces on an edge are those of its two entries (the
+        normal filtering's face adjacency).
     flipped_edges : int
         Number of interior edges whose two faces have opposite orientation.
     """
@@ -144,6 +148,7 @@ class Topology:
     valence: np.ndarray
     kind: np.ndarray
     ring_ordered: np.ndarray
+    face_entries: np.ndarray
     flipped_edges: int = 0
     boundary_edges: int = 0
     nonmanifold_edges: int = 0
@@ -262,6 +267,7 @@ class Topology:
             valence=val,
             kind=self.kind[perm],
             ring_ordered=self.ring_ordered[perm],
+            face_entries=old_to_new[self.face_entries],
             flipped_edges=self.flipped_edges,
             boundary_edges=self.boundary_edges,
             nonmanifold_edges=self.nonmanifold_edges,
@@ -303,6 +309,7 @@ def build_topology(faces, n_vertices: int | None = None, *, allow_empty: bool = 
         valence=et.valence,
         kind=kind,
         ring_ordered=ring_ordered,
+        face_entries=new_of_old[et.node].reshape(-1, 3).astype(np.int32, copy=False),
         flipped_edges=int(et.flipped.sum()) // 2,
         boundary_edges=int(et.boundary.sum()) // 2,
         nonmanifold_edges=int(et.nonmanifold.sum()) // 2,

@@ -26,7 +26,7 @@ import scipy.sparse as sp
 from ..kernels.filterbank import N_HIGH, N_ROWS, transposed_table
 from ..kernels.layout import ELL_K, ELL_SLICE, GROUP_CODES, LAYOUTS, PARAM_INDEX, PARAMS, STEPS
 from ..model import power_squarings, ritz_max, unit_columns
-from ..normal_filter import component_means, edge_pairs, pair_matrix
+from ..normal_filter import component_means, face_adjacency
 from ..options import check_choice
 from ..topology import BOUNDARY, REGULAR, Topology, locality_permutation
 
@@ -284,19 +284,20 @@ class DeviceMesh:
     def face_pair_tables(self):
         """(fa_offsets, fa_faces, held) int32 on the device and (label, count) on the host, built on
         first use, or None where no two faces share an edge: each face's edge neighbours as CSR
-        rows (:func:`~warpframe.normal_filter.edge_pairs`), the vertices of open boundaries (the
-        normal filtering holds them), each face's component and its number of edge neighbours."""
+        rows (:func:`~warpframe.normal_filter.face_adjacency`, in the device's face order), the
+        vertices of open boundaries (the normal filtering holds them), each face's component and
+        its number of edge neighbours."""
         if self._face_pairs is None:
             self.face_tables()  # the faces' device order
-            F = self.topo.faces if self.face_order is None else self.topo.faces[self.face_order]
-            pairs, rim = edge_pairs(F, self.topo.n_vertices)
-            if not len(pairs):
+            adj, rim = face_adjacency(self.topo, self.face_order)
+            if not adj.nnz:
                 self._face_pairs = ()
             else:
-                adj = pair_matrix(pairs, len(F))
+                label = self.topo.components()[1][self.topo.faces[:, 0]]
                 tables = (adj.indptr, adj.indices, self.to_device_order(rim))
                 self._face_pairs = (tuple(self.dev.array(a.astype(np.int32)) for a in tables)
-                                    + (self.topo.components()[1][F[:, 0]], np.diff(adj.indptr)))
+                                    + (label if self.face_order is None else label[self.face_order],
+                                       np.diff(adj.indptr)))
         return self._face_pairs or None
 
     def filter_normals(self, S: np.ndarray, iterations: int, *, sweeps: int, sigma_s: float,
