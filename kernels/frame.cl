@@ -750,6 +750,31 @@ __kernel void taubin_step(int n, __global const REAL *P, __global const int *off
     STORE(p, out, v);
 }
 
+/* The whiteness guard's terms (warpframe.estimate.residual_correlation is their float64 oracle):
+ * h_v = (St_v - P_v) . N_v, the height of the removed part along the vertex normal N of P,
+ * and per vertex hh = h_v^2 and hp = h_v times the mean of h over v's neighbours (0 for an
+ * isolated vertex). The neighbours' heights are formed where they are read. */
+static inline REAL removed_height(__global const REAL *St, __global const REAL *P, __global const REAL *N, int v) {
+    return dot(LOAD(St, v) - LOAD(P, v), LOAD(N, v));
+}
+
+__kernel void residual_products(int n, __global const REAL *St, __global const REAL *P, __global const REAL *N,
+                                __global const int *offsets, __global const int *nbrs, __global ACC *hh,
+                                __global ACC *hp) {
+    int v = get_global_id(0);
+    if (v >= n) return;
+    ACC h = (ACC)removed_height(St, P, N, v);
+    int deg = offsets[v + 1] - offsets[v];
+    ACC m = 0;
+    if (deg > 0) {
+        int row = row_of(offsets, nbrs, v);
+        for (int j = 0; j < deg; ++j) m += (ACC)removed_height(St, P, N, nbrs[entry_at(v, j, row)]);
+        m /= (ACC)deg;
+    }
+    hh[v] = h * h;
+    hp[v] = h * m;
+}
+
 /* ------------------------------------------------------------------ normal filtering */
 /* Bilateral normal filtering over the faces that share an edge, then the vertex update that
  * fits the mesh to the filtered normals (warpframe/normal_filter.py is their float64 oracle;

@@ -1065,6 +1065,34 @@ def taubin_step(n: int, P: wp.array2d(dtype=Any), offsets: IntArray, nbrs: IntAr
     out[v, 0] = p
 
 
+@wp.func
+def removed_height(St: wp.array2d(dtype=Any), P: wp.array2d(dtype=Any), N: wp.array2d(dtype=Any), v: int):
+    """h_v = (S̃_v − P_v) · N_v: the height of the removed part along the vertex normal N of P."""
+    return wp.dot(St[v, 0] - P[v, 0], N[v, 0])
+
+
+@wp.kernel
+def residual_products(n: int, St: wp.array2d(dtype=Any), P: wp.array2d(dtype=Any), N: wp.array2d(dtype=Any),
+                      offsets: IntArray, nbrs: IntArray, hh: wp.array(dtype=wp.float64),
+                      hp: wp.array(dtype=wp.float64)):
+    """The whiteness guard's terms (``warpframe.estimate.residual_correlation`` is their float64
+    oracle): per vertex hh = h_v² and hp = h_v times the mean of h over v's neighbours (0 for an
+    isolated vertex), h from :func:`removed_height`, the neighbours' formed where they are read."""
+    v = wp.tid()
+    if v >= n:
+        return
+    h = wp.float64(removed_height(St, P, N, v))
+    deg = offsets[v + 1] - offsets[v]
+    m = wp.float64(0.0)
+    if deg > 0:
+        row = row_of(offsets, nbrs, v)
+        for j in range(deg):
+            m += wp.float64(removed_height(St, P, N, nbrs[entry_at(v, j, row)]))
+        m /= wp.float64(deg)
+    hh[v] = h * h
+    hp[v] = h * m
+
+
 # ----------------------------------------------------------------------------- normal filtering
 # Bilateral normal filtering over the faces that share an edge, then the vertex update that fits
 # the mesh to the filtered normals (warpframe/normal_filter.py is their float64 oracle; one lane
@@ -1254,6 +1282,7 @@ def _declare_overloads():
         wp.overload(normal_displacement, {"St": v2, "P": v2, "N": v2, "out": v2})
         wp.overload(umbrella_weights, {"N": v2, "sharpness": T, "wts": a1})
         wp.overload(taubin_step, {"P": v2, "wts": a1, "c": T, "out": v2})
+        wp.overload(residual_products, {"St": v2, "P": v2, "N": v2})
         wp.overload(face_geometry, {"P": v2, "FN": v2, "FA": a1, "FC": v2})
         wp.overload(face_spacing, {"FC": v2})
         wp.overload(bilateral_normals, {"FN": v2, "FA": a1, "FC": v2, "sigma": a1, "sigma_r": T, "out": v2})

@@ -682,3 +682,47 @@ def test_normal_filtering_on_the_device_matches_the_host_oracle(backend, device,
         still = rim | (topo.valence == 0)
         assert np.array_equal(got[still], noisy[still]) and np.array_equal(want[still], noisy[still])
     assert mesh.filter_normals(noisy, 0, sweeps=NORMAL_FILTER_SWEEPS, sigma_s=1.0, sigma_r=0.35).max() == 0
+
+
+@pytest.mark.parametrize("backend, device", BACKENDS, ids=IDS)
+@pytest.mark.parametrize("layout", LAYOUTS)
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_whiteness_terms_on_the_device_match_the_host_oracle(backend, device, layout, dtype):
+    # the whiteness guard's residual correlation as kernels, in the solver's frame, against
+    # warpframe.estimate.residual_correlation in float64: fans of valence 9 and 20, rims, an
+    # isolated vertex, and a copy 1000 times as large whose heights count in its own unit; white,
+    # rough and smooth removed parts (about 0, negative and positive), and nothing removed (0)
+    _skip_no_fp64(backend, device, dtype)
+    from warpframe.estimate import residual_correlation
+    from warpframe.refine import taubin
+
+    V, F = high_valence_mesh()
+    V = np.concatenate([V, 1000.0 * V + 5e4])
+    F = np.concatenate([F, F + len(V) // 2])
+    topo = build_topology(F, len(V))
+    size = np.where(np.arange(len(V)) < len(V) // 2, 1.0, 1000.0)[:, None]
+    white = 0.05 * size * np.random.default_rng(3).standard_normal(V.shape)
+    frame = component_normalization(V + white, topo)
+    mesh = warpframe.backends.get(backend).mesh(topo, device=device, dtype=dtype, layout=layout)
+    tol = {np.float32: 1e-5, np.float64: 1e-12}[dtype]
+    got = {}
+    for name, removed in (("white", white), ("rough", white - taubin(white, topo, 1, mu=0.0)),
+                          ("smooth", taubin(white, topo, 10, mu=0.0))):
+        noisy = V + removed
+        want = residual_correlation(noisy, V, topo, frame=frame)
+        got[name] = mesh.residual_correlation(normalize(noisy, *frame), normalize(V, *frame))
+        assert got[name] == pytest.approx(want, abs=tol), name
+    assert got["rough"] < -0.1 < got["white"] < 0.1 < got["smooth"]
+    assert mesh.residual_correlation(normalize(V, *frame), normalize(V, *frame)) == 0.0
+
+
+@pytest.mark.parametrize("backend, device", [("numpy", None), *fast_backends()])
+def test_the_guard_reads_the_residual_correlation_of_the_result_it_judges(backend, device):
+    # without the normal filtering (which comes after the guard) the kept result is the one judged
+    from warpframe.estimate import residual_correlation
+
+    V, F = icosphere(3)
+    X = wf.add_mixed_noise(V, F, impulse_ratio=0.0, sigma=0.2, amplitude=0.0, seed=1)[0]
+    res = wf.denoise(X, F, backend=backend, device=device, normal_filter=0)
+    want = residual_correlation(X, res.vertices, build_topology(F, len(V)))
+    assert res.residual_correlation == pytest.approx(want, abs=0 if backend == "numpy" else 1e-5)

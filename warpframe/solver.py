@@ -467,7 +467,7 @@ class Denoiser:
             res, warm = self._surface_once(V, frame, tried, progress, callback, warm, screen)
             solves, used, last = solves + 1, strength, left
             pairs += res.operator_applications
-            res.residual_correlation = residual_correlation(V, res.vertices, self.topology, frame=frame)
+            res.residual_correlation = self._residual_correlation(V, res.vertices, frame, tried.resolve("surface"))
             keep_at = AUTO_RULE.keep_threshold(i, outliers, self._rough_correlation)
             if res.stopped or res.residual_correlation <= keep_at:
                 break
@@ -476,7 +476,7 @@ class Denoiser:
             screened = res.operator_applications
             res, _ = self._surface_once(V, frame, tried, progress, callback, warm)
             pairs += res.operator_applications - screened
-            res.residual_correlation = residual_correlation(V, res.vertices, self.topology, frame=frame)
+            res.residual_correlation = self._residual_correlation(V, res.vertices, frame, tried.resolve("surface"))
         res.solves, res.operator_applications = solves, pairs
         kept = tried.resolve("surface")
         if kept.normal_filter:  # after the guard, which judges the solve and its refine stages (no fold guard)
@@ -491,6 +491,17 @@ class Denoiser:
         res.seconds = time.perf_counter() - t0
         res._surface_inputs = (V, res.vertices, self.topology)
         return res
+
+    def _residual_correlation(self, V: np.ndarray, S: np.ndarray, frame, opts: Options) -> float:
+        """:func:`~warpframe.estimate.residual_correlation` of the input ``V`` and a solve's
+        result ``S``, the whiteness guard's test: on the fast backends as kernels in the solver's
+        frame ``frame`` (``component_normalization`` of V, whose units are the oracle's), else
+        on the host in float64 (its oracle)."""
+        on_device = getattr(self._tables(opts).mesh, "residual_correlation", None)
+        if on_device is None or not opts.normalize:
+            return residual_correlation(V, S, self.topology, frame=frame)
+        centre, scale = frame
+        return on_device(normalize(V, centre, scale), normalize(S, centre, scale))
 
     def _filter_normals(self, S: np.ndarray, frame, opts: Options) -> np.ndarray:
         """:func:`~warpframe.refine.filter_normals` of the kept positions ``S``: as kernels in

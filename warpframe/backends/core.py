@@ -341,6 +341,24 @@ class DeviceMesh:
         moved = dev.read(Q if sweeps % 2 else P).reshape(n, 1, 3).astype(np.float64) - S32
         return self.to_caller_order(from_lanes(moved, 3))
 
+    def residual_correlation(self, noisy: np.ndarray, denoised: np.ndarray) -> float:
+        """:func:`~warpframe.estimate.residual_correlation` (its float64 oracle) on the device,
+        from (n, 3) positions in the caller's order, in a frame where the working precision
+        holds them well and each component is in its own unit (the solver's frame, where the
+        oracle's per-component edge lengths are that unit): ``Σ hᵢ (P h)ᵢ / Σ hᵢ²`` with h the
+        heights of ``noisy − denoised`` along the vertex normals of ``denoised``, summed in
+        float64 where the device has it. The whiteness guard's test after each solve."""
+        dev, n = self.dev, self.n
+        tri, vf_offsets, vf_faces = self.face_tables()
+        St, P = self.upload(np.asarray(noisy, dtype=np.float64)), self.upload(np.asarray(denoised, dtype=np.float64))
+        N = dev.zeros((n, 1), dev.real, lanes=True)
+        hh, hp = dev.zeros(n, dev.acc), dev.zeros(n, dev.acc)
+        dev.bind("vertex_normals", n, [n, P, vf_offsets, vf_faces, tri, N]).run()
+        dev.bind("residual_products", n, [n, St, P, N, self.offsets, self.nbrs, hh, hp]).run()
+        reduce = Reduction(dev, n)
+        total = reduce(hh)
+        return reduce(hp) / total if total > 0.0 else 0.0
+
     def _component_spacing(self, FC) -> np.ndarray:
         """Per device face, the mean distance between the centroids ``FC`` of the faces that share
         an edge in its component (:func:`~warpframe.normal_filter.component_distances`: 1 where
