@@ -304,7 +304,7 @@ def component_normalization(vertices, topo: Topology) -> tuple[np.ndarray, np.nd
     unit = diag * (FRAME_EDGES * _mean_edge_over_diagonal(V, topo, label, diag))  # no overflow near 1e308
     unit = np.where(unit > 0, unit, diag)
     centre = 0.5 * lo + 0.5 * hi
-    return centre[label], unit[label][:, None]
+    return np.take(centre, label, axis=0), np.take(unit, label)[:, None]  # np.take: rows faster than [label]
 
 
 def _mean_edge_over_diagonal(V: np.ndarray, topo: Topology, label: np.ndarray, diag: np.ndarray) -> np.ndarray:

@@ -90,7 +90,7 @@ def face_adjacency(topo: Topology, order: np.ndarray | None = None) -> tuple[sp.
     duplicated) are grouped by a sort of their few half-edges, and their pairs merged in by
     SciPy's assembly. 0.1 s at 655k vertices, where grouping the 3m edges took 0.6 s
     (docs/design.md §7)."""
-    he = (topo.face_entries if order is None else topo.face_entries[order]).reshape(-1)
+    he = (topo.face_entries if order is None else np.take(topo.face_entries, order, axis=0)).reshape(-1)
     m, n = len(he) // 3, topo.n_vertices
     face = np.repeat(np.arange(m, dtype=np.int32), 3)
     # half-edges per entry, 2 standing for more (a small table: the gathers below stay in cache)

@@ -371,14 +371,13 @@ class DeviceMesh:
         return component_means(label, label, self.dev.read(spacing).astype(np.float64), counts=count)
 
     def to_device_order(self, a: np.ndarray) -> np.ndarray:
-        return a if self.perm is None else a[self.perm]
+        """Rows of ``a`` (caller's order) in the device's order. ``np.take`` gathers rows 3 times
+        faster than ``a[perm]`` (37 against 115 ms for (655k, 3) float64; docs/design.md §7)."""
+        return a if self.perm is None else np.take(a, self.perm, axis=0)
 
     def to_caller_order(self, a: np.ndarray) -> np.ndarray:
-        if self.perm is None:
-            return a
-        out = np.empty_like(a)
-        out[self.perm] = a
-        return out
+        """Rows of ``a`` (device's order) in the caller's order, gathered as in :meth:`to_device_order`."""
+        return a if self.perm is None else np.take(a, self._new_of_old, axis=0)
 
     def upload(self, A: np.ndarray):
         """(n, d) or (n, R, d) host values in the caller's order -> device lanes."""
