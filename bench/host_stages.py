@@ -18,7 +18,8 @@ that run them (whichever of them the package in use has):
 - solve: `iterate`, the primal-dual or ALM loop;
 - refine: `refine`, the normals, polish and displacement stages (on the host), or
   `DeviceSolver.refined` (their kernels on the backend);
-- whiteness: `residual_correlation`, the whiteness guard's test after each solve;
+- whiteness: the whiteness guard's test after each solve, `Denoiser._residual_correlation` (its
+  kernels on the fast backends) or, before it, `residual_correlation` on the host;
 - normal filter: the normal filtering after the guard, `Denoiser._filter_normals` (its kernels,
   and their tables on first use) or, before it, `filter_normals` on the host;
 - other: the rest of the wall time (normalisation, validation, downloads).
@@ -58,6 +59,7 @@ WRAPPED = (
     ("solve", "warpframe.solver", "iterate"),
     ("refine", "warpframe.solver", "refine"),
     ("refine", "warpframe.backends.core", "DeviceSolver.refined"),
+    ("whiteness", "warpframe.solver", "Denoiser._residual_correlation"),
     ("whiteness", "warpframe.solver", "residual_correlation"),
     ("normal filter", "warpframe.solver", "Denoiser._filter_normals"),
     ("normal filter", "warpframe.solver", "filter_normals"),
