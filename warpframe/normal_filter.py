@@ -88,55 +88,83 @@ def face_adjacency(topo: Topology, order: np.ndarray | None = None) -> tuple[sp.
     of the reverse entry's half-edge, and each face's row is its (at most three) faces across,
     sorted and deduplicated in an (m, 3) table. The other edges (non-manifold, flipped,
     duplicated) are grouped by a sort of their few half-edges, and their pairs merged in by
-    SciPy's assembly. 0.1 s at 655k vertices, where grouping the 3m edges took 0.6 s
-    (docs/design.md §7)."""
+    SciPy's assembly. 0.26–0.33 s at 655k vertices in the device's face order, where grouping
+    the 3m edges and assembling the pairs took 0.63–0.74 s (docs/design.md §7)."""
     he = (topo.face_entries if order is None else np.take(topo.face_entries, order, axis=0)).reshape(-1)
-    m, n = len(he) // 3, topo.n_vertices
-    face = np.repeat(np.arange(m, dtype=np.int32), 3)
+    face = np.repeat(np.arange(len(he) // 3, dtype=np.int32), 3)
+    across, alone, tangled = _faces_across(topo, he, face)
+    rim = _open_rim(topo, alone, order)
+    if not tangled.size:
+        return _rows_of_table(across), rim
+    rev = topo.reverse[he[tangled]]
+    rows, cols = _pairs_by_edge(np.minimum(he[tangled], rev), face[tangled])
+    simple = across.reshape(-1) >= 0
+    rows, cols = np.concatenate([face[simple], rows]), np.concatenate([across.reshape(-1)[simple], cols])
+    m = len(face) // 3
+    adj = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(m, m))  # no face is on one edge twice
+    adj.data[:] = 1.0  # the assembly summed the repeats
+    adj.sort_indices()
+    return adj, rim
+
+
+def _faces_across(topo: Topology, he: np.ndarray, face: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For the half-edges ``he`` (their entries) of the faces ``face``: the (m, 3) face across each
+    (-1 where its edge is not simple: one half-edge in each of its two entries), whether it is
+    the one face of its edge, and the positions of the others (tangled: non-manifold, flipped,
+    duplicated)."""
     # half-edges per entry, 2 standing for more (a small table: the gathers below stay in cache)
     per_entry = np.minimum(np.bincount(he, minlength=topo.n_entries), 2).astype(np.int8)
     rev = topo.reverse[he]
     here, there = per_entry[he], per_entry[rev]
-    alone = here + there == 1  # the one face of its edge
+    alone = here + there == 1
     simple = (here == 1) & (there == 1)
     owner = np.empty(topo.n_entries, dtype=np.int32)
     owner[he] = face  # the face of an entry's half-edge (read only where it has one)
-    across = np.where(simple, owner[rev], -1).reshape(m, 3)
-    rim = np.zeros(n, dtype=bool)
-    open_side = np.flatnonzero(alone)
-    f, i = open_side // 3, open_side % 3
+    across = np.where(simple, owner[rev], -1).reshape(-1, 3)
+    return across, alone, np.flatnonzero(~simple & ~alone)
+
+
+def _open_rim(topo: Topology, alone: np.ndarray, order: np.ndarray | None) -> np.ndarray:
+    """(n,) bool: both ends of each half-edge that is ``alone`` on its edge (face ``k`` being
+    ``topo.faces[order[k]]``)."""
+    rim = np.zeros(topo.n_vertices, dtype=bool)
+    side = np.flatnonzero(alone)
+    f, i = side // 3, side % 3
     if order is not None:
         f = order[f]
     rim[topo.faces[f, i]] = True
     rim[topo.faces[f, (i + 1) % 3]] = True
-    tangled = np.flatnonzero(~simple & ~alone)
-    if not tangled.size:
-        across.sort(axis=1)  # -1 (no face across) first; a face met twice (two shared edges) kept once
-        keep = across >= 0
-        keep[:, 1:] &= across[:, 1:] != across[:, :-1]
-        if keep.all():  # a closed manifold: three faces across each
-            return sp.csr_matrix((np.ones(3 * m), across.reshape(-1), np.arange(0, 3 * m + 1, 3)), shape=(m, m)), rim
-        indptr = np.zeros(m + 1, dtype=np.int64)
-        np.cumsum(keep.view(np.int8).sum(axis=1, dtype=np.int64), out=indptr[1:])
-        return sp.csr_matrix((np.ones(int(indptr[-1])), across[keep], indptr), shape=(m, m)), rim
-    # the tangled edges: their half-edges grouped by edge (its lower entry), every two faces of a group
-    key = np.minimum(he[tangled], rev[tangled])
-    by_key = np.argsort(key, kind="stable")
-    key, faces_of = key[by_key], face[tangled][by_key]
-    start = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
-    count = np.diff(np.r_[start, len(key)])
-    rows, cols = [face[simple]], [across.reshape(-1)[simple]]
+    return rim
+
+
+def _rows_of_table(across: np.ndarray) -> sp.csr_matrix:
+    """The CSR pattern of an (m, 3) table of faces across (-1: none), each row sorted, a face met
+    twice (two faces that share two edges) kept once; ``across`` is sorted in place."""
+    m = len(across)
+    across.sort(axis=1)  # -1 first
+    keep = across >= 0
+    keep[:, 1:] &= across[:, 1:] != across[:, :-1]
+    if keep.all():  # a closed manifold: three faces across each
+        return sp.csr_matrix((np.ones(3 * m), across.reshape(-1), np.arange(0, 3 * m + 1, 3)), shape=(m, m))
+    indptr = np.zeros(m + 1, dtype=np.int64)
+    np.cumsum(keep.view(np.int8).sum(axis=1, dtype=np.int64), out=indptr[1:])
+    return sp.csr_matrix((np.ones(int(indptr[-1])), across[keep], indptr), shape=(m, m))
+
+
+def _pairs_by_edge(edge: np.ndarray, face: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, cols): every two faces of half-edges on one ``edge`` (an id per half-edge), both ways."""
+    by_edge = np.argsort(edge, kind="stable")
+    edge, face = edge[by_edge], face[by_edge]
+    start = np.flatnonzero(np.r_[True, edge[1:] != edge[:-1]])
+    count = np.diff(np.r_[start, len(edge)])
+    rows, cols = [np.zeros(0, dtype=face.dtype)], [np.zeros(0, dtype=face.dtype)]
     for c in np.unique(count[count > 1]):  # one pass per group size
         i, j = np.triu_indices(c, 1)
         s = start[count == c][:, None]
-        a, b = faces_of[s + i].ravel(), faces_of[s + j].ravel()
+        a, b = face[s + i].ravel(), face[s + j].ravel()
         rows += [a, b]
         cols += [b, a]
-    rows, cols = np.concatenate(rows), np.concatenate(cols)  # no face is on one edge twice: no diagonal
-    adj = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(m, m))
-    adj.data[:] = 1.0  # the assembly summed the repeats
-    adj.sort_indices()
-    return adj, rim
+    return np.concatenate(rows), np.concatenate(cols)
 
 
 def adjacent_pairs(adj: sp.csr_matrix) -> np.ndarray:
