@@ -246,28 +246,31 @@ class Topology:
         inv[perm] = np.arange(n)
         if n and inv.min() < 0:  # some vertex missed: a value repeats
             raise ValueError("perm must be a permutation of range(n_vertices).")
-        val = self.valence[perm]
+        # every gather by np.take, faster than fancy indexing on these random reads (1.2 against
+        # 2.0–2.3 s at 2.77M vertices, 0.17 against 0.21 s at 655k; docs/design.md §7)
+        val = np.take(self.valence, perm)
         offsets = np.zeros(n + 1, dtype=np.int64)
         np.cumsum(val, out=offsets[1:])
         # entry j of new row i comes from entry j of old row perm[i]: its old start plus j (the
         # entries are int32-indexed, as neighbors and reverse are)
-        shift = (self.offsets[perm] - offsets[:-1]).astype(np.int32)
-        src_pos = np.repeat(shift, val) + np.arange(offsets[-1], dtype=np.int32)
-        neighbors = inv.astype(np.int32)[self.neighbors[src_pos]]
+        shift = (np.take(self.offsets, perm) - offsets[:-1]).astype(np.int32)
+        src_pos = np.repeat(shift, val)
+        src_pos += np.arange(offsets[-1], dtype=np.int32)
+        neighbors = np.take(inv.astype(np.int32), np.take(self.neighbors, src_pos))
         # old position -> new position, to remap the reverse table
         old_to_new = np.empty(self.n_entries, dtype=np.int32)
         old_to_new[src_pos] = np.arange(offsets[-1], dtype=np.int32)
-        reverse = old_to_new[self.reverse[src_pos]]
+        reverse = np.take(old_to_new, np.take(self.reverse, src_pos))
         return Topology(
             n_vertices=n,
-            faces=inv[self.faces],
+            faces=np.take(inv, self.faces),
             offsets=offsets,
             neighbors=neighbors,
             reverse=reverse,
             valence=val,
-            kind=self.kind[perm],
-            ring_ordered=self.ring_ordered[perm],
-            face_entries=old_to_new[self.face_entries],
+            kind=np.take(self.kind, perm),
+            ring_ordered=np.take(self.ring_ordered, perm),
+            face_entries=np.take(old_to_new, self.face_entries),
             flipped_edges=self.flipped_edges,
             boundary_edges=self.boundary_edges,
             nonmanifold_edges=self.nonmanifold_edges,
