@@ -166,9 +166,9 @@ def reverse_codes(topo: Topology) -> np.ndarray:
     """(2E,) int32: for entry p of m with neighbour k, m's slot in k's ring if k is regular,
     else ``-valence(k)``. One integer tells the adjoint gather which filter column to use."""
     nb = topo.neighbors  # int32 throughout (check_index_range): half the bytes of int64
-    slot = topo.reverse - topo.offsets.astype(np.int32)[nb]
-    reg = topo.kind[nb] == REGULAR
-    return np.where(reg, slot, -topo.valence[nb]).astype(np.int32, copy=False)
+    slot = topo.reverse - np.take(topo.offsets.astype(np.int32), nb)  # np.take: docs/design.md §7
+    reg = np.take(topo.kind, nb) == REGULAR
+    return np.where(reg, slot, -np.take(topo.valence, nb)).astype(np.int32, copy=False)
 
 
 def stable_groups(keys: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
