@@ -246,7 +246,8 @@ def _brute_adjacency(F: np.ndarray, n: int):
 def test_face_adjacency_matches_shared_vertex_counts_on_damaged_meshes(mixed):
     # a bow-tie, an isolated vertex and a pillow (two faces on the same three edges; every edge
     # has one half-edge each way); then a fin (an edge of three faces); then a duplicated face and a
-    # face turned over (flipped edges), the faces shuffled; each also in a given face order
+    # face turned over (flipped edges), the faces shuffled; then a closed manifold; each also in a
+    # given face order
     from conftest import high_valence_mesh
 
     V, F = mixed
@@ -258,8 +259,9 @@ def test_face_adjacency_matches_shared_vertex_counts_on_damaged_meshes(mixed):
     turned = Fh.copy()
     turned[5] = turned[5, ::-1]
     shuffle = np.random.default_rng(2).permutation(len(Fh) + 3)
+    Vc, Fc = icosphere(2)  # closed and manifold: three faces across each, the table's rows as they are
     cases = [(len(V) + 3, np.vstack([F, pillow])), (len(V) + 1, np.vstack([F, fin])),
-             (len(Vh), np.vstack([turned, Fh[:3]])[shuffle])]
+             (len(Vh), np.vstack([turned, Fh[:3]])[shuffle]), (len(Vc), Fc)]
     for n, Fx in cases:
         topo = build_topology(Fx, n)
         adj, rim = face_adjacency(topo)
@@ -271,6 +273,8 @@ def test_face_adjacency_matches_shared_vertex_counts_on_damaged_meshes(mixed):
         moved, moved_rim = face_adjacency(topo, order)
         assert np.array_equal(moved_rim, rim) and moved.has_sorted_indices
         assert (moved != adj[order][:, order]).nnz == 0
+    closed = face_adjacency(build_topology(Fc, len(Vc)))[0]
+    assert np.array_equal(closed.indptr, np.arange(0, 3 * len(Fc) + 1, 3))
     pillow_rows = face_adjacency(build_topology(cases[0][1], cases[0][0]))[0][len(F):]
     assert pillow_rows.indices.tolist() == [len(F) + 1, len(F)]  # each other, once
     fin_pairs = {tuple(p) for p in adjacent_pairs(face_adjacency(build_topology(cases[1][1], cases[1][0]))[0])}

@@ -119,7 +119,7 @@ def _faces_across(topo: Topology, he: np.ndarray, face: np.ndarray) -> tuple[np.
     alone = here + there == 1
     simple = (here == 1) & (there == 1)
     owner = np.empty(topo.n_entries, dtype=np.int32)
-    owner[he] = face  # the face of an entry's half-edge (read only where it has one)
+    owner[he] = face  # the face of an entry's half-edge (used only where it has one: `simple`)
     across = np.where(simple, owner[rev], -1).reshape(-1, 3)
     return across, alone, np.flatnonzero(~simple & ~alone)
 
@@ -139,7 +139,8 @@ def _open_rim(topo: Topology, alone: np.ndarray, order: np.ndarray | None) -> np
 
 def _rows_of_table(across: np.ndarray) -> sp.csr_matrix:
     """The CSR pattern of an (m, 3) table of faces across (-1: none), each row sorted, a face met
-    twice (two faces that share two edges) kept once; ``across`` is sorted in place."""
+    more than once (two faces on the same three vertices, a pillow) kept once; ``across`` is
+    sorted in place."""
     m = len(across)
     across.sort(axis=1)  # -1 first
     keep = across >= 0
