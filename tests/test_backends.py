@@ -9,7 +9,7 @@ import warpframe.backends
 from warpframe.backends import warp as wb
 from warpframe.backends.core import neighbour_tables, reverse_codes
 from warpframe.kernels.layout import ELL_K, ELL_SLICE, LAYOUTS
-from warpframe.meshes import icosphere
+from warpframe.meshes import cad_part, icosphere
 from warpframe.model import (FrameOps, component_normalization, energy_terms, largest_eigenvalue, normalize, odd_weights,
                              project)
 from warpframe.normal_filter import face_adjacency
@@ -721,8 +721,14 @@ def test_the_guard_reads_the_residual_correlation_of_the_result_it_judges(backen
     # without the normal filtering (which comes after the guard) the kept result is the one judged
     from warpframe.estimate import residual_correlation
 
-    V, F = icosphere(3)
-    X = wf.add_mixed_noise(V, F, impulse_ratio=0.0, sigma=0.2, amplitude=0.0, seed=1)[0]
+    # a sphere and a part 1000 times its size, each in its own unit: the frame does not cancel
+    (V1, F1), (V2, F2) = icosphere(3), cad_part(6)
+    X1 = wf.add_mixed_noise(V1, F1, impulse_ratio=0.0, sigma=0.2, amplitude=0.0, seed=1)[0]
+    X2 = wf.add_mixed_noise(V2, F2, impulse_ratio=0.0, sigma=0.1, amplitude=0.0, seed=2)[0]
+    X, F = np.vstack([X1, 1000.0 * X2 + 5000.0]), np.vstack([F1, F2 + len(V1)])
     res = wf.denoise(X, F, backend=backend, device=device, normal_filter=0)
-    want = residual_correlation(X, res.vertices, build_topology(F, len(V)))
+    topo = build_topology(F, len(X))
+    want = residual_correlation(X, res.vertices, topo)
+    one_unit = (np.zeros((len(X), 1)), np.ones((len(X), 1)))
+    assert abs(residual_correlation(X, res.vertices, topo, frame=one_unit) - want) > 1e-2  # the frame matters
     assert res.residual_correlation == pytest.approx(want, abs=0 if backend == "numpy" else 1e-5)
