@@ -51,7 +51,7 @@ import scipy.sparse as sp
 from warpframe.normal_filter import (adjacent_pairs, bilateral_filter, bilateral_normals, entry_rows, face_adjacency,
                                      face_geometry, mean_adjacent_distance, spatial_weights, square_distances,
                                      unit_rows, update_vertices)
-from warpframe.topology import build_topology
+from warpframe.topology import build_topology, validate_faces
 
 #: the reference's defaults (module docstring)
 BNF_DEFAULTS = {"normal_iterations": 20, "vertex_iterations": 10, "sigma_s": 1.0, "sigma_r": 0.35,
@@ -88,14 +88,13 @@ def _resolve(name: str, defaults: dict, params: dict) -> dict:
 
 
 def _check_mesh(V, F) -> tuple[np.ndarray, np.ndarray]:
-    """(V float64 copy, F int64), or ValueError on shapes or indices out of range."""
+    """(V float64 copy, F int64), or ValueError on shapes, on no faces, and on faces that the
+    topology rejects (indices out of range, a vertex repeated in a face)."""
     V = np.array(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
     if V.ndim != 2 or V.shape[1] != 3 or F.ndim != 2 or F.shape[1] != 3:
         raise ValueError(f"expected V (n, 3) and F (m, 3), got {V.shape} and {F.shape}")
-    if F.size and (F.min() < 0 or F.max() >= len(V)):
-        raise ValueError("F indexes vertices out of range")
-    return V, F
+    return V, validate_faces(F, len(V))
 
 
 class _Tables:

@@ -125,6 +125,15 @@ def test_bad_parameter_raises(fn, bad):
         fn(V, F, **bad)
 
 
+@pytest.mark.parametrize("fn", FILTERS)
+@pytest.mark.parametrize("faces, says", [(np.zeros((0, 3), dtype=int), "empty"), ([[0, 1, 99]], "out of range"),
+                                         ([[0, 1, 1]], "repeated vertex")])
+def test_bad_mesh_raises_and_names_it(fn, faces, says):
+    V, _ = cad_part(4)
+    with pytest.raises(ValueError, match=says):
+        fn(V, np.asarray(faces))
+
+
 @pytest.mark.parametrize("defaults, grid", [(nf.BNF_DEFAULTS, nf.BNF_GRID), (nf.GNF_DEFAULTS, nf.GNF_GRID)])
 def test_grids_use_known_parameters(defaults, grid):
     assert 6 <= len(grid) <= 12
