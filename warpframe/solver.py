@@ -91,7 +91,9 @@ class DenoiseResult:
         mesh too small to estimate).
     residual_correlation : float or None
         Surfaces: :func:`warpframe.estimate.residual_correlation` of what the solve that the
-        whiteness guard kept, with its refine stages, removed (the normal filtering comes after).
+        whiteness guard kept, with its refine stages, removed (the normal filtering comes after);
+        on the fast backends from their kernels in the working precision (float32: within about
+        1e-5 of the host's float64 value).
     solves : int
         Surfaces: the solves run, the whiteness guard's repeats included (``params["strength"]``
         is that of the last, the one returned); the statistics other than ``operator_applications``
