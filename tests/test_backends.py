@@ -732,3 +732,28 @@ def test_the_guard_reads_the_residual_correlation_of_the_result_it_judges(backen
     one_unit = (np.zeros((len(X), 1)), np.ones((len(X), 1)))
     assert abs(residual_correlation(X, res.vertices, topo, frame=one_unit) - want) > 1e-2  # the frame matters
     assert res.residual_correlation == pytest.approx(want, abs=0 if backend == "numpy" else 1e-5)
+
+
+@pytest.mark.parametrize("backend, device", [("numpy", None), *fast_backends()])
+def test_pin_boundary_holds_every_vertex_of_an_open_edge_non_manifold_ones_included(backend, device):
+    # a grid with a fin on an interior edge (its ends become non-manifold, on the fin's open
+    # edges) and a lone triangle hung on an interior vertex (a bow-tie: non-manifold, on the
+    # triangle's open edges), under outliers (the normal filtering runs too)
+    from warpframe.meshes import tri_grid
+    from warpframe.topology import NONMANIFOLD
+
+    V, F = tri_grid(20, 20)
+    a, b = F[200, 0], F[200, 1]
+    v = F[300, 0]
+    extra = np.array([V[[a, b]].mean(axis=0) + [0.0, 0.0, 0.05], V[v] + [0.05, 0.0, 0.05], V[v] + [0.0, 0.05, 0.05]])
+    n = len(V)
+    V, F = np.vstack([V, extra]), np.vstack([F, [[a, b, n], [v, n + 1, n + 2]]])
+    topo = build_topology(F, len(V))
+    rim = topo.open_rim()
+    assert set(np.flatnonzero(topo.kind == NONMANIFOLD)) >= {a, b, v} and rim[[a, b, v]].all()
+    X = wf.add_mixed_noise(V, F, impulse_ratio=0.2, sigma=0.2, amplitude=1.0, seed=0)[0]
+    res = wf.denoise(X, F, backend=backend, device=device, pin_boundary=True, normal_filter=2)
+    assert np.array_equal(res.vertices[rim], X[rim]) and not np.allclose(res.vertices[~rim], X[~rim])
+    assert res.surface()["max_boundary_displacement"] == 0.0
+    free = wf.denoise(X, F, backend=backend, device=device, normal_filter=2)
+    assert np.abs(free.vertices[[a, b, v]] - X[[a, b, v]]).max() > 0  # the fin and the bow-tie move unpinned

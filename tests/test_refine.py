@@ -281,6 +281,17 @@ def test_face_adjacency_matches_shared_vertex_counts_on_damaged_meshes(mixed):
     assert fin_pairs >= {(a, len(F)) for a in range(len(F)) if set(F[a]) >= set(fin[0, :2])}
 
 
+def test_face_adjacency_links_no_faces_across_an_edge_of_too_many():
+    # a "book": k faces on one edge would be k² pairs; up to MAX_LINKED_FACES they are all linked
+    from warpframe.normal_filter import MAX_LINKED_FACES
+
+    for k, linked in ((MAX_LINKED_FACES, True), (MAX_LINKED_FACES + 1, False), (3000, False)):
+        F = np.array([[0, 1, 2 + p] for p in range(k)])
+        adj, rim = face_adjacency(build_topology(F, k + 2))
+        assert adj.nnz == (k * (k - 1) if linked else 0)
+        assert rim.all()  # every page has two open edges, which end at the spine
+
+
 def test_denoise_filters_the_normals_when_the_estimate_asks_and_not_when_told_not_to():
     from warpframe.meshes import cad_part
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from .model import bbox_normalization
-from .topology import BOUNDARY, HOST_BLOCK, Topology, squared_edge_lengths
+from .topology import HOST_BLOCK, Topology, squared_edge_lengths
 
 
 def _area_vectors(V: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -105,7 +105,7 @@ def surface_changes(before, after, topo: Topology) -> dict:
     new = folds & ~folded_faces(A, topo.faces)
     edge = mean_edge_length(A, topo) if topo.n_entries else 0.0
     moved = np.linalg.norm(B - A, axis=1)
-    rim = topo.kind == BOUNDARY
+    rim = topo.open_rim()
     travel = float(np.max(moved)) if len(A) else 0.0
     rim_travel = float(np.max(moved[rim])) if np.any(rim) else 0.0
     return {"folded_faces": int(folds.sum()), "new_folds": int(new.sum()),

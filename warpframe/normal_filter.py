@@ -21,6 +21,11 @@ import scipy.sparse as sp
 
 from .topology import Topology
 
+#: the most faces on one edge that the face adjacency links pairwise; an edge of more (a "book"
+#: of faces, which a damaged file can hold thousands of) links none, where its k faces would
+#: make k² pairs (3000 faces: 9M pairs, 0.7 GB)
+MAX_LINKED_FACES = 16
+
 
 def unit_rows(X: np.ndarray, fallback: np.ndarray) -> np.ndarray:
     """Rows of ``X`` scaled to unit length; rows of zero length are taken from ``fallback``."""
@@ -78,9 +83,11 @@ def vertex_faces(F: np.ndarray, n: int) -> sp.csr_matrix:
 
 def face_adjacency(topo: Topology, order: np.ndarray | None = None) -> tuple[sp.csr_matrix, np.ndarray]:
     """((m, m) CSR pattern of the faces that share an edge, symmetric, no diagonal, each row
-    sorted; (n,) bool, the vertices of an edge that only one face has), with face ``k`` of the
-    pattern ``topo.faces[order[k]]`` when ``order`` is given. An edge of k > 2 faces links every
-    two of them, and a duplicated face is linked to its copy.
+    sorted; (n,) bool, the vertices of an edge that only one face has, ``topo.open_rim()``), with
+    face ``k`` of the pattern ``topo.faces[order[k]]`` when ``order`` is given. An edge of
+    2 < k ≤ ``MAX_LINKED_FACES`` faces links every two of them, one of more faces links none (a
+    "book" of k faces on one edge would make k² pairs), and a duplicated face is linked to its
+    copy.
 
     From the topology's half-edge entries (:attr:`~warpframe.topology.Topology.face_entries`),
     with no sort of the edges: where each of an edge's two entries holds one half-edge (an
@@ -92,8 +99,8 @@ def face_adjacency(topo: Topology, order: np.ndarray | None = None) -> tuple[sp.
     the 3m edges and assembling the pairs took 0.63–0.74 s (docs/design.md §7)."""
     he = (topo.face_entries if order is None else np.take(topo.face_entries, order, axis=0)).reshape(-1)
     face = np.repeat(np.arange(len(he) // 3, dtype=np.int32), 3)
-    across, alone, tangled = _faces_across(topo, he, face)
-    rim = _open_rim(topo, alone, order)
+    across, tangled = _faces_across(topo, he, face)
+    rim = topo.open_rim()
     if not tangled.size:
         return _rows_of_table(across), rim
     rev = topo.reverse[he[tangled]]
@@ -107,11 +114,11 @@ def face_adjacency(topo: Topology, order: np.ndarray | None = None) -> tuple[sp.
     return adj, rim
 
 
-def _faces_across(topo: Topology, he: np.ndarray, face: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _faces_across(topo: Topology, he: np.ndarray, face: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """For the half-edges ``he`` (their entries) of the faces ``face``: the (m, 3) face across each
-    (-1 where its edge is not simple: one half-edge in each of its two entries), whether it is
-    the one face of its edge, and the positions of the others (tangled: non-manifold, flipped,
-    duplicated)."""
+    (-1 where its edge is not simple: one half-edge in each of its two entries), and the
+    positions of the half-edges that are neither simple nor the one face of their edge (tangled:
+    non-manifold, flipped, duplicated)."""
     # half-edges per entry, 2 standing for more (a small table: the gathers below stay in cache)
     per_entry = np.minimum(np.bincount(he, minlength=topo.n_entries), 2).astype(np.int8)
     rev = topo.reverse[he]
@@ -121,20 +128,7 @@ def _faces_across(topo: Topology, he: np.ndarray, face: np.ndarray) -> tuple[np.
     owner = np.empty(topo.n_entries, dtype=np.int32)
     owner[he] = face  # the face of an entry's half-edge (used only where it has one: `simple`)
     across = np.where(simple, owner[rev], -1).reshape(-1, 3)
-    return across, alone, np.flatnonzero(~simple & ~alone)
-
-
-def _open_rim(topo: Topology, alone: np.ndarray, order: np.ndarray | None) -> np.ndarray:
-    """(n,) bool: both ends of each half-edge that is ``alone`` on its edge (face ``k`` being
-    ``topo.faces[order[k]]``)."""
-    rim = np.zeros(topo.n_vertices, dtype=bool)
-    side = np.flatnonzero(alone)
-    f, i = side // 3, side % 3
-    if order is not None:
-        f = order[f]
-    rim[topo.faces[f, i]] = True
-    rim[topo.faces[f, (i + 1) % 3]] = True
-    return rim
+    return across, np.flatnonzero(~simple & ~alone)
 
 
 def _rows_of_table(across: np.ndarray) -> sp.csr_matrix:
@@ -153,13 +147,14 @@ def _rows_of_table(across: np.ndarray) -> sp.csr_matrix:
 
 
 def _pairs_by_edge(edge: np.ndarray, face: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(rows, cols): every two faces of half-edges on one ``edge`` (an id per half-edge), both ways."""
+    """(rows, cols): every two faces of half-edges on one ``edge`` (an id per half-edge), both ways,
+    for the edges of at most ``MAX_LINKED_FACES`` half-edges."""
     by_edge = np.argsort(edge, kind="stable")
     edge, face = edge[by_edge], face[by_edge]
     start = np.flatnonzero(np.r_[True, edge[1:] != edge[:-1]])
     count = np.diff(np.r_[start, len(edge)])
     rows, cols = [np.zeros(0, dtype=face.dtype)], [np.zeros(0, dtype=face.dtype)]
-    for c in np.unique(count[count > 1]):  # one pass per group size
+    for c in np.unique(count[(count > 1) & (count <= MAX_LINKED_FACES)]):  # one pass per group size
         i, j = np.triu_indices(c, 1)
         s = start[count == c][:, None]
         a, b = face[s + i].ravel(), face[s + j].ravel()

@@ -257,8 +257,9 @@ class Options:
         input does not have (:func:`warpframe.refine.unfold`). Off by default because it costs
         sharp parts accuracy (bench/results/folds.md).
     pin_boundary : bool
-        Surfaces only: the vertices on an open boundary (the rims of holes and of open scans)
-        keep their input positions (default off).
+        Surfaces only: the vertices on an open boundary, an edge of one face (the rims of holes
+        and of open scans, non-manifold vertices on such an edge included:
+        :meth:`~warpframe.topology.Topology.open_rim`), keep their input positions (default off).
     backend : {"auto", "warp", "opencl", "numpy"}
     device : str or int, optional
         ``"cpu"``/``"cuda:0"`` for Warp, an index or name for OpenCL.

@@ -34,7 +34,7 @@ import scipy.sparse as sp
 from .metrics import folded_faces, vertex_normals
 from .model import power_squarings
 from .normal_filter import adjacent_pairs, bilateral_filter, face_adjacency, vertex_faces
-from .topology import BOUNDARY, Topology
+from .topology import Topology
 
 TAUBIN_LAMBDA = 0.5
 TAUBIN_MU = -0.53
@@ -101,7 +101,7 @@ def refine(S_noisy: np.ndarray, S: np.ndarray, topo: Topology, *, polish: int, s
     normals of that surface (the pinned rim held), normal displacement again, the fold guard
     (when asked)."""
     X = np.array(S, dtype=np.float64)
-    rim = topo.kind == BOUNDARY if pin_boundary else None
+    rim = topo.open_rim() if pin_boundary else None
     if pin_boundary:  # the polish and the displacement then work against the rim where it stays
         X[rim] = np.asarray(S_noisy, dtype=np.float64)[rim]
     if displacement == "normal":

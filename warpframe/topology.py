@@ -189,6 +189,23 @@ class Topology:
         b.setflags(write=False)
         return a, b
 
+    def open_rim(self) -> np.ndarray:
+        """(n,) bool: the vertices on an open edge, an edge of one face (the ends of a half-edge
+        whose edge has no other). Every ``BOUNDARY`` vertex, and the ``NONMANIFOLD`` ones on an
+        open edge too (a bow-tie's centre, the ends of a fin): the rim that ``pin_boundary``
+        pins, the normal filtering holds and ``max_boundary_displacement`` measures. Found once
+        per topology; read-only."""
+        return self._open_rim
+
+    @cached_property
+    def _open_rim(self) -> np.ndarray:
+        per_entry = np.bincount(self.face_entries.reshape(-1), minlength=self.n_entries)
+        open_entry = per_entry + np.take(per_entry, self.reverse) == 1  # both of an open edge's entries
+        rim = np.zeros(self.n_vertices, dtype=bool)
+        rim[self.row_of_entries()[open_entry]] = True
+        rim.setflags(write=False)
+        return rim
+
     def neighbour_mean(self) -> sp.csr_matrix:
         """The (n, n) mean-of-neighbours operator, every neighbour weighing the same (an isolated
         vertex's row is zero). Built once per topology, as the edges are (the noise estimate, the

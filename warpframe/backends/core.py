@@ -28,7 +28,7 @@ from ..kernels.layout import ELL_K, ELL_SLICE, GROUP_CODES, LAYOUTS, PARAM_INDEX
 from ..model import power_squarings, ritz_max, unit_columns
 from ..normal_filter import component_means, face_adjacency
 from ..options import check_choice
-from ..topology import BOUNDARY, REGULAR, Topology, locality_permutation
+from ..topology import REGULAR, Topology, locality_permutation
 
 #: Entries per block of the fixed-order partial sums.
 BLOCK = 1024
@@ -687,7 +687,7 @@ class DeviceSolver:
             St32 = to_lanes(m.to_device_order(self.S_noisy), dev.real)
             self._refine_input = (St32, dev.lanes(St32))
         St32, St = self._refine_input
-        rim = (m.topo.kind == BOUNDARY) if pin_boundary else np.zeros(n, dtype=bool)
+        rim = m.topo.open_rim() if pin_boundary else np.zeros(n, dtype=bool)
         fixed = dev.array(m.to_device_order(rim).astype(np.int32))
         P, Q, N = (dev.zeros((n, 1), dev.real, lanes=True) for _ in range(3))
         wts = dev.zeros(max(m.topo.n_entries, 1), dev.real)
