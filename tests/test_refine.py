@@ -292,6 +292,19 @@ def test_face_adjacency_links_no_faces_across_an_edge_of_too_many():
         assert rim.all()  # every page has two open edges, which end at the spine
 
 
+def test_the_host_stages_run_in_the_solver_frame_at_any_scale_and_offset():
+    # the numpy backend's normal filtering and refine stages (float64 host code): at 1e80 the
+    # face cross products overflowed and at 1e-140 they underflowed, and the filter did nothing
+    V, F = icosphere(3)
+    X = wf.add_mixed_noise(V, F, impulse_ratio=0.2, sigma=0.2, amplitude=1.0, seed=0)[0]
+    base = wf.denoise(X, F, backend="numpy", normal_filter=2).vertices
+    unfiltered = wf.denoise(X, F, backend="numpy", normal_filter=0).vertices
+    assert np.abs(base - unfiltered).max() > 1e-3
+    for scale, offset in ((1e80, 0.0), (1e-140, 0.0), (1.0, 1e7)):
+        got = (wf.denoise(scale * X + offset, F, backend="numpy", normal_filter=2).vertices - offset) / scale
+        assert np.abs(got - base).max() < 1e-12 + 4 * np.finfo(float).eps * offset, (scale, offset)  # the input's rounding
+
+
 def test_denoise_filters_the_normals_when_the_estimate_asks_and_not_when_told_not_to():
     from warpframe.meshes import cad_part
 

@@ -506,15 +506,20 @@ class Denoiser:
         return on_device(normalize(V, centre, scale), normalize(S, centre, scale))
 
     def _filter_normals(self, S: np.ndarray, frame, opts: Options) -> np.ndarray:
-        """:func:`~warpframe.refine.filter_normals` of the kept positions ``S``: as kernels in
-        the solver's frame ``frame`` on the fast backends (their tables, built once per
-        Denoiser), else on the host in float64 (its oracle)."""
-        on_device = getattr(self._tables(opts).mesh, "filter_normals", None)
-        if on_device is None or not opts.normalize:
+        """:func:`~warpframe.refine.filter_normals` of the kept positions ``S`` in the solver's
+        frame ``frame`` (the caller's coordinates when ``normalize=False``): as kernels on the
+        fast backends (their tables, built once per Denoiser), else on the host in float64 (its
+        oracle)."""
+        if not opts.normalize:
             return filter_normals(S, self.topology, opts.normal_filter)
         centre, scale = frame
-        moved = on_device(normalize(S, centre, scale), opts.normal_filter, sweeps=NORMAL_FILTER_SWEEPS,
-                          sigma_s=NORMAL_FILTER_SIGMA_S, sigma_r=NORMAL_FILTER_SIGMA_R)
+        Sn = normalize(S, centre, scale)
+        on_device = getattr(self._tables(opts).mesh, "filter_normals", None)
+        if on_device is None:  # the host's code, in the frame too: no product of coordinates overflows
+            moved = filter_normals(Sn, self.topology, opts.normal_filter) - Sn
+        else:
+            moved = on_device(Sn, opts.normal_filter, sweeps=NORMAL_FILTER_SWEEPS, sigma_s=NORMAL_FILTER_SIGMA_S,
+                              sigma_r=NORMAL_FILTER_SIGMA_R)
         return S + moved * scale
 
     def _surface_once(self, V: np.ndarray, frame, given: Options, progress, callback, warm=None,
@@ -528,13 +533,20 @@ class Denoiser:
                   "pin_boundary": opts.pin_boundary}
         on_device = getattr(warm.state, "refined", None)  # the fast backends run the stages as kernels
         last = opts.unfold and not opts.normal_filter  # else the fold guard runs after the normal filter
-        if on_device is None or not opts.normalize or not (opts.polish or opts.displacement == "normal"
-                                                             or opts.pin_boundary):
+        if not opts.normalize or not (opts.polish or opts.displacement == "normal" or opts.pin_boundary):
             res.vertices = refine(V, res.vertices, self.topology, **stages, unfold_folds=last)
-        else:  # in the solver's frame, where the working precision holds the positions well
-            res.vertices = V + on_device(**stages, lam=TAUBIN_LAMBDA, mu=TAUBIN_MU) * res.model["frame"][1]
-            if last:
-                res.vertices = unfold(V, res.vertices, self.topology)
+            return res, warm
+        # in the solver's frame, where the working precision holds the positions well and no
+        # face's normal loses its digits to the coordinates' offset (a far-off lone triangle)
+        centre, scale = frame
+        if on_device is None:  # the host's float64 code (the numpy backend)
+            Vn = normalize(V, centre, scale)
+            moved = refine(Vn, normalize(res.vertices, centre, scale), self.topology, **stages) - Vn
+        else:
+            moved = on_device(**stages, lam=TAUBIN_LAMBDA, mu=TAUBIN_MU)
+        res.vertices = V + moved * scale
+        if last:
+            res.vertices = unfold(V, res.vertices, self.topology)
         return res, warm
 
     def denoise_field(self, values, options: Options | None = None, *, progress: bool = False, callback=None,
