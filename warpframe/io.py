@@ -249,7 +249,7 @@ def welded(mesh, *, weld: bool | None = None):
     that share a position are one vertex: ``vertices`` holds the distinct ones, ``faces`` refer
     to them (triangles that collapse are dropped), and ``result[inverse]`` gives every vertex of
     ``mesh`` its welded vertex's value. Otherwise ``inverse`` is ``None`` and the mesh's own
-    arrays come back.
+    arrays come back. ValueError where the weld collapses every triangle.
     """
     V = np.asarray(mesh.vertices)
     F = np.asarray(mesh.faces)
@@ -271,6 +271,9 @@ def welded(mesh, *, weld: bool | None = None):
         return V, F, None
     Fw = inverse[F]
     ok = (Fw[:, 0] != Fw[:, 1]) & (Fw[:, 1] != Fw[:, 2]) & (Fw[:, 0] != Fw[:, 2])
+    if len(F) and not ok.any():
+        raise ValueError(f"Every triangle of the mesh ({len(F)}) has at least two corners at one position: merging the "
+                         "vertices that share a position (welding) leaves none.")
     return V[first], Fw[ok], inverse
 
 
