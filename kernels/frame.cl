@@ -681,13 +681,16 @@ __kernel void vertex_normals(int n, __global const REAL *P, __global const int *
     int v = get_global_id(0);
     if (v >= n) return;
     real3 s = (real3)(0);
+    REAL t = 0;
     for (int k = vf_offsets[v]; k < vf_offsets[v + 1]; ++k) {
         int f = vf_faces[k];
         real3 a = LOAD(P, tri[3 * f]);
-        s += cross(LOAD(P, tri[3 * f + 1]) - a, LOAD(P, tri[3 * f + 2]) - a);
+        real3 c = cross(LOAD(P, tri[3 * f + 1]) - a, LOAD(P, tri[3 * f + 2]) - a);
+        s += c;
+        t += length(c);
     }
     REAL r = length(s);
-    STORE(r > (REAL)0 ? s / r : s, N, v);
+    STORE(r > (REAL)NORMAL_CANCEL * t ? s / r : (real3)(0), N, v);
 }
 
 /* out = S~ + N N^T (P - S~): only the motion along the vertex normal N; P where N is zero. */

@@ -32,14 +32,21 @@ LAYOUTS = ("csr", "hyb")
 ELL_K = 6
 ELL_SLICE = 32
 
+#: A vertex normal is undefined (zero) where the sum of its faces' area vectors is at most this
+#: fraction of the sum of their lengths: faces that cancel (a face and its reversed copy, a
+#: double-sided export) leave a sum of rounding, whose direction is noise. The host's
+#: ``metrics.vertex_normals`` and both kernel sources' ``vertex_normals`` read it.
+NORMAL_CANCEL = 1e-5
+
 
 def cl_defines(layout: str = "csr") -> list[str]:
-    """OpenCL build options that define ``P_SIGMA`` ..., ``S_SIGMA`` ..., ``GROUP_NONE`` ... and
-    the neighbour-table layout (``LAYOUT_HYB``, ``ELL_K``, ``ELL_SLICE``) for ``frame.cl``."""
+    """OpenCL build options that define ``P_SIGMA`` ..., ``S_SIGMA`` ..., ``GROUP_NONE`` ..., the
+    neighbour-table layout (``LAYOUT_HYB``, ``ELL_K``, ``ELL_SLICE``) and ``NORMAL_CANCEL`` for
+    ``frame.cl``."""
     if layout not in LAYOUTS:
         raise ValueError(f"Unknown neighbour-table layout {layout!r}; expected one of {LAYOUTS}.")
     opts = [f"-DLAYOUT_HYB={int(layout == 'hyb')}", f"-DELL_K={ELL_K}", f"-DELL_SLICE={ELL_SLICE}"]
     opts += [f"-DP_{name.upper()}={i}" for name, i in PARAM_INDEX.items()]
     opts += [f"-DS_{name.upper()}={i}" for name, i in STEP_INDEX.items()] + [f"-DN_STEPS={len(STEPS)}"]
     opts += [f"-DGROUP_{name.upper()}={code}" for name, code in GROUP_CODES.items()]
-    return opts
+    return opts + [f"-DNORMAL_CANCEL={NORMAL_CANCEL!r}"]

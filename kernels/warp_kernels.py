@@ -26,6 +26,7 @@ import warp as wp
 
 from .filterbank import extended_table
 from .layout import ELL_K as _ELL_K, ELL_SLICE as _ELL_SLICE, GROUP_CODES, LAYOUTS, PARAM_INDEX, STEP_INDEX, STEPS
+from .layout import NORMAL_CANCEL as _NORMAL_CANCEL
 
 wp.set_module_options({"enable_backward": False})
 
@@ -37,6 +38,7 @@ assert LAYOUT in LAYOUTS, LAYOUT
 LAYOUT_HYB = wp.constant(int(LAYOUT == "hyb"))
 ELL_K = wp.constant(_ELL_K)
 ELL_SLICE = wp.constant(_ELL_SLICE)
+NORMAL_CANCEL = wp.constant(_NORMAL_CANCEL)
 
 GROUP_NONE = wp.constant(GROUP_CODES["none"])
 GROUP_COORDINATE = wp.constant(GROUP_CODES["coordinate"])
@@ -974,20 +976,25 @@ def refine_start(n: int, St: wp.array2d(dtype=Any), X: wp.array2d(dtype=Any), fi
 @wp.kernel
 def vertex_normals(n: int, P: wp.array2d(dtype=Any), vf_offsets: IntArray, vf_faces: IntArray, tri: IntArray,
                    N: wp.array2d(dtype=Any)):
-    """Area-weighted unit vertex normals of P (zero where undefined): the sum of the cross
-    products of v's faces ``vf_faces[vf_offsets[v]:vf_offsets[v + 1]]``, whose corners are
-    ``tri[3f:3f + 3]``."""
+    """Area-weighted unit vertex normals of P (zero where undefined: no faces, or faces that
+    cancel, ``layout.NORMAL_CANCEL``): the sum of the cross products of v's faces
+    ``vf_faces[vf_offsets[v]:vf_offsets[v + 1]]``, whose corners are ``tri[3f:3f + 3]``."""
     v = wp.tid()
     if v >= n:
         return
     s = P.dtype()
+    t = wp.length(s)
     for k in range(vf_offsets[v], vf_offsets[v + 1]):
         f = vf_faces[k]
         a = P[tri[3 * f], 0]
-        s += wp.cross(P[tri[3 * f + 1], 0] - a, P[tri[3 * f + 2], 0] - a)
+        c = wp.cross(P[tri[3 * f + 1], 0] - a, P[tri[3 * f + 2], 0] - a)
+        s += c
+        t += wp.length(c)
     r = wp.length(s)
-    if r > type(r)(0.0):
+    if r > type(r)(NORMAL_CANCEL) * t:
         s = s / r
+    else:
+        s = P.dtype()
     N[v, 0] = s
 
 

@@ -757,3 +757,26 @@ def test_pin_boundary_holds_every_vertex_of_an_open_edge_non_manifold_ones_inclu
     assert res.surface()["max_boundary_displacement"] == 0.0
     free = wf.denoise(X, F, backend=backend, device=device, normal_filter=2)
     assert np.abs(free.vertices[[a, b, v]] - X[[a, b, v]]).max() > 0  # the fin and the bow-tie move unpinned
+
+
+@pytest.mark.parametrize("backend, device", [("numpy", None), *fast_backends()])
+def test_vertex_normals_of_faces_that_cancel_are_zero_and_the_backends_agree(backend, device):
+    # a double-sided mesh (every face and its reversed copy): no vertex has a normal, so moving
+    # along the normals keeps the solve's result; then one vertex whose faces alone are doubled.
+    # The sums of rounding had a direction of noise, and each backend moved that vertex its own way.
+    from warpframe.metrics import vertex_normals
+
+    V, F = icosphere(2)
+    X = wf.add_mixed_noise(V, F, impulse_ratio=0.0, sigma=0.2, amplitude=0.0, seed=3)[0]
+    both = np.vstack([F, F[:, ::-1]])
+    assert not vertex_normals(X, both).any()
+    kw = dict(backend=backend, device=device, auto=False, lam=100.0, nu=6.0, polish=0, normal_filter=0)
+    along = wf.denoise(X, both, displacement="normal", **kw).vertices
+    free = wf.denoise(X, both, displacement="free", **kw).vertices
+    np.testing.assert_allclose(along, free, rtol=0, atol=1e-12 if backend == "numpy" else 1e-7)  # float32's rounding
+    v = F[0, 0]
+    doubled = np.vstack([F, F[np.any(F == v, axis=1)][:, ::-1]])
+    assert not vertex_normals(X, doubled)[v].any() and vertex_normals(X, doubled)[F[0, 1]].any()
+    got = wf.denoise(X, doubled, **{**kw, "polish": 4}).vertices
+    want = wf.denoise(X, doubled, **{**kw, "polish": 4, "backend": "numpy", "device": None}).vertices
+    assert np.abs(got - want).max() < 1e-4 * np.ptp(X)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .kernels.layout import NORMAL_CANCEL
 from .model import bbox_normalization
 from .topology import HOST_BLOCK, Topology, squared_edge_lengths
 
@@ -43,7 +44,8 @@ def face_normals(vertices, faces) -> np.ndarray:
 
 
 def vertex_normals(vertices, faces) -> np.ndarray:
-    """(n, 3) area-weighted unit vertex normals (zero where undefined)."""
+    """(n, 3) area-weighted unit vertex normals (zero where undefined: no faces, or faces that
+    cancel, ``kernels/layout.NORMAL_CANCEL``)."""
     V = np.asarray(vertices, dtype=np.float64)
     F = np.asarray(faces, dtype=np.int64)
     return _vertex_normals_from(_area_vectors(V, F), F, len(V))
@@ -51,15 +53,19 @@ def vertex_normals(vertices, faces) -> np.ndarray:
 
 def _vertex_normals_from(c: np.ndarray, F: np.ndarray, n: int) -> np.ndarray:
     # every face's contribution goes to its three corners, corner by corner in face order
-    # (unbuffered, in place: no array of 3m items)
+    # (unbuffered, in place: no array of 3m items); zero where the faces cancel (NORMAL_CANCEL)
     N = np.zeros((n, 3))
     for j in range(3):
         Nj = np.zeros(n)
         for i in range(3):
             np.add.at(Nj, F[:, i], c[:, j])
         N[:, j] = Nj
+    area = np.sqrt(np.einsum("ij,ij->i", c, c))
+    total = np.zeros(n)
+    for i in range(3):
+        np.add.at(total, F[:, i], area)
     nrm = np.linalg.norm(N, axis=1, keepdims=True)
-    return np.divide(N, nrm, out=np.zeros_like(N), where=nrm > 0)
+    return np.divide(N, nrm, out=np.zeros_like(N), where=nrm > NORMAL_CANCEL * total[:, None])
 
 
 def mean_edge_length(vertices, faces) -> float:
