@@ -302,7 +302,8 @@ def test_the_host_stages_run_in_the_solver_frame_at_any_scale_and_offset():
     assert np.abs(base - unfiltered).max() > 1e-3
     for scale, offset in ((1e80, 0.0), (1e-140, 0.0), (1.0, 1e7)):
         got = (wf.denoise(scale * X + offset, F, backend="numpy", normal_filter=2).vertices - offset) / scale
-        assert np.abs(got - base).max() < 1e-12 + 4 * np.finfo(float).eps * offset, (scale, offset)  # the input's rounding
+        # within the input's rounding at that offset
+        assert np.abs(got - base).max() < 1e-12 + 4 * np.finfo(float).eps * offset, (scale, offset)
 
 
 def test_denoise_filters_the_normals_when_the_estimate_asks_and_not_when_told_not_to():
