@@ -248,6 +248,16 @@ def test_noise_refuses_levels_that_give_no_finite_mesh(work, tmp_path, args, mat
     assert not out.exists()
 
 
+def _sigint_default():
+    # the child of a terminal: SIGINT's default action, whatever this runner has (a test run
+    # started by `command &` in a script inherits SIGINT ignored, and so would the child)
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def _sigint_ignored():
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 @pytest.mark.parametrize("delay", [0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0, 1.3, 1.6, 2.0])
 def test_ctrl_c_at_any_moment_exits_130_with_one_line(tmp_path, delay):
     """Early interrupts land in imports (trimesh swallows a KeyboardInterrupt raised inside its
@@ -262,7 +272,8 @@ def test_ctrl_c_at_any_moment_exits_130_with_one_line(tmp_path, delay):
     out = tmp_path / "out.ply"
     proc = subprocess.Popen([PY, "-m", "warpframe.cli", "denoise", str(src), "-o", str(out), "--tol", "1e-12",
                              "--max-outer", "100000"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=NEUTRAL)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=NEUTRAL,
+                            preexec_fn=_sigint_default)
     time.sleep(delay)
     proc.send_signal(signal.SIGINT)
     try:
@@ -288,6 +299,25 @@ def test_ctrl_c_at_any_moment_exits_130_with_one_line(tmp_path, delay):
     assert lines == ["warpframe: interrupted"], err
     assert not out.exists()
     assert not [q for q in os.listdir(tmp_path) if q.endswith(".tmp")]
+
+
+def test_a_run_started_with_sigint_ignored_ignores_it(tmp_path):
+    # `warpframe denoise ... &` in a script, or under nohup: Ctrl-C on the script is not for it.
+    # The interrupts land in start-up, in the imports and in the solve; the run writes its output.
+    src = tmp_path / "m.ply"
+    trimesh.Trimesh(*cad_part(8), process=False).export(src)
+    out = tmp_path / "out.ply"
+    proc = subprocess.Popen([PY, "-m", "warpframe.cli", "denoise", str(src), "-o", str(out), "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=NEUTRAL,
+                            preexec_fn=_sigint_ignored)
+    for _ in range(40):
+        time.sleep(0.05)
+        if proc.poll() is not None:
+            break
+        proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0 and err == "", err
+    assert out.exists()
 
 
 @pytest.mark.parametrize("args", [[], ["--backend", "warp"]])

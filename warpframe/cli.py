@@ -516,7 +516,10 @@ class _InterruptGuard:
     is inside an ``import``, where it is recorded and raised as soon as the outermost import
     returns. trimesh wraps its optional imports in ``except BaseException`` (``trimesh/__init__``,
     ``base.py``, ``exchange/*``, ...), so a KeyboardInterrupt raised inside one of them would be
-    swallowed and the run would go on to write its output."""
+    swallowed and the run would go on to write its output.
+
+    A process that starts with SIGINT ignored (a non-interactive shell's ``command &``, ``nohup``)
+    keeps ignoring it, as Python does: the guard then changes nothing."""
 
     def __init__(self):
         self.depth = 0
@@ -546,8 +549,10 @@ class _InterruptGuard:
                 raise KeyboardInterrupt  # noqa: B012 - the interrupt takes precedence
 
     def __enter__(self):
-        self.active = threading.current_thread() is threading.main_thread()
-        if self.active:  # signal handlers can only be set from the main thread
+        # signal handlers can only be set from the main thread; an ignored SIGINT stays ignored
+        self.active = (threading.current_thread() is threading.main_thread()
+                       and signal.getsignal(signal.SIGINT) is not signal.SIG_IGN)
+        if self.active:
             self._real_import = builtins.__import__
             self._old_handler = signal.signal(signal.SIGINT, self._on_sigint)
             builtins.__import__ = self._import

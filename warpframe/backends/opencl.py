@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import os
 import re
+import signal
+import threading
 import warnings
 from importlib import resources
 from pathlib import Path
@@ -52,7 +54,16 @@ def _all_devices() -> list:
     except Exception:  # noqa: BLE001 - pyopencl raises LogicError/RuntimeError when no ICD is found
         return []
     devs = [d for p in platforms for d in p.get_devices()]
+    _keep_sigint_ignored()
     return sorted(devs, key=lambda d: 0 if d.type & cl.device_type.GPU else 1)
+
+
+def _keep_sigint_ignored() -> None:
+    """PoCL's device set-up installs a SIGINT handler of its own, over an ignored SIGINT too; a
+    SIGINT then interrupts its kernel builds (BUILD_PROGRAM_FAILURE). A process that Python
+    started with SIGINT ignored (``command &`` in a script, ``nohup``) gets the ignore back."""
+    if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def build_failure(dev) -> str | None:
