@@ -11,6 +11,8 @@ from warpframe.normal_filter import adjacent_pairs, face_adjacency
 from warpframe.refine import filter_normals, normal_displacement, taubin, umbrella, unfold
 from warpframe.topology import build_topology
 
+from backends import fast_backends
+
 
 def test_umbrella_is_the_mean_of_the_neighbours():
     V, F = torus(12, 8)
@@ -304,6 +306,22 @@ def test_the_host_stages_run_in_the_solver_frame_at_any_scale_and_offset():
         got = (wf.denoise(scale * X + offset, F, backend="numpy", normal_filter=2).vertices - offset) / scale
         # within the input's rounding at that offset
         assert np.abs(got - base).max() < 1e-12 + 4 * np.finfo(float).eps * offset, (scale, offset)
+
+
+@pytest.mark.parametrize("backend, device", [("numpy", None)] + fast_backends())
+def test_a_lone_triangle_comes_back_the_same_wherever_it_lies(backend, device):
+    # the defaults collapse a lone triangle to a point, less the working precision's last digits,
+    # and the normal displacement keeps only what lies along that remnant's normal: the input.
+    # The refine stages read the solver's positions in its frame; from the result's round trip
+    # through the caller's coordinates, at an offset of 1000 the numpy backend saw an exact
+    # point, with no normal, and returned it
+    V = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    F = np.array([[0, 1, 2]])
+    free = wf.denoise(V, F, backend=backend, device=device, displacement="free").vertices
+    assert np.ptp(free, axis=0).max() < 1e-6  # the collapse the case rests on
+    for offset in (0.0, 1e3, 1e6):
+        got = wf.denoise(V + offset, F, backend=backend, device=device).vertices - offset
+        assert np.abs(got - V).max() < 1e-6 + 4 * np.finfo(float).eps * offset, offset
 
 
 def test_denoise_filters_the_normals_when_the_estimate_asks_and_not_when_told_not_to():

@@ -536,12 +536,13 @@ class Denoiser:
         if not opts.normalize or not (opts.polish or opts.displacement == "normal" or opts.pin_boundary):
             res.vertices = refine(V, res.vertices, self.topology, **stages, unfold_folds=last)
             return res, warm
-        # in the solver's frame, where the working precision holds the positions well and no
-        # face's normal loses its digits to the coordinates' offset (a far-off lone triangle)
+        # in the solver's frame, from the solver's own positions there (not from res.vertices, whose
+        # round trip through the caller's coordinates loses the digits below their offset): the
+        # working precision holds them well, and no face's normal depends on where the mesh lies
         centre, scale = frame
         if on_device is None:  # the host's float64 code (the numpy backend)
             Vn = normalize(V, centre, scale)
-            moved = refine(Vn, normalize(res.vertices, centre, scale), self.topology, **stages) - Vn
+            moved = refine(Vn, warm.state.result(), self.topology, **stages) - Vn
         else:
             moved = on_device(**stages, lam=TAUBIN_LAMBDA, mu=TAUBIN_MU)
         res.vertices = V + moved * scale
