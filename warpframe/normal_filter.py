@@ -119,8 +119,7 @@ def _faces_across(topo: Topology, he: np.ndarray, face: np.ndarray) -> tuple[np.
     (-1 where its edge is not simple: one half-edge in each of its two entries), and the
     positions of the half-edges that are neither simple nor the one face of their edge (tangled:
     non-manifold, flipped, duplicated)."""
-    # half-edges per entry, 2 standing for more (a small table: the gathers below stay in cache)
-    per_entry = np.minimum(np.bincount(he, minlength=topo.n_entries), 2).astype(np.int8)
+    per_entry = topo.entry_half_edges()  # the same counts in any order of the faces
     rev = topo.reverse[he]
     here, there = per_entry[he], per_entry[rev]
     alone = here + there == 1

@@ -189,6 +189,19 @@ class Topology:
         b.setflags(write=False)
         return a, b
 
+    def entry_half_edges(self) -> np.ndarray:
+        """(2E,) int8: how many of the faces' half-edges each entry holds (:attr:`face_entries`),
+        2 standing for two or more. An edge is open where its two entries hold one between them,
+        simple where each holds one. Found once per topology; read-only."""
+        return self._entry_half_edges
+
+    @cached_property
+    def _entry_half_edges(self) -> np.ndarray:
+        per_entry = np.minimum(np.bincount(self.face_entries.reshape(-1), minlength=self.n_entries), 2)
+        per_entry = per_entry.astype(np.int8)  # a small table: the gathers of it stay in cache
+        per_entry.setflags(write=False)
+        return per_entry
+
     def open_rim(self) -> np.ndarray:
         """(n,) bool: the vertices on an open edge, an edge of one face (the ends of a half-edge
         whose edge has no other). Every ``BOUNDARY`` vertex, and the ``NONMANIFOLD`` ones on an
@@ -199,7 +212,7 @@ class Topology:
 
     @cached_property
     def _open_rim(self) -> np.ndarray:
-        per_entry = np.bincount(self.face_entries.reshape(-1), minlength=self.n_entries)
+        per_entry = self.entry_half_edges()
         open_entry = per_entry + np.take(per_entry, self.reverse) == 1  # both of an open edge's entries
         rim = np.zeros(self.n_vertices, dtype=bool)
         rim[self.row_of_entries()[open_entry]] = True
