@@ -983,7 +983,7 @@ def vertex_normals(n: int, P: wp.array2d(dtype=Any), vf_offsets: IntArray, vf_fa
     if v >= n:
         return
     s = P.dtype()
-    t = wp.length(s)
+    t = wp.length(s)  # 0, in P's scalar type: the sum of the faces' area-vector lengths
     for k in range(vf_offsets[v], vf_offsets[v + 1]):
         f = vf_faces[k]
         a = P[tri[3 * f], 0]
