@@ -1,12 +1,12 @@
 """Fit the normal filtering after the solve (warpframe.refine.filter_normals) on the training split.
 
-    python bench/normal_stage.py collect   # every training cell: the automatic denoise, then 0-4 iterations
+    python bench/normal_stage.py collect   # every training cell: the automatic denoise, then 0-12 iterations
     python bench/normal_stage.py fit       # the rule's level and iterations, from the stored cells
 
 The cells are those of ``auto_params.SPLITS["train"]`` (six models, 21 noise families, seed 11).
 Each is denoised with the automatic parameters and the normal filtering off (``normal_filter=0``:
 the fitted λ, ν, polish, displacement and the whiteness guard as they are), and the result then
-filtered with 1-4 iterations (and with 2 over the reference's vertex neighbourhood) and scored
+filtered with 1-4, 6, 8 and 12 iterations (and with 2 over the reference's vertex neighbourhood) and scored
 against the clean model (``auto_params.cell_score``: SNR gain plus θ gain in dB, losses against
 the input counted three times). ``fit`` tries the rule
 "``k`` iterations when the estimate's level times the strength the guard kept reaches ``σ_f``,
@@ -35,7 +35,7 @@ from normal_filters import bilateral_normal_filtering
 from warpframe.estimate import AUTO_RULE
 from warpframe.refine import filter_normals
 
-ITERATIONS = (0, 1, 2, 3, 4)
+ITERATIONS = (0, 1, 2, 3, 4, 6, 8, 12)
 LEVELS = (0.05, 0.08, 0.1, 0.15, 0.2, 0.3, np.inf)  # σ_f; inf: only with outliers
 VERTEX_ITERATIONS = 2  # compared over the reference's vertex neighbourhood, on every cell
 
@@ -58,6 +58,11 @@ def collect() -> None:
     write_json("normal_stage.json", {"cells": rows})
 
 
+def result(cell, k) -> list:
+    """[k, SNR, θ] of ``cell`` filtered with ``k`` iterations."""
+    return next(r for r in cell["results"] if r[0] == k)
+
+
 def chosen(cells, rule) -> list[int]:
     """The iterations ``rule`` picks for each stored cell."""
     out = []
@@ -72,8 +77,8 @@ def evaluate(cells, picks) -> dict:
     worse than the input."""
     base = {"score": 0.0, "better": 0, "worse": 0, "worse_than_input": 0}
     for c, k in zip(cells, picks):
-        _, snr, theta = c["results"][k]
-        _, s0, t0 = c["results"][0]
+        _, snr, theta = result(c, k)
+        _, s0, t0 = result(c, 0)
         base["score"] += cell_score(c, snr, theta)
         base["better"] += int(k > 0 and snr > s0 and theta < t0)
         base["worse"] += int(k > 0 and snr < s0 and theta > t0)
@@ -84,9 +89,9 @@ def evaluate(cells, picks) -> dict:
 def neighbourhoods(cells) -> str:
     """On every cell, the same iterations over edge and over vertex neighbours, each against no filtering."""
     rows = []
-    for name, res in (("edge (the stage)", [c["results"][VERTEX_ITERATIONS] for c in cells]),
+    for name, res in (("edge (the stage)", [result(c, VERTEX_ITERATIONS) for c in cells]),
                       ("vertex (the reference's)", [c["vertex_neighbourhood"] for c in cells])):
-        base = [c["results"][0] for c in cells]
+        base = [result(c, 0) for c in cells]
         better = sum(r[1] > b[1] and r[2] < b[2] for r, b in zip(res, base))
         worse = sum(r[1] < b[1] and r[2] > b[2] for r, b in zip(res, base))
         below = sum(r[1] < c["snr0"] or r[2] > c["theta0"] for r, c in zip(res, cells))
@@ -137,8 +142,8 @@ def fit() -> None:
     per = []
     for m in dict.fromkeys(c["model"] for c in cells):
         sel = [(c, p) for c, p in zip(cells, picks) if c["model"] == m]
-        d_snr = np.mean([c["results"][p][1] - c["results"][0][1] for c, p in sel])
-        d_theta = np.mean([c["results"][p][2] - c["results"][0][2] for c, p in sel])
+        d_snr = np.mean([result(c, p)[1] - result(c, 0)[1] for c, p in sel])
+        d_theta = np.mean([result(c, p)[2] - result(c, 0)[2] for c, p in sel])
         e = evaluate([c for c, _ in sel], [p for _, p in sel])
         per.append([m, len(sel), sum(p > 0 for _, p in sel), f"{d_snr:+.2f}", f"{d_theta:+.2f}", e["better"],
                     e["worse"]])
