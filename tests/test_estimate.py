@@ -8,7 +8,7 @@ import pytest
 
 import warpframe as wf
 from warpframe.estimate import AUTO_RULE, FIELD_RULE, NoiseEstimate, residual_correlation, rough_correlation
-from warpframe.meshes import cad_part, icosphere, torus
+from warpframe.meshes import box, cad_part, icosphere, torus
 from warpframe.options import SURFACE
 from warpframe.topology import build_topology
 
@@ -415,6 +415,22 @@ def test_pinned_boundary_keeps_the_rim_and_statistics_report_it():
     pinned = wf.denoise(X, F, pin_boundary=True)
     assert np.array_equal(pinned.vertices[rim], X[rim]) and not np.allclose(pinned.vertices[~rim], X[~rim])
     assert pinned.surface()["max_boundary_displacement"] == 0.0 and pinned.params["pin_boundary"] is True
+
+
+@pytest.mark.parametrize("mesh", [lambda: icosphere(0), lambda: icosphere(1), lambda: box(3), lambda: torus(12, 6)],
+                         ids=["icosahedron", "ico 42", "box 56", "torus 72"])
+def test_a_small_closed_mesh_keeps_its_shape(mesh):
+    """A mesh a few edges across is read by the estimate, not shrunk by the fixed defaults (which
+    take a clean 72-vertex torus to 14 dB, a 56-vertex box to 19 dB): clean, it comes back as it
+    was; noisy, no worse than it went in (to 0.05 dB and 0.05°: the icosahedron at seed 0 loses 0.03 dB)."""
+    V, F = mesh()
+    V = np.asarray(V, dtype=np.float64)
+    clean = wf.denoise(V, F, backend="numpy")
+    assert clean.params["auto"] and wf.snr(clean.vertices, V) > 45.0
+    for seed in (0, 1):
+        X = noisy(V, F, 0.1, seed=seed)
+        out = wf.denoise(X, F, backend="numpy").vertices
+        assert wf.snr(out, V) >= wf.snr(X, V) - 0.05 and wf.normal_error(out, F, V) <= wf.normal_error(X, F, V) + 0.05
 
 
 def test_too_small_or_degenerate_meshes_take_the_fixed_defaults():

@@ -52,9 +52,17 @@ EM_SAMPLE = 200_000
 TINY_LEVEL = 1e-6
 #: Values of white noise sampled for :func:`rough_correlation` (the guard's reference)
 ROUGH_SAMPLES = 1 << 20
-#: The automatic parameters need this many vertices off the open boundaries; on fewer (a few
-#: triangles, a thin strip) the statistics are those of the rims, and the fixed defaults apply.
-AUTO_MIN_INTERIOR = 100
+#: The automatic parameters of a surface need this many vertices off the open boundaries; on
+#: fewer the fixed defaults apply. From an icosahedron (12 vertices) up the estimate keeps a clean
+#: closed mesh as it is, where the fixed defaults, in edge lengths, shrink a mesh that is only a
+#: few edges across (a 72-vertex torus to 14 dB); below, on a tetrahedron or an octahedron, it
+#: reads the bend between a handful of faces as noise, and both collapse them (docs/design.md §8).
+AUTO_MIN_INTERIOR = 10
+#: The same for functions on meshes (:func:`automatic_field_estimate`), kept where it was:
+#: :data:`FIELD_RULE` was fitted on meshes of 10k vertices, and it is not held to the input on
+#: coarse ones (the Ω1 function on a 162-vertex sphere under σ = 0.02 of its range: 22.2 dB in,
+#: 6.0 out, the fixed defaults 16.8), so it is not taken to smaller meshes.
+FIELD_MIN_INTERIOR = 100
 
 
 @dataclass(frozen=True)
@@ -654,12 +662,12 @@ class FieldRule:
 
 def automatic_field_estimate(values: np.ndarray, topology: Topology) -> FieldNoiseEstimate | None:
     """The estimate that :data:`FIELD_RULE` reads, of validated (n, d) ``values``, or None where
-    none can be made (fewer than ``AUTO_MIN_INTERIOR`` vertices off the open boundaries, or a
+    none can be made (fewer than ``FIELD_MIN_INTERIOR`` vertices off the open boundaries, or a
     constant field): then the fixed defaults apply."""
     from .topology import BOUNDARY, ISOLATED
 
     interior = np.count_nonzero((topology.kind != BOUNDARY) & (topology.kind != ISOLATED))
-    if interior < AUTO_MIN_INTERIOR:
+    if interior < FIELD_MIN_INTERIOR:
         return None
     est = _field_estimate(np.asarray(values, dtype=np.float64), topology)
     return est if est.scale > 0 else None
