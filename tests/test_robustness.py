@@ -44,9 +44,11 @@ def finite_result(V, F, **kw):
         (np.eye(3), [[0, 1, 1]], ValueError, "repeated"),
         (np.eye(3), np.array([[0.0, 1.0, 2.0]]), TypeError, "integer"),
         (np.eye(3).astype(complex), [[0, 1, 2]], TypeError, "numeric"),
+        ([[0.0, 0, 0], [1, 0, 0], [0, 1]], [[0, 1, 2]], ValueError, "'vertices'.*differ in length"),
+        (np.eye(3), [[0, 1, 2], [1, 2]], ValueError, "'faces'.*differ in length"),
     ],
     ids=["empty", "no-faces", "nan", "inf", "index-out-of-range", "negative-index", "quads",
-         "repeated-index", "float-faces", "complex-vertices"],
+         "repeated-index", "float-faces", "complex-vertices", "ragged-vertices", "ragged-faces"],
 )
 def test_refused_inputs(V, F, exc, match):
     with pytest.raises(exc, match=match):

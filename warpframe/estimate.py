@@ -413,8 +413,7 @@ def estimate_field_noise(values, faces=None, *, topology: Topology | None = None
     >>> f = np.sin(3 * V[:, 0]) + 0.05 * np.random.default_rng(0).standard_normal(len(V))
     >>> wf.estimate_field_noise(f, F).sigma  # about 0.05
     """
-    arr = np.asarray(values)
-    X = validate_vertices(arr, name="values", ncols=None)
+    X = validate_vertices(values, name="values", ncols=None)
     X = X[:, None] if X.ndim == 1 else X
     topo = _topology(X, faces, topology, "estimate_field_noise", "values")
     return _field_estimate(np.asarray(X, dtype=np.float64), topo)

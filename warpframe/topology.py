@@ -38,12 +38,20 @@ ISOLATED = 4
 KIND_NAMES = ("regular", "irregular", "boundary", "non-manifold", "isolated")
 
 
+def _as_array(value, name: str) -> np.ndarray:
+    """``np.asarray(value)``, refusing a ragged nesting of sequences by ``name``."""
+    try:
+        return np.asarray(value)
+    except ValueError:  # NumPy's "inhomogeneous shape": rows of different lengths
+        raise ValueError(f"Expected an array for '{name}', but its rows differ in length.") from None
+
+
 def validate_vertices(vertices, *, name: str = "vertices", ncols: int | None = 3) -> np.ndarray:
     """Check a coordinate or value array and return it as a float ndarray (not copied if not needed).
 
     Integer arrays are accepted and converted to float64; float16 to float32.
     """
-    arr = np.asarray(vertices)
+    arr = _as_array(vertices, name)
     if arr.dtype == object or not (
         np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)
     ) or arr.dtype == np.bool_:
@@ -70,7 +78,7 @@ def validate_faces(faces, n_vertices: int, *, allow_empty: bool = False) -> np.n
 
     An empty face array is an error unless ``allow_empty`` (a point set: every vertex isolated).
     """
-    arr = np.asarray(faces)
+    arr = _as_array(faces, "faces")
     if allow_empty and arr.size == 0 and int(n_vertices) > 0:
         return np.zeros((0, 3), dtype=np.int64)
     if arr.dtype == object or arr.dtype == np.bool_ or not np.issubdtype(arr.dtype, np.integer):
@@ -351,7 +359,7 @@ def build_topology(faces, n_vertices: int | None = None, *, allow_empty: bool = 
 
 def _default_vertex_count(faces) -> int:
     """``faces.max() + 1`` for an integer face array (1 for other dtypes, which validation rejects)."""
-    f0 = np.asarray(faces)
+    f0 = _as_array(faces, "faces")
     if f0.size == 0:
         raise ValueError("'faces' is empty: the mesh needs at least one triangle.")
     if np.issubdtype(f0.dtype, np.integer):
