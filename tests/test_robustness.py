@@ -55,6 +55,15 @@ def test_refused_inputs(V, F, exc, match):
         wf.denoise(V, F)
 
 
+def test_a_denoiser_refuses_ragged_rows_by_name():
+    V, F = icosphere(1)
+    dn = wf.Denoiser(F, len(V))
+    with pytest.raises(ValueError, match="'values'.*differ in length"):
+        dn.denoise_field([[1.0], [2.0, 3.0]] + [[0.0]] * 40)
+    with pytest.raises(ValueError, match="'vertices'.*differ in length"):
+        dn.denoise([[1.0, 0, 0], [2.0, 3.0]] + [[0.0, 0, 0]] * 40)
+
+
 @pytest.mark.parametrize(
     "kw, match",
     [({"lam": -1.0}, "lam"), ({"lam": 0.0}, "lam"), ({"nu": -2.0}, "nu"), ({"nu": 0.0}, "nu"),

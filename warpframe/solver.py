@@ -555,9 +555,8 @@ class Denoiser:
         """Denoise a function on this mesh, ``values`` of shape (n,) or (n, d). Parameters as in
         :func:`warpframe.denoise_field`."""
         t0 = time.perf_counter()
-        arr = np.asarray(values)
-        F = self._check_rows(validate_vertices(arr, name="values", ncols=None), "values")
-        F2 = F[:, None] if arr.ndim == 1 else F
+        F = self._check_rows(validate_vertices(values, name="values", ncols=None), "values")
+        F2 = F[:, None] if F.ndim == 1 else F
         given = _merge(options or self.options, overrides)
         noise = automatic_field_estimate(F2, self.topology) if given.automatic("field") else None
         strength = 1.0 if given.strength is None else check_positive(given.strength, "strength")
@@ -569,8 +568,8 @@ class Denoiser:
         res.noise = None if noise is None else noise.as_dict()
         res.params["auto"] = left or False
         res.params["strength"] = given.strength if noise is None else strength
-        res.vertices = res.vertices.astype(_output_dtype(arr), copy=False)
-        if arr.ndim == 1:
+        res.vertices = res.vertices.astype(_output_dtype(values), copy=False)
+        if F.ndim == 1:
             res.vertices = res.vertices[:, 0]
         res.seconds = time.perf_counter() - t0
         return res
