@@ -15,7 +15,7 @@ import pytest
 import trimesh
 
 import warpframe as wf
-from warpframe.meshes import cad_part, icosphere
+from warpframe.meshes import box, cad_part, icosphere
 
 PY = sys.executable
 # Subprocesses start outside the source tree, so that they import the installed package and not
@@ -606,3 +606,16 @@ def test_denoise_says_when_the_whiteness_guard_weakened_it(tmp_path):
     assert "was not white noise but structure" in p.stderr and f"strength {stats['strength']:g}" in p.stderr
     p = run("denoise", noisy, "-o", tmp_path / "b.ply", "--json", "--strength", 1)
     assert p.returncode == 0 and json.loads(p.stdout)["solves"] == 1 and p.stderr == ""
+
+
+def test_a_component_too_small_to_read_is_kept_with_a_notice(tmp_path):
+    V, F = box(1)  # 8 vertices: the fixed defaults shrink it to a third of its size
+    src = tmp_path / "cube.ply"
+    trimesh.Trimesh(np.asarray(V, dtype=np.float64), F, process=False).export(src)
+    p = run("denoise", src, "-o", tmp_path / "a.ply", "--json")
+    assert p.returncode == 0 and json.loads(p.stdout)["kept_vertices"] == 8
+    assert "8 vertices of components too small to read" in p.stderr and "--no-auto" in p.stderr
+    kept = trimesh.load(tmp_path / "a.ply", process=False)
+    np.testing.assert_array_equal(np.asarray(kept.vertices), np.asarray(V, dtype=np.float64))
+    p = run("denoise", src, "-o", tmp_path / "b.ply", "--json", "--no-auto")
+    assert p.returncode == 0 and "kept_vertices" not in json.loads(p.stdout) and "too small" not in p.stderr

@@ -417,20 +417,41 @@ def test_pinned_boundary_keeps_the_rim_and_statistics_report_it():
     assert pinned.surface()["max_boundary_displacement"] == 0.0 and pinned.params["pin_boundary"] is True
 
 
-@pytest.mark.parametrize("mesh", [lambda: icosphere(0), lambda: icosphere(1), lambda: box(3), lambda: torus(12, 6)],
-                         ids=["icosahedron", "ico 42", "box 56", "torus 72"])
+@pytest.mark.parametrize("mesh", [lambda: icosphere(1), lambda: torus(10, 5), lambda: box(3), lambda: torus(12, 6)],
+                         ids=["sphere 42", "torus 50", "box 56", "torus 72"])
 def test_a_small_closed_mesh_keeps_its_shape(mesh):
-    """A mesh a few edges across is read by the estimate, not shrunk by the fixed defaults (which
-    take a clean 72-vertex torus to 14 dB, a 56-vertex box to 19 dB): clean, it comes back as it
-    was; noisy, no worse than it went in (to 0.05 dB and 0.05°: the icosahedron at seed 0 loses 0.03 dB)."""
+    """A closed mesh a few edges across, from AUTO_MIN_INTERIOR vertices up, is read by the
+    estimate, not shrunk by the fixed defaults (which take a clean 72-vertex torus to 14 dB, a
+    56-vertex box to 19 dB): clean, it comes back as it was; noisy, no worse than it went in."""
     V, F = mesh()
     V = np.asarray(V, dtype=np.float64)
     clean = wf.denoise(V, F, backend="numpy")
-    assert clean.params["auto"] and wf.snr(clean.vertices, V) > 45.0
+    assert clean.params["auto"] and clean.params["kept_vertices"] == 0 and wf.snr(clean.vertices, V) > 45.0
     for seed in (0, 1):
         X = noisy(V, F, 0.1, seed=seed)
         out = wf.denoise(X, F, backend="numpy").vertices
-        assert wf.snr(out, V) >= wf.snr(X, V) - 0.05 and wf.normal_error(out, F, V) <= wf.normal_error(X, F, V) + 0.05
+        assert wf.snr(out, V) >= wf.snr(X, V) and wf.normal_error(out, F, V) <= wf.normal_error(X, F, V)
+
+
+@pytest.mark.parametrize("mesh", [lambda: box(1), lambda: icosphere(0), lambda: box(2), lambda: torus(8, 4)],
+                         ids=["cube 8", "icosahedron", "cube 26", "torus 32"])
+def test_a_component_too_small_to_read_comes_back_as_it_was(mesh):
+    """Fewer than AUTO_MIN_INTERIOR vertices: alone or beside a large noisy component (which is
+    denoised), it keeps its positions, where the fixed defaults shrink or bend it (an 8-vertex
+    cube to a third of its size) and the estimate reads its bend as noise (a clean 32-vertex
+    torus at 10 dB). With ``auto=False`` the model moves it as asked."""
+    small, Fs = mesh()
+    small = np.asarray(small, dtype=np.float64) + 5.0
+    alone = wf.denoise(small, Fs)
+    assert np.array_equal(alone.vertices, small) and alone.params["kept_vertices"] == len(small)
+    assert alone.noise is None and alone.params["auto"] is False
+    big, Fb = icosphere(3)
+    X = np.vstack([noisy(big, Fb, 0.2), small])
+    F = np.vstack([Fb, Fs + len(big)])
+    both = wf.denoise(X, F)
+    assert np.array_equal(both.vertices[len(big):], small) and both.params["kept_vertices"] == len(small)
+    assert both.params["auto"] and wf.snr(both.vertices[:len(big)], big) > wf.snr(X[:len(big)], big) + 5.0
+    assert not np.allclose(wf.denoise(X, F, auto=False).vertices[len(big):], small)
 
 
 def test_too_small_or_degenerate_meshes_take_the_fixed_defaults():

@@ -310,17 +310,18 @@ def test_the_host_stages_run_in_the_solver_frame_at_any_scale_and_offset():
 
 @pytest.mark.parametrize("backend, device", [("numpy", None)] + fast_backends())
 def test_a_lone_triangle_comes_back_the_same_wherever_it_lies(backend, device):
-    # the defaults collapse a lone triangle to a point, less the working precision's last digits,
-    # and the normal displacement keeps only what lies along that remnant's normal: the input.
+    # the fixed defaults (the automatic parameters keep a component this small as it is) collapse
+    # a lone triangle to a point, less the working precision's last digits, and the normal
+    # displacement keeps only what lies along that remnant's normal: the input.
     # The refine stages read the solver's positions in its frame; from the result's round trip
     # through the caller's coordinates, at an offset of 1000 the numpy backend saw an exact
     # point, with no normal, and returned it
     V = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
     F = np.array([[0, 1, 2]])
-    free = wf.denoise(V, F, backend=backend, device=device, displacement="free").vertices
+    free = wf.denoise(V, F, backend=backend, device=device, auto=False, displacement="free").vertices
     assert np.ptp(free, axis=0).max() < 1e-6  # the collapse the case rests on
     for offset in (0.0, 1e3, 1e6):
-        got = wf.denoise(V + offset, F, backend=backend, device=device).vertices - offset
+        got = wf.denoise(V + offset, F, backend=backend, device=device, auto=False).vertices - offset
         assert np.abs(got - V).max() < 1e-6 + 4 * np.finfo(float).eps * offset, offset
 
 

@@ -170,6 +170,13 @@ def cmd_denoise(args) -> int:
     if args.strength is not None and not res.params["auto"]:
         _notice("--strength has no effect: the parameters it scales were given, --no-auto was set, the fidelity "
                 "is not l1+l2, or the mesh is too small to estimate its noise", args)
+    if res.params.get("kept_vertices"):
+        from .estimate import AUTO_MIN_INTERIOR
+
+        k = res.params["kept_vertices"]
+        _notice(f"{k} vert{'ices' if k != 1 else 'ex'} of components too small to read (fewer than "
+                f"{AUTO_MIN_INTERIOR} vertices inside) kept as they were; --no-auto denoises them with the fixed "
+                "defaults", args)
     if res.solves > 1:
         _notice(f"what strength 1 removed was not white noise but structure: denoised again at strength "
                 f"{res.params['strength']:g} to keep it ({res.solves} solves); --strength sets it", args)

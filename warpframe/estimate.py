@@ -52,12 +52,15 @@ EM_SAMPLE = 200_000
 TINY_LEVEL = 1e-6
 #: Values of white noise sampled for :func:`rough_correlation` (the guard's reference)
 ROUGH_SAMPLES = 1 << 20
-#: The automatic parameters of a surface need this many vertices off the open boundaries; on
-#: fewer the fixed defaults apply. From an icosahedron (12 vertices) up the estimate keeps a clean
-#: closed mesh as it is, where the fixed defaults, in edge lengths, shrink a mesh that is only a
-#: few edges across (a 72-vertex torus to 14 dB); below, on a tetrahedron or an octahedron, it
-#: reads the bend between a handful of faces as noise, and both collapse them (docs/design.md §8).
-AUTO_MIN_INTERIOR = 10
+#: A component of a surface needs this many vertices off its open boundaries for the automatic
+#: parameters to read it; under them, a smaller one keeps its positions (:func:`too_small_to_read`),
+#: and a mesh with none larger takes the fixed defaults and comes back as it was. Such a
+#: component is only a few edges across, and every vertex of it is as much shape as noise: the
+#: fixed defaults, in edge lengths, shrink a clean 8-vertex cube to a third of its size, and the
+#: estimate reads the bend of a clean 26-vertex cube or 32-vertex torus as noise (21 and 10 dB).
+#: From about 40 up it keeps a clean closed mesh (a 42-vertex sphere at 64 dB, a 50-vertex torus
+#: at 49, a 56-vertex box at 55), where the fixed defaults still shrink it (docs/design.md §8).
+AUTO_MIN_INTERIOR = 40
 #: The same for functions on meshes (:func:`automatic_field_estimate`), kept where it was:
 #: :data:`FIELD_RULE` was fitted on meshes of 10k vertices, and it is not held to the input on
 #: coarse ones (the Ω1 function on a 162-vertex sphere under σ = 0.02 of its range: 22.2 dB in,
@@ -605,15 +608,23 @@ def _self_correlation(h: np.ndarray, P: sp.csr_matrix) -> float:
     return float(np.sum(h * (P @ h)) / np.sum(h * h))
 
 
-def automatic_estimate(vertices: np.ndarray, topology: Topology, frame) -> NoiseEstimate | None:
-    """The noise estimate that :data:`AUTO_RULE` reads, of validated ``vertices`` whose
-    ``component_normalization`` is ``frame``, or None where none can be made: fewer than
-    ``AUTO_MIN_INTERIOR`` vertices off the open boundaries, or no edge of non-zero length. Then
-    the fixed defaults apply."""
+def too_small_to_read(topology: Topology) -> np.ndarray:
+    """(n,) bool: the vertices of the components with fewer than :data:`AUTO_MIN_INTERIOR`
+    vertices off their open boundaries (isolated vertices included), which the automatic
+    parameters leave where they are."""
     from .topology import BOUNDARY, ISOLATED
 
-    interior = np.count_nonzero((topology.kind != BOUNDARY) & (topology.kind != ISOLATED))
-    if interior < AUTO_MIN_INTERIOR:
+    count, label = topology.components()
+    inside = (topology.kind != BOUNDARY) & (topology.kind != ISOLATED)
+    return (np.bincount(label[inside], minlength=count) < AUTO_MIN_INTERIOR)[label]
+
+
+def automatic_estimate(vertices: np.ndarray, topology: Topology, frame) -> NoiseEstimate | None:
+    """The noise estimate that :data:`AUTO_RULE` reads, of validated ``vertices`` whose
+    ``component_normalization`` is ``frame``, or None where none can be made: no component
+    large enough to read (:func:`too_small_to_read`), or no edge of non-zero length. Then the
+    fixed defaults apply."""
+    if np.all(too_small_to_read(topology)):
         return None
     try:
         return _estimate(vertices, topology, frame)

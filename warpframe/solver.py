@@ -26,7 +26,7 @@ import numpy as np
 
 from . import backends
 from .estimate import (AUTO_RULE, FIELD_RULE, automatic_estimate, automatic_field_estimate, residual_correlation,
-                       rough_correlation)
+                       rough_correlation, too_small_to_read)
 from .metrics import surface_changes
 from .model import component_normalization, denormalize, field_normalization, normalize
 from .options import AUTO_SOLVE_FIELDS, RESIDUAL_TOL, SCHEDULES, Options, Schedule, check_positive, fidelity_weights
@@ -88,7 +88,9 @@ class DenoiseResult:
         for functions :meth:`warpframe.FieldNoiseEstimate.as_dict`), when ``auto`` did; None
         otherwise. ``params["auto"]`` lists the fields it chose (False
         when it chose none: ``auto=False``, every one of them given, another fidelity, or a
-        mesh too small to estimate).
+        mesh too small to estimate). Where it could choose, ``params["kept_vertices"]`` counts
+        the vertices of the components too small to read, which come back as they were
+        (:func:`warpframe.estimate.too_small_to_read`).
     residual_correlation : float or None
         Surfaces: :func:`warpframe.estimate.residual_correlation` of what the solve that the
         whiteness guard kept, with its refine stages, removed (the normal filtering comes after);
@@ -485,6 +487,10 @@ class Denoiser:
             res.vertices = self._filter_normals(res.vertices, frame, kept)
             if kept.unfold:
                 res.vertices = unfold(V, res.vertices, self.topology)
+        if given.automatic("surface"):  # the components too small to read come back as they were
+            small = too_small_to_read(self.topology) & (self.topology.valence > 0)
+            res.vertices[small] = V[small]
+            res.params["kept_vertices"] = int(np.count_nonzero(small))
         res.noise = None if noise is None else noise.as_dict()
         res.params["auto"] = sorted(last) if last else False
         res.params["strength"] = given.strength if noise is None else used
