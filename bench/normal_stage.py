@@ -1,6 +1,7 @@
 """Fit the normal filtering after the solve (warpframe.refine.filter_normals) on the training split.
 
     python bench/normal_stage.py collect   # every training cell: the automatic denoise, then 0-12 iterations
+    python bench/normal_stage.py peers     # every peer's defaults on the same cells (the wins counted)
     python bench/normal_stage.py fit       # the rule's level and iterations, from the stored cells
 
 The cells are those of ``auto_params.SPLITS["train"]`` (six models, 21 noise families, seed 11).
@@ -58,6 +59,21 @@ def collect() -> None:
     write_json("normal_stage.json", {"cells": rows})
 
 
+def collect_peers() -> None:
+    """Every peer of ``peers.PEERS`` that loads here, with its defaults, on the same training
+    cells (the same noisy inputs): what :func:`fit` counts the rule's wins against."""
+    from matrix import evaluate as run_peer
+    from peers import PEERS, available
+
+    names = [p for p in PEERS if available(p)]
+    rows, t0 = [], time.time()
+    for rel, V, F, _, fam, _, noisy in split_cells("train"):
+        rows.append({"model": model_name(rel), "direction": fam[0], "sigma": fam[1], "ratio": fam[2],
+                     "peers": {p: run_peer(PEERS[p][0], V, F, noisy, PEERS[p][1]) for p in names}})
+        print(f"{rel} {fam}: {time.time() - t0:.0f} s", flush=True)
+    write_json("normal_stage_peers.json", {"cells": rows})
+
+
 def result(cell, k) -> list:
     """[k, SNR, θ] of ``cell`` filtered with ``k`` iterations."""
     return next(r for r in cell["results"] if r[0] == k)
@@ -73,9 +89,9 @@ def chosen(cells, rule) -> list[int]:
 
 
 def evaluate(cells, picks) -> dict:
-    """Total score, cells better on both SNR and θ than without the stage, worse on both, and
-    worse than the input."""
-    base = {"score": 0.0, "better": 0, "worse": 0, "worse_than_input": 0}
+    """Total score, cells better on both SNR and θ than without the stage, worse on both,
+    worse than the input, and ahead of every peer on both (where :func:`with_peers` found them)."""
+    base = {"score": 0.0, "better": 0, "worse": 0, "worse_than_input": 0, "ahead": 0}
     for c, k in zip(cells, picks):
         _, snr, theta = result(c, k)
         _, s0, t0 = result(c, 0)
@@ -83,7 +99,21 @@ def evaluate(cells, picks) -> dict:
         base["better"] += int(k > 0 and snr > s0 and theta < t0)
         base["worse"] += int(k > 0 and snr < s0 and theta > t0)
         base["worse_than_input"] += int(snr < c["snr0"] or theta > c["theta0"])
+        base["ahead"] += int("peers" in c and all(snr > p["snr"] and theta < p["theta"] for p in c["peers"]))
     return base
+
+
+def with_peers(cells) -> bool:
+    """Attach to each stored cell the peers' results of ``normal_stage_peers.json`` (those that
+    ran), matched by model and noise; False, leaving the cells as they are, when it is absent."""
+    path = RESULTS / "normal_stage_peers.json"
+    if not path.exists():
+        return False
+    key = lambda c: (c["model"], c["direction"], c["sigma"], c["ratio"])  # noqa: E731
+    peers = {key(c): [r for r in c["peers"].values() if "snr" in r] for c in json.loads(path.read_text())["cells"]}
+    for c in cells:
+        c["peers"] = peers[key(c)]
+    return True
 
 
 def neighbourhoods(cells) -> str:
@@ -103,6 +133,7 @@ def neighbourhoods(cells) -> str:
 
 def fit() -> None:
     cells = json.loads((RESULTS / "normal_stage.json").read_text())["cells"]
+    peers = with_peers(cells)
     rows, best, top = [], None, None
     for k in ITERATIONS[1:]:
         row = []
@@ -110,7 +141,7 @@ def fit() -> None:
             rule = dataclasses.replace(AUTO_RULE, normal_filter_sigma=level, normal_filter_iterations=k)
             ev = evaluate(cells, chosen(cells, rule))
             rows.append([k, f"{level:g}", f"{ev['score'] / len(cells):.3f}", ev["better"], ev["worse"],
-                         ev["worse_than_input"]])
+                         ev["worse_than_input"]] + ([ev["ahead"]] if peers else []))
             row.append((ev, k, level))
             if top is None or ev["score"] > top[0]["score"]:
                 top = (ev, k, level)
@@ -120,6 +151,10 @@ def fit() -> None:
                     best = cand
     off = evaluate(cells, [0] * len(cells))
     ev, k, level = best
+    if peers:  # (ahead, iterations, level, worse than input) of the rules tried
+        tried = [(r[6], r[0], float(r[1]), r[5]) for r in rows]
+        most = max(tried, key=lambda t: (t[0], -t[3]))
+        safest = max(t for t in tried if t[3] == 0)
     shipped = evaluate(cells, chosen(cells, AUTO_RULE))
     lines = [
         __doc__.split("\n\n", 2)[2].strip(), "",
@@ -133,9 +168,17 @@ def fit() -> None:
         f"**Shipped** (`AUTO_RULE`: {AUTO_RULE.normal_filter_iterations} iterations from σ_f = "
         f"{AUTO_RULE.normal_filter_sigma:g}): mean score {shipped['score'] / len(cells):.3f}, better in "
         f"{shipped['better']}, worse in {shipped['worse']}, worse than the input in {shipped['worse_than_input']}.",
+        "", (f"Against every peer's defaults on the same cells (`normal_stage.py peers`, "
+             f"bench/results/normal_stage_peers.json), ahead on both SNR and θ: {shipped['ahead']} cells with the "
+             f"shipped rule, {off['ahead']} without the stage. The mean score, not this count, picks the rule; the "
+             f"most of any rule tried is {most[0]} ({most[1]} iterations from σ_f = {most[2]:g}, with "
+             f"{most[3]} training cell(s) worse than the input), the most of those with none {safest[0]} "
+             f"({safest[1]} iterations from σ_f = {safest[2]:g})." if peers else
+             "(No peers' results: `python bench/normal_stage.py peers` adds the cells ahead of every peer.)"),
         "", "## Edge against vertex neighbours", "",
         neighbourhoods(cells), "", "## Every rule tried", "",
-        md_table(["iterations", "σ_f", "mean score", "better on both", "worse on both", "worse than input"], rows),
+        md_table(["iterations", "σ_f", "mean score", "better on both", "worse on both", "worse than input"]
+                 + (["ahead of every peer"] if peers else []), rows),
         "", "## Per model, the shipped rule", "",
     ]
     picks = chosen(cells, AUTO_RULE)
@@ -155,9 +198,9 @@ def fit() -> None:
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("step", choices=("collect", "fit"))
+    ap.add_argument("step", choices=("collect", "peers", "fit"))
     a = ap.parse_args()
-    collect() if a.step == "collect" else fit()
+    {"collect": collect, "peers": collect_peers, "fit": fit}[a.step]()
 
 
 if __name__ == "__main__":
