@@ -62,6 +62,8 @@ def test_a_denoiser_refuses_ragged_rows_by_name():
         dn.denoise_field([[1.0], [2.0, 3.0]] + [[0.0]] * 40)
     with pytest.raises(ValueError, match="'vertices'.*differ in length"):
         dn.denoise([[1.0, 0, 0], [2.0, 3.0]] + [[0.0, 0, 0]] * 40)
+    with pytest.raises(ValueError, match="'values'.*differ in length"):
+        wf.add_mixed_noise_field([[1.0], [2.0, 3.0]], impulse_ratio=0.1, sigma=0.1)
 
 
 @pytest.mark.parametrize(

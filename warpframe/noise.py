@@ -153,8 +153,7 @@ def add_mixed_noise_field(values, *, impulse_ratio: float, sigma: float, mu: flo
     noisy : same shape, float64
     impulse_mask : (n,) bool
     """
-    arr = np.asarray(values)
-    F = validate_vertices(arr, name="values", ncols=None).astype(np.float64)
+    F = validate_vertices(values, name="values", ncols=None).astype(np.float64)
     squeeze = F.ndim == 1
     if squeeze:
         F = F[:, None]

@@ -42,7 +42,9 @@ def _as_array(value, name: str) -> np.ndarray:
     """``np.asarray(value)``, refusing a ragged nesting of sequences by ``name``."""
     try:
         return np.asarray(value)
-    except ValueError:  # NumPy's "inhomogeneous shape": rows of different lengths
+    except ValueError as exc:
+        if "inhomogeneous" not in str(exc):  # some other failure (an object's own __array__): as it is
+            raise
         raise ValueError(f"Expected an array for '{name}', but its rows differ in length.") from None
 
 
