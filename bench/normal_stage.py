@@ -17,7 +17,7 @@ margin for noise the training split does not have: more iterations start to lose
 levels first), and among the rules of those ``k`` the best mean score, a tie going to the higher
 level, which filters fewer inputs. The held-out cells of ``bench/matrix.py`` report the result
 against the peers.
-Writes bench/results/normal_stage.{json,md}.
+Writes bench/results/normal_stage.{json,md} (``peers``: normal_stage_peers.json).
 """
 
 from __future__ import annotations
@@ -99,7 +99,7 @@ def evaluate(cells, picks) -> dict:
         base["better"] += int(k > 0 and snr > s0 and theta < t0)
         base["worse"] += int(k > 0 and snr < s0 and theta > t0)
         base["worse_than_input"] += int(snr < c["snr0"] or theta > c["theta0"])
-        base["ahead"] += int("peers" in c and all(snr > p["snr"] and theta < p["theta"] for p in c["peers"]))
+        base["ahead"] += int(bool(c.get("peers")) and all(snr > p["snr"] and theta < p["theta"] for p in c["peers"]))
     return base
 
 
