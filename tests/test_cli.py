@@ -614,8 +614,10 @@ def test_a_component_too_small_to_read_is_kept_with_a_notice(tmp_path):
     trimesh.Trimesh(np.asarray(V, dtype=np.float64), F, process=False).export(src)
     p = run("denoise", src, "-o", tmp_path / "a.ply", "--json")
     assert p.returncode == 0 and json.loads(p.stdout)["kept_vertices"] == 8
-    assert "8 vertices of components too small to read" in p.stderr and "--no-auto" in p.stderr
+    assert "8 welded vertices of components too small to read" in p.stderr and "--no-auto" in p.stderr
     kept = trimesh.load(tmp_path / "a.ply", process=False)
     np.testing.assert_array_equal(np.asarray(kept.vertices), np.asarray(V, dtype=np.float64))
     p = run("denoise", src, "-o", tmp_path / "b.ply", "--json", "--no-auto")
     assert p.returncode == 0 and "kept_vertices" not in json.loads(p.stdout) and "too small" not in p.stderr
+    p = run("denoise", src, "-o", tmp_path / "c.ply")
+    assert p.returncode == 0 and "as they were (no component large enough to read)" in p.stdout

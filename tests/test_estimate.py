@@ -8,7 +8,7 @@ import pytest
 
 import warpframe as wf
 from warpframe.estimate import AUTO_RULE, FIELD_RULE, NoiseEstimate, residual_correlation, rough_correlation
-from warpframe.meshes import box, cad_part, icosphere, torus
+from warpframe.meshes import box, cad_part, icosphere, torus, tri_grid
 from warpframe.options import SURFACE
 from warpframe.topology import build_topology
 
@@ -452,6 +452,42 @@ def test_a_component_too_small_to_read_comes_back_as_it_was(mesh):
     assert np.array_equal(both.vertices[len(big):], small) and both.params["kept_vertices"] == len(small)
     assert both.params["auto"] and wf.snr(both.vertices[:len(big)], big) > wf.snr(X[:len(big)], big) + 5.0
     assert not np.allclose(wf.denoise(X, F, auto=False).vertices[len(big):], small)
+
+
+def test_fragments_too_small_to_read_do_not_sway_the_rest():
+    """A scan's small floating fragments: the estimate, the whiteness guard and the solve see the
+    large component alone (before, 60 such cubes took a sphere's λ from 301 to 1480 and had the
+    guard weaken it to 1/8)."""
+    big, Fb = icosphere(3)
+    X = noisy(big, Fb, 0.2)
+    alone = wf.denoise(X, Fb, backend="numpy")
+    cube, Fc = box(2)
+    parts = [np.asarray(cube, dtype=np.float64) + 3.0 + i for i in range(20)]
+    V = np.vstack([X] + parts)
+    F = np.vstack([Fb] + [Fc + len(X) + i * len(cube) for i in range(20)])
+    both = wf.denoise(V, F, backend="numpy")
+    assert both.params["kept_vertices"] == 20 * len(cube) and both.noise == alone.noise
+    assert (both.params["lam"], both.params["strength"], both.solves) == (alone.params["lam"], 1.0, alone.solves)
+    np.testing.assert_array_equal(both.vertices[:len(X)], alone.vertices)
+    np.testing.assert_array_equal(both.vertices[len(X):], V[len(X):])
+
+
+@pytest.mark.parametrize("nx, read", [(40, False), (41, True)])
+def test_a_component_is_read_from_its_vertices_inside(nx, read):
+    """An open strip 2 edges wide with nx − 1 vertices off its rims: 39 are too few, 40 enough; an
+    isolated vertex counts as neither and stays put. The keeping applies where the estimate
+    chooses λ or ν, in every dtype, and not where both are given or the estimate is off."""
+    V, F = tri_grid(nx, 2)
+    V = np.vstack([noisy(V, F, 0.2), [[7.0, 7.0, 7.0]]])
+    for dtype in (np.float64, np.float32):
+        X = V.astype(dtype)
+        res = wf.denoise(X, F, backend="numpy")
+        assert res.params["kept_vertices"] == (0 if read else len(V) - 1)
+        assert np.array_equal(res.vertices, X) != read and np.array_equal(res.vertices[-1], X[-1])
+    for given in ({"lam": 50.0, "nu": 6.0}, {"auto": False}, {"fidelity": "l1"}):
+        res = wf.denoise(V, F, backend="numpy", **given)
+        assert "kept_vertices" not in res.params and not np.array_equal(res.vertices, V), given
+    assert "kept_vertices" in wf.denoise(V, F, backend="numpy", lam=50.0).params  # ν is still the estimate's
 
 
 def test_too_small_or_degenerate_meshes_take_the_fixed_defaults():

@@ -23,8 +23,10 @@ def noisy_grid(seed=0):
 
 
 def finite_result(V, F, **kw):
-    r = wf.denoise(V, F, **kw)
-    assert np.all(np.isfinite(r.vertices)) and r.vertices.shape == np.shape(V)
+    """The default denoise, finite and of the input's shape, and so the model's solve of every
+    component (``auto=False``: the automatic parameters keep one too small to read as it was)."""
+    for r in (wf.denoise(V, F, auto=False, **kw), wf.denoise(V, F, **kw)):
+        assert np.all(np.isfinite(r.vertices)) and r.vertices.shape == np.shape(V)
     return r
 
 

@@ -164,6 +164,9 @@ def cmd_denoise(args) -> int:
              "faces": len(mesh.faces), **res.stats()}
     if args.json:
         print(json_text(stats))
+    elif not args.quiet and not res.solves:
+        print(f"{args.output}: {stats['vertices']} vertices, as they were (no component large enough to read), "
+              f"{res.seconds:.2f} s")
     elif not args.quiet:
         print(f"{args.output}: {stats['vertices']} vertices, {res.operator_applications} operator applications, "
               f"{'converged' if res.converged else 'not converged'}, {res.seconds:.2f} s ({res.backend} on {res.device})")
@@ -174,9 +177,9 @@ def cmd_denoise(args) -> int:
         from .estimate import AUTO_MIN_INTERIOR
 
         k = res.params["kept_vertices"]
-        _notice(f"{k} vert{'ices' if k != 1 else 'ex'} of components too small to read (fewer than "
-                f"{AUTO_MIN_INTERIOR} vertices inside) kept as they were; --no-auto denoises them with the fixed "
-                "defaults", args)
+        _notice(f"{k} welded vert{'ices' if k != 1 else 'ex'} of components too small to read (fewer than "
+                f"{AUTO_MIN_INTERIOR} vertices inside) kept as they were; --lam and --nu together, or --no-auto, "
+                "denoise every component with the given or fixed parameters", args)
     if res.solves > 1:
         _notice(f"what strength 1 removed was not white noise but structure: denoised again at strength "
                 f"{res.params['strength']:g} to keep it ({res.solves} solves); --strength sets it", args)

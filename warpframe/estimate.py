@@ -53,8 +53,9 @@ TINY_LEVEL = 1e-6
 #: Values of white noise sampled for :func:`rough_correlation` (the guard's reference)
 ROUGH_SAMPLES = 1 << 20
 #: A component of a surface needs this many vertices off its open boundaries for the automatic
-#: parameters to read it; under them, a smaller one keeps its positions (:func:`too_small_to_read`),
-#: and a mesh with none larger takes the fixed defaults and comes back as it was. Such a
+#: parameters to read it; where they choose λ or ν, a smaller one keeps its positions and the
+#: estimate, the whiteness guard and the solve see only the others (:func:`too_small_to_read`,
+#: ``Denoiser.denoise``), so a mesh with none larger comes back as it was. Such a
 #: component is only a few edges across, and every vertex of it is as much shape as noise: the
 #: fixed defaults, in edge lengths, shrink a clean 8-vertex cube to a third of its size, and the
 #: estimate reads the bend of a clean 26-vertex cube or 32-vertex torus as noise (21 and 10 dB).

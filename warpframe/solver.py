@@ -88,9 +88,12 @@ class DenoiseResult:
         for functions :meth:`warpframe.FieldNoiseEstimate.as_dict`), when ``auto`` did; None
         otherwise. ``params["auto"]`` lists the fields it chose (False
         when it chose none: ``auto=False``, every one of them given, another fidelity, or a
-        mesh too small to estimate). Where it could choose, ``params["kept_vertices"]`` counts
+        mesh too small to estimate). Where it chooses λ or ν, ``params["kept_vertices"]`` counts
         the vertices of the components too small to read, which come back as they were
-        (:func:`warpframe.estimate.too_small_to_read`).
+        (:func:`warpframe.estimate.too_small_to_read`; isolated vertices, which never move, are
+        not counted); the other statistics, ``model`` and ``noise`` then describe the solve of the
+        remaining components as a mesh of their own (with none left, there is no solve:
+        ``solves`` is 0).
     residual_correlation : float or None
         Surfaces: :func:`warpframe.estimate.residual_correlation` of what the solve that the
         whiteness guard kept, with its refine stages, removed (the normal filtering comes after);
@@ -427,6 +430,7 @@ class Denoiser:
         self.options.resolve("surface")  # fail early on a bad option
         self._meshes: dict = {}
         self._rough: float | None = None
+        self._readable: tuple | None = None  # (kept vertices, readable indices, their Denoiser): _denoise_readable
 
     @property
     def n_vertices(self) -> int:
@@ -445,6 +449,56 @@ class Denoiser:
         t0 = time.perf_counter()
         V = self._check_rows(validate_vertices(vertices), "vertices")
         given = _merge(options or self.options, overrides)
+        if self._keeps_small(given):
+            res = self._denoise_readable(V, given, progress, callback)
+        else:
+            res = self._denoise(V, given, progress, callback)
+        res.vertices = res.vertices.astype(_output_dtype(vertices), copy=False)
+        res.seconds = time.perf_counter() - t0
+        res._surface_inputs = (V, res.vertices, self.topology)
+        return res
+
+    def _keeps_small(self, given: Options) -> bool:
+        """Whether the components too small to read keep their positions: when the estimate
+        chooses λ or ν (a user who gives both has chosen the model for every component)."""
+        return given.automatic("surface") and (given.lam is None or given.nu is None)
+
+    def _denoise_readable(self, V: np.ndarray, given: Options, progress, callback) -> DenoiseResult:
+        """:meth:`_denoise` of the components large enough to read, the others as they were
+        (:func:`~warpframe.estimate.too_small_to_read`): the estimate, the whiteness guard and
+        the solve see only the readable part, as a mesh of its own (built on first use)."""
+        if self._readable is None:
+            unread = too_small_to_read(self.topology)  # isolated vertices included: they never move
+            small = unread & (self.topology.valence > 0)
+            faces, inside = self.topology.faces, ~unread
+            idx = np.flatnonzero(inside)
+            part = None
+            if small.any() and idx.size:
+                new_of_old = np.full(self.n_vertices, -1, dtype=np.int64)
+                new_of_old[idx] = np.arange(idx.size)
+                # a face's component is its first vertex's (components share no vertex)
+                part = Denoiser(new_of_old[faces[inside[faces[:, 0]]]], idx.size, options=self.options)
+            self._readable = (int(np.count_nonzero(small)), idx, part)
+        kept, idx, part = self._readable
+        if not kept:
+            res = self._denoise(V, given, progress, callback)
+        elif part is None:  # nothing to read: every vertex comes back as it was
+            opts = given.resolve("surface")
+            res = DenoiseResult(vertices=np.array(V, dtype=np.float64), converged=True, solves=0,
+                                params=_params(opts, "surface"),
+                                model={**opts.model(), "frame": component_normalization(V, self.topology)})
+            res.params.update(auto=False, strength=given.strength, strength_guarded=False)
+        else:
+            res = part._denoise(V[idx], given, progress, callback)
+            out = np.array(V, dtype=np.float64)
+            out[idx] = res.vertices
+            res.vertices = out
+        res.params["kept_vertices"] = kept
+        return res
+
+    def _denoise(self, V: np.ndarray, given: Options, progress, callback) -> DenoiseResult:
+        """The surface denoise of validated ``V`` with merged options ``given``: the estimate,
+        the whiteness guard's solves with their refine stages, and the normal filtering."""
         frame = component_normalization(V, self.topology)  # of the input: the estimate's, each solve's and ρ's
         noise = automatic_estimate(V, self.topology, frame) if given.automatic("surface") else None
         strengths = [None]
@@ -487,17 +541,10 @@ class Denoiser:
             res.vertices = self._filter_normals(res.vertices, frame, kept)
             if kept.unfold:
                 res.vertices = unfold(V, res.vertices, self.topology)
-        if given.automatic("surface"):  # the components too small to read come back as they were
-            small = too_small_to_read(self.topology) & (self.topology.valence > 0)
-            res.vertices[small] = V[small]
-            res.params["kept_vertices"] = int(np.count_nonzero(small))
         res.noise = None if noise is None else noise.as_dict()
         res.params["auto"] = sorted(last) if last else False
         res.params["strength"] = given.strength if noise is None else used
         res.params["strength_guarded"] = noise is not None and given.strength is None
-        res.vertices = res.vertices.astype(_output_dtype(vertices), copy=False)
-        res.seconds = time.perf_counter() - t0
-        res._surface_inputs = (V, res.vertices, self.topology)
         return res
 
     def _residual_correlation(self, V: np.ndarray, S: np.ndarray, frame, opts: Options) -> float:
@@ -675,7 +722,11 @@ def denoise(vertices, faces, options: Options | None = None, *, progress: bool =
     filtering chosen from the input's noise estimate (``auto``; docs/design.md §8), and followed
     by the refine stages (``odd_weight=1, lam=11, nu=2, polish=0, displacement="free",
     unfold=False`` is the paper's model: with those four given, the estimate is off and so is the
-    normal filtering).
+    normal filtering). Where the estimate chooses λ or ν, a connected component with fewer than
+    ``estimate.AUTO_MIN_INTERIOR`` (40) vertices off its open boundaries comes back as it was, and
+    the estimate, the whiteness guard and the solve see only the others: that few vertices do not
+    tell noise from shape (``params["kept_vertices"]``; give λ and ν, or ``auto=False``, to
+    solve every component).
 
     .. math::
 
