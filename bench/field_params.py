@@ -1,6 +1,6 @@
 """Fit and report the automatic parameters of `denoise_field` (`estimate.FieldRule`).
 
-    python bench/field_params.py [--from-json]
+    python bench/field_params.py [--from-json [--re-estimate]]
 
 The rule measures the values in units of the estimated Gaussian level σ̂ and keeps λ and ν
 constant there, one pair with outliers and one without (docs/design.md §8). This script picks
@@ -28,6 +28,7 @@ bench/results/field_params.{md,json}.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import sys
@@ -127,7 +128,7 @@ def fit(train: list[dict]) -> dict:
     for t in THRESHOLDS:
         pairs, total = {}, 0.0
         for branch in (False, True):
-            sel = [r for r in train if (r["estimate"]["isolated_outliers"] > t) == branch]
+            sel = [r for r in train if branch_of(r, t) == branch]
             if not sel:  # no training case in this branch: it takes the other's pair (below)
                 pairs[branch] = None
                 continue
@@ -141,9 +142,27 @@ def fit(train: list[dict]) -> dict:
     return best
 
 
+def branch_of(rec: dict, threshold: float) -> bool:
+    """Whether ``rec``'s estimate takes the outlier branch of the rule with this threshold (and
+    the shipped rule's least count, ``FIELD_RULE.min_isolated``)."""
+    return bool(dataclasses.replace(FIELD_RULE, isolated_outliers=threshold).has_outliers(rec["estimate"]))
+
+
 def rule_snr(rec: dict, chosen: dict) -> float:
-    key = chosen["outliers"] if rec["estimate"]["isolated_outliers"] > chosen["threshold"] else chosen["inliers"]
-    return rec["grid"][key]
+    return rec["grid"][chosen["outliers"] if branch_of(rec, chosen["threshold"]) else chosen["inliers"]]
+
+
+def re_estimate(data: dict) -> None:
+    """The stored records' estimates again, of the same noisy inputs (the cases are seeded), for
+    the fields the estimate has gained since they were collected; the others must not change."""
+    for split in ("train", "report"):
+        recs = {(r["mesh"], r["function"], r["sigma"], r["ratio"]): r for r in data[split]}
+        for meta, dn, _, noisy in cases(split):
+            rec = recs[(meta["mesh"], meta["function"], meta["sigma"], meta["ratio"])]
+            new = estimate_field_noise(noisy, topology=dn.topology).as_dict()
+            for k, v in rec["estimate"].items():
+                assert np.isclose(new[k], v, rtol=1e-9, atol=1e-12), (meta, k, v, new[k])
+            rec["estimate"] = new
 
 
 def family(rec: dict) -> str:
@@ -225,6 +244,10 @@ def main():
         from common import RESULTS
 
         data = json.loads((RESULTS / "field_params.json").read_text())
+        if "--re-estimate" in sys.argv:  # and the fit again, from the same grid scores
+            re_estimate(data)
+            data["chosen"] = fit(data["train"])
+            write_json("field_params.json", data)
         if "paper" not in data:
             data["paper"] = paper_fields()
             write_json("field_params.json", data)

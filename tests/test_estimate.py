@@ -1,6 +1,7 @@
 """The noise estimate against the known noise of synthetic inputs, and the automatic parameters
 it chooses."""
 
+import dataclasses
 import sys
 
 import numpy as np
@@ -561,6 +562,28 @@ def test_field_rule_is_the_committed_fit():
     assert FIELD_RULE.isolated_outliers == chosen["threshold"]
     assert (FIELD_RULE.lam_inliers, FIELD_RULE.nu_inliers) == tuple(map(float, chosen["inliers"].split(",")))
     assert (FIELD_RULE.lam_outliers, FIELD_RULE.nu_outliers) == tuple(map(float, chosen["outliers"].split(",")))
+    coarse = json.loads((Path(__file__).resolve().parents[1] / "bench" / "results" / "field_coarse.json").read_text())
+    assert FIELD_RULE.min_isolated == coarse["fitted"]
+
+
+def test_a_few_values_alone_along_a_jump_are_no_impulses():
+    """A piecewise-constant function on a 642-vertex sphere: 4 of its values stand alone along the
+    jumps, a fraction above the threshold, and the outlier branch's λ took it from 40.4 dB to 22.1;
+    with FIELD_RULE.min_isolated they do not count as impulses. 10 % impulses still do."""
+    V, F = icosphere(3)
+    X = (V - V.min(axis=0)) / np.ptp(V, axis=0).max()
+    f = np.where(np.sin(6 * X[:, 0]) * np.cos(5 * X[:, 1]) + 0.3 * X[:, 2] > 0, 1.0, 0.2)
+    for ratio, outliers in ((0.0, False), (0.1, True)):
+        g = wf.add_mixed_noise_field(f, impulse_ratio=ratio, sigma=0.01 * 0.8, seed=0)[0]
+        est = wf.estimate_field_noise(g, F)
+        assert est.isolated_outliers > FIELD_RULE.isolated_outliers
+        assert (est.isolated_count >= FIELD_RULE.min_isolated) == outliers
+        res = wf.denoise_field(g, F)
+        assert res.params["nu"] == (FIELD_RULE.nu_outliers if outliers else FIELD_RULE.nu_inliers)
+        if not outliers:
+            err = np.linalg.norm(res.vertices - f)
+            as_impulses = wf.denoise_field(g, F, **dataclasses.replace(FIELD_RULE, min_isolated=0).parameters(est))
+            assert err < 0.5 * np.linalg.norm(as_impulses.vertices - f)
 
 
 def test_a_constant_column_changes_no_field_estimate(sphere):

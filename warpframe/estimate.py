@@ -379,6 +379,9 @@ class FieldNoiseEstimate:
         piecewise-constant function: under Gaussian noise alone 0–0.004 on
         ``bench/field_params.py``'s cases, where the outlier ratio reads up to 0.036; with
         impulses 0.008–0.057 on its report split.
+    isolated_count : int
+        How many values that fraction is: on a coarse mesh a few values along a jump stand
+        alone (up to 13 of a 642-vertex sphere's), as many as impulses at 1 or 2 % there.
     """
 
     sigma: float
@@ -386,6 +389,7 @@ class FieldNoiseEstimate:
     outlier_amplitude: float
     scale: float
     isolated_outliers: float = 0.0
+    isolated_count: int = 0
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -450,7 +454,8 @@ def _field_estimate(X: np.ndarray, topo: Topology) -> FieldNoiseEstimate:
     alone = sum(np.count_nonzero(_alone(topo, flagged[:, c])) for c in range(d))
     return FieldNoiseEstimate(sigma=float(np.sqrt(np.mean(sigma**2)) * scale), outlier_ratio=float(ratio),
                               outlier_amplitude=float(amp * scale), scale=scale,
-                              isolated_outliers=float(alone / (np.count_nonzero(active) * d)))
+                              isolated_outliers=float(alone / (np.count_nonzero(active) * d)),
+                              isolated_count=int(alone))
 
 
 # --------------------------------------------------------------------------- automatic parameters
@@ -643,9 +648,11 @@ class FieldRule:
     model's two ℓ1 terms scale alike and ν does not change with the unit, while λ, which weighs a
     square, does. In the field's own frame (its range, ``model.field_normalization``) that is
     ``λ = lam · range / s`` and ``ν = nu``; one pair without outliers and one with (an estimated
-    fraction of isolated outliers above ``isolated_outliers``). ``strength`` > 1 treats the noise as that much
-    stronger (smoother results). Fitted by ``bench/field_params.py``
-    (``bench/results/field_params.md``).
+    fraction of isolated outliers above ``isolated_outliers``, and at least ``min_isolated`` of
+    them: fewer on a coarse mesh are as likely the values along a jump). ``strength`` > 1 treats
+    the noise as that much stronger (smoother results). Fitted by ``bench/field_params.py``
+    (``bench/results/field_params.md``), ``min_isolated`` on coarse meshes by
+    ``bench/field_coarse.py`` (``bench/results/field_coarse.md``).
     """
 
     isolated_outliers: float
@@ -653,6 +660,7 @@ class FieldRule:
     nu_inliers: float
     lam_outliers: float
     nu_outliers: float
+    min_isolated: int = 0
     sigma_floor: float = 1e-3
     lam_range: tuple = (1e-6, 1e12)
 
@@ -666,9 +674,14 @@ class FieldRule:
         element by element; ``lam_nu`` = ((λ, ν) without outliers, (λ, ν) with) replaces the
         rule's constants (the fit's candidates, ``bench/field_params.py``)."""
         (li, ni), (lo, no) = lam_nu or ((self.lam_inliers, self.nu_inliers), (self.lam_outliers, self.nu_outliers))
-        outliers = e["isolated_outliers"] > self.isolated_outliers
+        outliers = self.has_outliers(e)
         rel = np.maximum(e["sigma"] / np.where(e["scale"] > 0, e["scale"], 1.0), self.sigma_floor) * strength
         return np.clip(np.where(outliers, lo, li) / rel, *self.lam_range), np.where(outliers, no, ni)
+
+    def has_outliers(self, e: dict):
+        """Whether estimates ``e`` take the outlier branch (element by element)."""
+        return (np.asarray(e["isolated_outliers"]) > self.isolated_outliers) & (
+            np.asarray(e["isolated_count"]) >= self.min_isolated)
 
 
 def automatic_field_estimate(values: np.ndarray, topology: Topology) -> FieldNoiseEstimate | None:
@@ -690,5 +703,7 @@ AUTO_RULE = AutoRule(lam_log10_at_unit=1.75, lam_slope=-1.0, outlier_ratio=0.06,
                      free_tangential=0.2, free_isolated=0.01, free_outlier_tangent=0.45, max_residual_correlation=0.0,
                      settle_fraction=0.5, normal_filter_sigma=0.1, normal_filter_iterations=2)
 
-#: The fitted rule for functions on meshes (bench/results/field_params.md).
-FIELD_RULE = FieldRule(isolated_outliers=0.005, lam_inliers=3.0, nu_inliers=8.0, lam_outliers=0.001, nu_outliers=2.0)
+#: The fitted rule for functions on meshes (bench/results/field_params.md; ``min_isolated``:
+#: bench/results/field_coarse.md).
+FIELD_RULE = FieldRule(isolated_outliers=0.005, lam_inliers=3.0, nu_inliers=8.0, lam_outliers=0.001, nu_outliers=2.0,
+                       min_isolated=16)
