@@ -247,7 +247,7 @@ def test_odd_sizes(backend, device):
     # a single triangle
     V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
     F = np.array([[0, 1, 2]])
-    r = wf.denoise(V + 0.01, F, backend=backend, device=device)
+    r = wf.denoise(V + 0.01, F, backend=backend, device=device, auto=False)  # solved (auto keeps it as it is)
     assert np.all(np.isfinite(r.vertices)) and r.vertices.shape == (3, 3)
     # prime n (162 sphere vertices + one isolated = 163)
     Vs, Fs = icosphere(2)

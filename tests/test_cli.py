@@ -614,10 +614,29 @@ def test_a_component_too_small_to_read_is_kept_with_a_notice(tmp_path):
     trimesh.Trimesh(np.asarray(V, dtype=np.float64), F, process=False).export(src)
     p = run("denoise", src, "-o", tmp_path / "a.ply", "--json")
     assert p.returncode == 0 and json.loads(p.stdout)["kept_vertices"] == 8
-    assert "8 welded vertices of components too small to read" in p.stderr and "--no-auto" in p.stderr
+    assert "kept 8 vertices as they were: components too small to read" in p.stderr and "--no-auto" in p.stderr
+    assert len(p.stderr.splitlines()) == 1  # the notice, and no Python warning
     kept = trimesh.load(tmp_path / "a.ply", process=False)
     np.testing.assert_array_equal(np.asarray(kept.vertices), np.asarray(V, dtype=np.float64))
     p = run("denoise", src, "-o", tmp_path / "b.ply", "--json", "--no-auto")
     assert p.returncode == 0 and "kept_vertices" not in json.loads(p.stdout) and "too small" not in p.stderr
     p = run("denoise", src, "-o", tmp_path / "c.ply")
     assert p.returncode == 0 and "as they were (no component large enough to read)" in p.stdout
+    assert_one_line_error(run("estimate", src), match="every component is too small to read")
+
+
+def test_estimate_reads_what_denoise_reads(tmp_path):
+    V, F = icosphere(3)
+    X = wf.add_mixed_noise(V, F, impulse_ratio=0, sigma=0.2, amplitude=0, seed=1)[0]
+    cube, Fc = box(1)
+    alone, both = tmp_path / "alone.ply", tmp_path / "both.ply"
+    trimesh.Trimesh(X, F, process=False).export(alone)
+    trimesh.Trimesh(np.vstack([X, np.asarray(cube, dtype=np.float64) + 5.0]), np.vstack([F, Fc + len(X)]),
+                    process=False).export(both)
+    a, b = run("estimate", alone, "--json"), run("estimate", both, "--json")
+    assert a.returncode == 0 and b.returncode == 0 and "8 vertices of smaller ones left out" in b.stderr
+    ea, eb = json.loads(a.stdout), json.loads(b.stdout)
+    assert eb["left_out_vertices"] == 8 and ea["left_out_vertices"] == 0 and eb["welded_vertices"] == len(X) + 8
+    assert eb["sigma"] == pytest.approx(ea["sigma"], rel=1e-12)
+    d = json.loads(run("denoise", both, "-o", tmp_path / "o.ply", "--json").stdout)
+    assert d["noise_estimate"]["sigma"] == pytest.approx(eb["sigma"], rel=1e-12)

@@ -3,6 +3,7 @@ it chooses."""
 
 import dataclasses
 import sys
+import warnings
 
 import numpy as np
 import pytest
@@ -443,9 +444,10 @@ def test_a_component_too_small_to_read_comes_back_as_it_was(mesh):
     torus at 10 dB). With ``auto=False`` the model moves it as asked."""
     small, Fs = mesh()
     small = np.asarray(small, dtype=np.float64) + 5.0
-    alone = wf.denoise(small, Fs)
+    with pytest.warns(UserWarning, match="every component of this mesh is too small to read"):
+        alone = wf.denoise(small, Fs)
     assert np.array_equal(alone.vertices, small) and alone.params["kept_vertices"] == len(small)
-    assert alone.noise is None and alone.params["auto"] is False
+    assert alone.noise is None and alone.params["auto"] is False and alone.solves == 0 and alone.params["lam"] is None
     big, Fb = icosphere(3)
     X = np.vstack([noisy(big, Fb, 0.2), small])
     F = np.vstack([Fb, Fs + len(big)])
@@ -453,6 +455,23 @@ def test_a_component_too_small_to_read_comes_back_as_it_was(mesh):
     assert np.array_equal(both.vertices[len(big):], small) and both.params["kept_vertices"] == len(small)
     assert both.params["auto"] and wf.snr(both.vertices[:len(big)], big) > wf.snr(X[:len(big)], big) + 5.0
     assert not np.allclose(wf.denoise(X, F, auto=False).vertices[len(big):], small)
+
+
+def test_params_are_those_of_the_solve_the_guard_kept_with_lam_and_nu_given():
+    """λ and ν given: every component is solved, and the guard's repeat at a weaker strength goes
+    on with the same solve (same λ, ν) under the refine stages that strength chooses: the result's
+    params are those (they were the first solve's: polish 8 where 2 was applied)."""
+    big, Fb = icosphere(3)
+    parts, faces = [noisy(big, Fb, 0.2, seed=0)], [Fb]
+    for i in range(30):  # small tori that λ = 30, ν = 4 crush: what is removed is structure
+        V, F = torus(8, 4)
+        faces.append(F + sum(len(p) for p in parts))
+        parts.append(0.3 * np.asarray(V, dtype=np.float64) + 3.0 + i)
+    res = wf.denoise(np.vstack(parts), np.vstack(faces), backend="numpy", lam=30.0, nu=4.0)
+    assert res.solves == 2 and res.params["strength"] == 0.5
+    chosen = AUTO_RULE.parameters(NoiseEstimate.from_dict(res.noise), res.params["strength"])
+    assert {k: res.params[k] for k in ("polish", "displacement", "normal_filter")} == \
+        {k: chosen[k] for k in ("polish", "displacement", "normal_filter")}
 
 
 def test_fragments_too_small_to_read_do_not_sway_the_rest():
@@ -473,28 +492,42 @@ def test_fragments_too_small_to_read_do_not_sway_the_rest():
     np.testing.assert_array_equal(both.vertices[len(X):], V[len(X):])
 
 
-@pytest.mark.parametrize("nx, read", [(40, False), (41, True)])
-def test_a_component_is_read_from_its_vertices_inside(nx, read):
-    """An open strip 2 edges wide with nx − 1 vertices off its rims: 39 are too few, 40 enough; an
-    isolated vertex counts as neither and stays put. The keeping applies where the estimate
-    chooses λ or ν, in every dtype, and not where both are given or the estimate is off."""
-    V, F = tri_grid(nx, 2)
+@pytest.mark.parametrize("nx, ny, kept", [(4, 14, True), (6, 9, False), (200, 1, False)],
+                         ids=["39 inside of 75", "40 inside of 70", "a strip of 402, none inside"])
+def test_a_component_is_read_from_its_vertices_inside_or_its_size(nx, ny, kept):
+    """Open grids: 39 vertices off the rims and 75 in all are too few, 40 of 70 enough, and a
+    strip of 402 is not small however few lie off its rims (there the estimate, which reads
+    only vertices inside, gives way to the fixed defaults). An isolated vertex counts as neither
+    and stays put. The keeping applies where the estimate chooses λ or ν, in every dtype, and not
+    where both are given or the estimate is off."""
+    V, F = tri_grid(nx, ny)
     V = np.vstack([noisy(V, F, 0.2), [[7.0, 7.0, 7.0]]])
     for dtype in (np.float64, np.float32):
         X = V.astype(dtype)
-        res = wf.denoise(X, F, backend="numpy")
-        assert res.params["kept_vertices"] == (0 if read else len(V) - 1)
-        assert np.array_equal(res.vertices, X) != read and np.array_equal(res.vertices[-1], X[-1])
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            res = wf.denoise(X, F, backend="numpy")
+        assert res.params["kept_vertices"] == (len(V) - 1 if kept else 0)
+        assert np.array_equal(res.vertices, X) == kept and np.array_equal(res.vertices[-1], X[-1])
+        assert any(str(w.message).startswith("every component of this mesh is too small") for w in caught) == kept
+        assert (res.solves == 0) == kept and (res.noise is None) == (kept or ny == 1)
     for given in ({"lam": 50.0, "nu": 6.0}, {"auto": False}, {"fidelity": "l1"}):
         res = wf.denoise(V, F, backend="numpy", **given)
         assert "kept_vertices" not in res.params and not np.array_equal(res.vertices, V), given
-    assert "kept_vertices" in wf.denoise(V, F, backend="numpy", lam=50.0).params  # ν is still the estimate's
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        assert "kept_vertices" in wf.denoise(V, F, backend="numpy", lam=50.0).params  # ν is still the estimate's
 
 
 def test_too_small_or_degenerate_meshes_take_the_fixed_defaults():
-    one = wf.denoise(np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]]), np.array([[0, 1, 2]]))
-    assert one.noise is None and one.params["auto"] is False and one.params["lam"] == SURFACE.lam
-    np.testing.assert_allclose(one.vertices, [[0.0, 0, 0], [1, 0, 0], [0, 1, 0]], atol=1e-12)
+    tri = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    with pytest.warns(UserWarning, match="too small to read"):
+        one = wf.denoise(tri, np.array([[0, 1, 2]]))
+    assert one.noise is None and one.params["auto"] is False and one.solves == 0
+    np.testing.assert_array_equal(one.vertices, tri)
+    fixed = wf.denoise(tri, np.array([[0, 1, 2]]), auto=False)
+    assert fixed.params["lam"] == SURFACE.lam
+    np.testing.assert_allclose(fixed.vertices, tri, atol=1e-12)
     V, F = icosphere(3)
     flat = wf.denoise(np.zeros_like(V), F)  # every edge of length 0
     assert flat.noise is None and np.all(flat.vertices == 0.0)

@@ -3,6 +3,7 @@ numerical safety at extreme parameters, and determinism across processes."""
 
 import subprocess
 import sys
+import warnings
 
 import numpy as np
 import pytest
@@ -25,7 +26,10 @@ def noisy_grid(seed=0):
 def finite_result(V, F, **kw):
     """The default denoise, finite and of the input's shape, and so the model's solve of every
     component (``auto=False``: the automatic parameters keep one too small to read as it was)."""
-    for r in (wf.denoise(V, F, auto=False, **kw), wf.denoise(V, F, **kw)):
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "every component of this mesh is too small to read", UserWarning)
+        auto = wf.denoise(V, F, **kw)
+    for r in (wf.denoise(V, F, auto=False, **kw), auto):
         assert np.all(np.isfinite(r.vertices)) and r.vertices.shape == np.shape(V)
     return r
 

@@ -108,8 +108,9 @@ def _add_solver_options(p):
                    help="iterations per outer iteration (default: 10 primal-dual, 5 'fast', 25 'paper')")
     g.add_argument("--auto", default=None, action=argparse.BooleanOptionalAction,
                    help="choose --lam, --nu, --polish, --displacement and --normal-filter (those not given) from the "
-                        "input's noise estimate ('warpframe estimate'); --no-auto takes the fixed defaults "
-                        "(default on)")
+                        "input's noise estimate ('warpframe estimate'); a component too small to read (fewer than "
+                        "40 vertices off its open boundaries and 100 in all) then keeps its positions unless --lam "
+                        "and --nu are both given; --no-auto takes the fixed defaults (default on)")
     g.add_argument("--strength", type=_number, default=None,
                    help="with --auto: treat the noise as this many times its estimate; above 1 smooths more, "
                         "below 1 keeps more detail (default: 1, and when what it removes is structure rather than "
@@ -174,12 +175,12 @@ def cmd_denoise(args) -> int:
         _notice("--strength has no effect: the parameters it scales were given, --no-auto was set, the fidelity "
                 "is not l1+l2, or the mesh is too small to estimate its noise", args)
     if res.params.get("kept_vertices"):
-        from .estimate import AUTO_MIN_INTERIOR
+        from .estimate import AUTO_MIN_INTERIOR, SMALL_COMPONENT
 
         k = res.params["kept_vertices"]
-        _notice(f"{k} welded vert{'ices' if k != 1 else 'ex'} of components too small to read (fewer than "
-                f"{AUTO_MIN_INTERIOR} vertices inside) kept as they were; --lam and --nu together, or --no-auto, "
-                "denoise every component with the given or fixed parameters", args)
+        _notice(f"kept {k} vert{'ices' if k != 1 else 'ex'} as they were: components too small to read (fewer than "
+                f"{AUTO_MIN_INTERIOR} vertices off their open boundaries and {SMALL_COMPONENT} in all); --lam with "
+                "--nu, or --no-auto, solves every component", args)
     if res.solves > 1:
         _notice(f"what strength 1 removed was not white noise but structure: denoised again at strength "
                 f"{res.params['strength']:g} to keep it ({res.solves} solves); --strength sets it", args)
@@ -225,15 +226,25 @@ def cmd_noise(args) -> int:
 
 
 def cmd_estimate(args) -> int:
-    from .estimate import estimate_noise
+    from .estimate import AUTO_MIN_INTERIOR, SMALL_COMPONENT, estimate_noise, readable_part
     from .io import json_text, load_mesh, welded
+    from .topology import build_topology
 
     mesh = load_mesh(args.input)
     V, F, _ = welded(mesh)
+    n_welded = len(V)
+    part = readable_part(build_topology(F, len(V)))  # what 'denoise' reads
+    if part.kept and not len(part.faces):
+        raise UsageError(f"{args.input}: every component is too small to read (fewer than {AUTO_MIN_INTERIOR} "
+                         f"vertices off its open boundaries and {SMALL_COMPONENT} in all): no estimate")
+    if part.kept:
+        _notice(f"the estimate reads the components large enough, as 'denoise' does: {part.kept} "
+                f"vert{'ices' if part.kept != 1 else 'ex'} of smaller ones left out", args)
+        V, F = V[part.vertices], part.faces
     est = estimate_noise(V, F).as_dict()
     if args.json:
-        print(json_text({"input": str(args.input), "vertices": len(mesh.vertices), "welded_vertices": len(V),
-                         **est}))
+        print(json_text({"input": str(args.input), "vertices": len(mesh.vertices), "welded_vertices": n_welded,
+                         "left_out_vertices": part.kept, **est}))
     else:
         print(f"{args.input}: Gaussian σ {est['sigma']:.3f} along the normals, {est['tangential']:.3f} per tangent "
               f"direction (tangential share {est['tangential_share']:.2f}); outliers "

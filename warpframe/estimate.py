@@ -53,15 +53,19 @@ TINY_LEVEL = 1e-6
 #: Values of white noise sampled for :func:`rough_correlation` (the guard's reference)
 ROUGH_SAMPLES = 1 << 20
 #: A component of a surface needs this many vertices off its open boundaries for the automatic
-#: parameters to read it; where they choose λ or ν, a smaller one keeps its positions and the
-#: estimate, the whiteness guard and the solve see only the others (:func:`too_small_to_read`,
-#: ``Denoiser.denoise``), so a mesh with none larger comes back as it was. Such a
-#: component is only a few edges across, and every vertex of it is as much shape as noise: the
-#: fixed defaults, in edge lengths, shrink a clean 8-vertex cube to a third of its size, and the
-#: estimate reads the bend of a clean 26-vertex cube or 32-vertex torus as noise (21 and 10 dB).
-#: From about 40 up it keeps a clean closed mesh (a 42-vertex sphere at 64 dB, a 50-vertex torus
-#: at 49, a 56-vertex box at 55), where the fixed defaults still shrink it (docs/design.md §8).
+#: parameters to read it, or at least :data:`SMALL_COMPONENT` vertices in all: where they choose
+#: λ or ν, a smaller one keeps its positions and the estimate, the whiteness guard and the solve
+#: see only the others (:func:`readable_part`, ``Denoiser.denoise``), so a mesh with none larger
+#: comes back as it was. Such a component is only a few edges across, and every vertex of it is
+#: as much shape as noise: the fixed defaults, in edge lengths, shrink a clean 8-vertex cube to a
+#: third of its size, and the estimate reads the bend of a clean 26-vertex cube or 32-vertex torus
+#: as noise (21 and 10 dB). From about 40 up it keeps a clean closed mesh (a 42-vertex sphere at
+#: 64 dB, a 50-vertex torus at 49, a 56-vertex box at 55), where the fixed defaults still shrink
+#: it (docs/design.md §8). The estimate itself needs this many vertices off the open boundaries in
+#: the part it reads (:func:`automatic_estimate`); a long strip, all rim, takes the fixed defaults.
 AUTO_MIN_INTERIOR = 40
+#: A component of this many vertices is not small, however few lie off its rims (a long strip).
+SMALL_COMPONENT = 100
 #: The same for functions on meshes (:func:`automatic_field_estimate`), kept where it was:
 #: :data:`FIELD_RULE` was fitted on meshes of 10k vertices, and it is not held to the input on
 #: coarse ones (the Ω1 function on a 162-vertex sphere under σ = 0.02 of its range: 22.2 dB in,
@@ -616,21 +620,45 @@ def _self_correlation(h: np.ndarray, P: sp.csr_matrix) -> float:
 
 def too_small_to_read(topology: Topology) -> np.ndarray:
     """(n,) bool: the vertices of the components with fewer than :data:`AUTO_MIN_INTERIOR`
-    vertices off their open boundaries (isolated vertices included), which the automatic
-    parameters leave where they are."""
+    vertices off their open boundaries and fewer than :data:`SMALL_COMPONENT` in all (isolated
+    vertices included), which the automatic parameters leave where they are."""
     from .topology import BOUNDARY, ISOLATED
 
     count, label = topology.components()
     inside = (topology.kind != BOUNDARY) & (topology.kind != ISOLATED)
-    return (np.bincount(label[inside], minlength=count) < AUTO_MIN_INTERIOR)[label]
+    small = ((np.bincount(label[inside], minlength=count) < AUTO_MIN_INTERIOR)
+             & (np.bincount(label, minlength=count) < SMALL_COMPONENT))
+    return small[label]
+
+
+@dataclass(frozen=True)
+class ReadablePart:
+    """The components that the automatic parameters read, as a mesh of their own."""
+
+    kept: int  #: vertices of the components too small to read (isolated vertices, which never move, aside)
+    vertices: np.ndarray  #: (k,) indices of the readable components' vertices, ascending
+    faces: np.ndarray  #: their faces, in those indices
+
+
+def readable_part(topology: Topology) -> ReadablePart:
+    """The vertices and faces of ``topology`` outside :func:`too_small_to_read`."""
+    unread = too_small_to_read(topology)
+    idx = np.flatnonzero(~unread)
+    new_of_old = np.full(topology.n_vertices, -1, dtype=np.int64)
+    new_of_old[idx] = np.arange(idx.size)
+    faces = topology.faces[~unread[topology.faces[:, 0]]]  # a face's component is its first vertex's
+    return ReadablePart(kept=int(np.count_nonzero(unread & (topology.valence > 0))), vertices=idx,
+                        faces=new_of_old[faces])
 
 
 def automatic_estimate(vertices: np.ndarray, topology: Topology, frame) -> NoiseEstimate | None:
     """The noise estimate that :data:`AUTO_RULE` reads, of validated ``vertices`` whose
-    ``component_normalization`` is ``frame``, or None where none can be made: no component
-    large enough to read (:func:`too_small_to_read`), or no edge of non-zero length. Then the
-    fixed defaults apply."""
-    if np.all(too_small_to_read(topology)):
+    ``component_normalization`` is ``frame``, or None where none can be made: fewer than
+    ``AUTO_MIN_INTERIOR`` vertices off the open boundaries (a thin strip: its statistics would be
+    those of its rims), or no edge of non-zero length. Then the fixed defaults apply."""
+    from .topology import BOUNDARY, ISOLATED
+
+    if np.count_nonzero((topology.kind != BOUNDARY) & (topology.kind != ISOLATED)) < AUTO_MIN_INTERIOR:
         return None
     try:
         return _estimate(vertices, topology, frame)

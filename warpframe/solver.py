@@ -20,16 +20,18 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from . import backends
-from .estimate import (AUTO_RULE, FIELD_RULE, automatic_estimate, automatic_field_estimate, residual_correlation,
-                       rough_correlation, too_small_to_read)
+from .estimate import (AUTO_RULE, FIELD_RULE, automatic_estimate, automatic_field_estimate, readable_part,
+                       residual_correlation, rough_correlation)
 from .metrics import surface_changes
 from .model import component_normalization, denormalize, field_normalization, normalize
-from .options import AUTO_SOLVE_FIELDS, RESIDUAL_TOL, SCHEDULES, Options, Schedule, check_positive, fidelity_weights
+from .options import (AUTO_FIELDS, AUTO_SOLVE_FIELDS, RESIDUAL_TOL, SCHEDULES, Options, Schedule, check_positive,
+                      fidelity_weights)
 from .refine import (NORMAL_FILTER_SIGMA_R, NORMAL_FILTER_SIGMA_S, NORMAL_FILTER_SWEEPS, TAUBIN_LAMBDA, TAUBIN_MU,
                      filter_normals, refine, unfold)
 from .topology import Topology, build_topology, validate_vertices
@@ -92,8 +94,9 @@ class DenoiseResult:
         the vertices of the components too small to read, which come back as they were
         (:func:`warpframe.estimate.too_small_to_read`; isolated vertices, which never move, are
         not counted); the other statistics, ``model`` and ``noise`` then describe the solve of the
-        remaining components as a mesh of their own (with none left, there is no solve:
-        ``solves`` is 0).
+        remaining components as a mesh of their own, ``vertices[readable_part(topology).vertices]``
+        (:func:`warpframe.estimate.readable_part`). With none left there is no solve: ``solves``
+        is 0, the parameters left to the estimate are None, and a ``UserWarning`` says so.
     residual_correlation : float or None
         Surfaces: :func:`warpframe.estimate.residual_correlation` of what the solve that the
         whiteness guard kept, with its refine stages, removed (the normal filtering comes after);
@@ -430,7 +433,7 @@ class Denoiser:
         self.options.resolve("surface")  # fail early on a bad option
         self._meshes: dict = {}
         self._rough: float | None = None
-        self._readable: tuple | None = None  # (kept vertices, readable indices, their Denoiser): _denoise_readable
+        self._readable: tuple | None = None  # (ReadablePart, its Denoiser or None): _denoise_readable
 
     @property
     def n_vertices(self) -> int:
@@ -465,36 +468,42 @@ class Denoiser:
 
     def _denoise_readable(self, V: np.ndarray, given: Options, progress, callback) -> DenoiseResult:
         """:meth:`_denoise` of the components large enough to read, the others as they were
-        (:func:`~warpframe.estimate.too_small_to_read`): the estimate, the whiteness guard and
-        the solve see only the readable part, as a mesh of its own (built on first use)."""
+        (:func:`~warpframe.estimate.readable_part`): the estimate, the whiteness guard and the
+        solve see only the readable part, as a mesh of its own (built on first use)."""
         if self._readable is None:
-            unread = too_small_to_read(self.topology)  # isolated vertices included: they never move
-            small = unread & (self.topology.valence > 0)
-            faces, inside = self.topology.faces, ~unread
-            idx = np.flatnonzero(inside)
-            part = None
-            if small.any() and idx.size:
-                new_of_old = np.full(self.n_vertices, -1, dtype=np.int64)
-                new_of_old[idx] = np.arange(idx.size)
-                # a face's component is its first vertex's (components share no vertex)
-                part = Denoiser(new_of_old[faces[inside[faces[:, 0]]]], idx.size, options=self.options)
-            self._readable = (int(np.count_nonzero(small)), idx, part)
-        kept, idx, part = self._readable
-        if not kept:
+            part = readable_part(self.topology)
+            solver = None
+            if part.kept and len(part.faces):
+                solver = Denoiser(part.faces, part.vertices.size, options=self.options)
+            self._readable = (part, solver)
+        part, solver = self._readable
+        if not part.kept:
             res = self._denoise(V, given, progress, callback)
-        elif part is None:  # nothing to read: every vertex comes back as it was
-            opts = given.resolve("surface")
-            res = DenoiseResult(vertices=np.array(V, dtype=np.float64), converged=True, solves=0,
-                                params=_params(opts, "surface"),
-                                model={**opts.model(), "frame": component_normalization(V, self.topology)})
-            res.params.update(auto=False, strength=given.strength, strength_guarded=False)
+        elif solver is None:  # nothing to read: every vertex comes back as it was, with no solve
+            res = self._unsolved(V, given)
         else:
-            res = part._denoise(V[idx], given, progress, callback)
+            res = solver._denoise(V[part.vertices], given, progress, callback)
             out = np.array(V, dtype=np.float64)
-            out[idx] = res.vertices
+            out[part.vertices] = res.vertices
             res.vertices = out
-        res.params["kept_vertices"] = kept
+        res.params["kept_vertices"] = part.kept
         return res
+
+    def _unsolved(self, V: np.ndarray, given: Options) -> DenoiseResult:
+        """The result of an input with no component large enough to read: the input, no solve,
+        and the parameters the estimate would have chosen left unset (None)."""
+        k = self.topology.components()[0]
+        warnings.warn(f"every component of this mesh is too small to read ({self.n_vertices} vertices, "
+                      f"{k} component{'s' if k != 1 else ''}): it comes back as it was; weld an unwelded "
+                      "triangle soup first (warpframe.io.welded, denoise_mesh(..., weld=True)), or give lam and nu "
+                      "to solve it", UserWarning, stacklevel=4)
+        opts = given.resolve("surface")
+        params = _params(opts, "surface")
+        params.update({k: getattr(given, k) for k in AUTO_FIELDS}, auto=False, strength=given.strength,
+                      strength_guarded=False)
+        return DenoiseResult(vertices=np.array(V, dtype=np.float64), converged=True, solves=0, initial_energy=0.0,
+                             lipschitz_w=0.0, backend="none", params=params,
+                             model={**opts.model(), "frame": component_normalization(V, self.topology)})
 
     def _denoise(self, V: np.ndarray, given: Options, progress, callback) -> DenoiseResult:
         """The surface denoise of validated ``V`` with merged options ``given``: the estimate,
@@ -679,6 +688,8 @@ class Denoiser:
         res = warm.result if resume else DenoiseResult(
             vertices=S, initial_energy=E0, lipschitz_w=tables.lipschitz_w, backend=tables.backend.name,
             device=state.device_name, params=_params(opts, kind), model={**opts.model(), "frame": (centre, scale)})
+        if resume:  # the same λ and ν, other options (the refine stages a weaker strength chose): those are these
+            res.params.update(_params(opts, kind))
         out, step = iterate(state, Sn, opts, res, n_active=int(np.count_nonzero(self.topology.valence)),
                             progress=progress, callback=callback, step=warm.step if resume else None,
                             stop_tol=stop_tol)
@@ -723,10 +734,11 @@ def denoise(vertices, faces, options: Options | None = None, *, progress: bool =
     by the refine stages (``odd_weight=1, lam=11, nu=2, polish=0, displacement="free",
     unfold=False`` is the paper's model: with those four given, the estimate is off and so is the
     normal filtering). Where the estimate chooses λ or ν, a connected component with fewer than
-    ``estimate.AUTO_MIN_INTERIOR`` (40) vertices off its open boundaries comes back as it was, and
-    the estimate, the whiteness guard and the solve see only the others: that few vertices do not
-    tell noise from shape (``params["kept_vertices"]``; give λ and ν, or ``auto=False``, to
-    solve every component).
+    ``estimate.AUTO_MIN_INTERIOR`` (40) vertices off its open boundaries and fewer than
+    ``estimate.SMALL_COMPONENT`` (100) in all comes back as it was, and the estimate, the
+    whiteness guard and the solve see only the others: that few vertices do not tell noise from
+    shape (``params["kept_vertices"]``; give λ and ν, or ``auto=False``, to solve every
+    component; with no larger component a ``UserWarning`` says that nothing was solved).
 
     .. math::
 
