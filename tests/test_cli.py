@@ -15,7 +15,7 @@ import pytest
 import trimesh
 
 import warpframe as wf
-from warpframe.meshes import box, cad_part, icosphere
+from warpframe.meshes import box, cad_part, icosphere, tri_grid
 
 PY = sys.executable
 # Subprocesses start outside the source tree, so that they import the installed package and not
@@ -640,3 +640,8 @@ def test_estimate_reads_what_denoise_reads(tmp_path):
     assert eb["sigma"] == pytest.approx(ea["sigma"], rel=1e-12)
     d = json.loads(run("denoise", both, "-o", tmp_path / "o.ply", "--json").stdout)
     assert d["noise_estimate"]["sigma"] == pytest.approx(eb["sigma"], rel=1e-12)
+    strip = tmp_path / "strip.ply"
+    Vs, Fs = tri_grid(200, 1)
+    trimesh.Trimesh(np.asarray(Vs, dtype=np.float64), Fs, process=False).export(strip)
+    p = run("estimate", strip)
+    assert p.returncode == 0 and "'denoise' takes the fixed defaults, not this estimate" in p.stderr

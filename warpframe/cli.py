@@ -228,7 +228,9 @@ def cmd_noise(args) -> int:
 def cmd_estimate(args) -> int:
     from .estimate import AUTO_MIN_INTERIOR, SMALL_COMPONENT, estimate_noise, readable_part
     from .io import json_text, load_mesh, welded
-    from .topology import build_topology
+    from .topology import BOUNDARY, ISOLATED, build_topology
+
+    import numpy as np
 
     mesh = load_mesh(args.input)
     V, F, _ = welded(mesh)
@@ -241,7 +243,11 @@ def cmd_estimate(args) -> int:
         _notice(f"the estimate reads the components large enough, as 'denoise' does: {part.kept} "
                 f"vert{'ices' if part.kept != 1 else 'ex'} of smaller ones left out", args)
         V, F = V[part.vertices], part.faces
-    est = estimate_noise(V, F).as_dict()
+    topo = build_topology(F, len(V))
+    if np.count_nonzero((topo.kind != BOUNDARY) & (topo.kind != ISOLATED)) < AUTO_MIN_INTERIOR:
+        _notice(f"fewer than {AUTO_MIN_INTERIOR} vertices off the open boundaries: 'denoise' takes the fixed "
+                "defaults, not this estimate", args)
+    est = estimate_noise(V, topology=topo).as_dict()
     if args.json:
         print(json_text({"input": str(args.input), "vertices": len(mesh.vertices), "welded_vertices": n_welded,
                          "left_out_vertices": part.kept, **est}))

@@ -19,6 +19,8 @@ a parameter sweep, the fields of a simulation) pay for them once. :func:`denoise
 from __future__ import annotations
 
 import math
+import os
+import sys
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -93,10 +95,12 @@ class DenoiseResult:
         mesh too small to estimate). Where it chooses λ or ν, ``params["kept_vertices"]`` counts
         the vertices of the components too small to read, which come back as they were
         (:func:`warpframe.estimate.too_small_to_read`; isolated vertices, which never move, are
-        not counted); the other statistics, ``model`` and ``noise`` then describe the solve of the
-        remaining components as a mesh of their own, ``vertices[readable_part(topology).vertices]``
-        (:func:`warpframe.estimate.readable_part`). With none left there is no solve: ``solves``
-        is 0, the parameters left to the estimate are None, and a ``UserWarning`` says so.
+        not counted); the other statistics and ``noise`` then describe the solve of the remaining
+        components as a mesh of their own, ``vertices[readable_part(topology).vertices]``
+        (:func:`warpframe.estimate.readable_part`), and ``model`` holds the whole mesh's frame, so
+        that ``wf.energy`` of the result is that of the whole mesh, kept components included. With
+        none left there is no solve: ``solves`` is 0, the parameters left to the estimate are
+        None, and a ``UserWarning`` says so.
     residual_correlation : float or None
         Surfaces: :func:`warpframe.estimate.residual_correlation` of what the solve that the
         whiteness guard kept, with its refine stages, removed (the normal filtering comes after);
@@ -388,6 +392,16 @@ def _check_finite(k: int, E: float, measure: float, blowup: float) -> None:
         raise DivergenceError(f"The solver blew up at outer iteration {k + 1} (energy {E:.3g}); no result is returned.")
 
 
+def _outside_the_package() -> int:
+    """The ``stacklevel`` of ``warnings.warn``, called by the caller of this function, that names the
+    first frame outside warpframe (Python 3.10 and 3.11 have no ``skip_file_prefixes``)."""
+    here = os.path.dirname(os.path.abspath(__file__))
+    frame, level = sys._getframe(1), 1  # the caller, which warns: stacklevel 1
+    while frame is not None and os.path.abspath(frame.f_code.co_filename).startswith(here + os.sep):
+        frame, level = frame.f_back, level + 1
+    return level
+
+
 def _output_dtype(original) -> np.dtype:
     """Floating inputs come back in their own dtype; integer inputs as float64."""
     dt = np.asarray(original).dtype
@@ -441,8 +455,10 @@ class Denoiser:
 
     @property
     def built_for(self) -> tuple:
-        """The (backend, device, dtype) keys whose device tables this Denoiser has built."""
-        return tuple(self._meshes)
+        """The (backend, device, dtype) keys whose device tables this Denoiser has built (for the
+        whole mesh, or for its readable part: :meth:`_denoise_readable`)."""
+        part = () if self._readable is None or self._readable[1] is None else self._readable[1].built_for
+        return tuple(dict.fromkeys(tuple(self._meshes) + part))
 
     def denoise(self, vertices, options: Options | None = None, *, progress: bool = False, callback=None,
                 **overrides) -> DenoiseResult:
@@ -470,13 +486,7 @@ class Denoiser:
         """:meth:`_denoise` of the components large enough to read, the others as they were
         (:func:`~warpframe.estimate.readable_part`): the estimate, the whiteness guard and the
         solve see only the readable part, as a mesh of its own (built on first use)."""
-        if self._readable is None:
-            part = readable_part(self.topology)
-            solver = None
-            if part.kept and len(part.faces):
-                solver = Denoiser(part.faces, part.vertices.size, options=self.options)
-            self._readable = (part, solver)
-        part, solver = self._readable
+        part, solver = self._readable_part()
         if not part.kept:
             res = self._denoise(V, given, progress, callback)
         elif solver is None:  # nothing to read: every vertex comes back as it was, with no solve
@@ -486,8 +496,32 @@ class Denoiser:
             out = np.array(V, dtype=np.float64)
             out[part.vertices] = res.vertices
             res.vertices = out
+            # the frame of the whole mesh (per component: the part's on its vertices), for wf.energy
+            res.model["frame"] = component_normalization(V, self.topology)
         res.params["kept_vertices"] = part.kept
         return res
+
+    def _readable_part(self) -> tuple:
+        """(:func:`~warpframe.estimate.readable_part` of this mesh, a Denoiser of it, or None when
+        nothing is kept or nothing is readable), built on first use."""
+        if self._readable is None:
+            part = readable_part(self.topology)
+            solver = None
+            if part.kept and len(part.faces):
+                solver = Denoiser(part.faces, part.vertices.size, options=self.options)
+            self._readable = (part, solver)
+        return self._readable
+
+    def _noise_estimate(self, V: np.ndarray, frame):
+        """The automatic estimate of ``V`` (whose frame is ``frame``), read off the components large
+        enough to read, as the solve reads them when it keeps the others; None if there are none."""
+        part, solver = self._readable_part()
+        if not part.kept:
+            return automatic_estimate(V, self.topology, frame)
+        if solver is None:
+            return None
+        sub = V[part.vertices]
+        return automatic_estimate(sub, solver.topology, component_normalization(sub, solver.topology))
 
     def _unsolved(self, V: np.ndarray, given: Options) -> DenoiseResult:
         """The result of an input with no component large enough to read: the input, no solve,
@@ -496,7 +530,7 @@ class Denoiser:
         warnings.warn(f"every component of this mesh is too small to read ({self.n_vertices} vertices, "
                       f"{k} component{'s' if k != 1 else ''}): it comes back as it was; weld an unwelded "
                       "triangle soup first (warpframe.io.welded, denoise_mesh(..., weld=True)), or give lam and nu "
-                      "to solve it", UserWarning, stacklevel=4)
+                      "to solve it", UserWarning, stacklevel=_outside_the_package())
         opts = given.resolve("surface")
         params = _params(opts, "surface")
         params.update({k: getattr(given, k) for k in AUTO_FIELDS}, auto=False, strength=given.strength,
@@ -509,7 +543,7 @@ class Denoiser:
         """The surface denoise of validated ``V`` with merged options ``given``: the estimate,
         the whiteness guard's solves with their refine stages, and the normal filtering."""
         frame = component_normalization(V, self.topology)  # of the input: the estimate's, each solve's and ρ's
-        noise = automatic_estimate(V, self.topology, frame) if given.automatic("surface") else None
+        noise = self._noise_estimate(V, frame) if given.automatic("surface") else None
         strengths = [None]
         if noise is not None:
             strengths = (AUTO_RULE.guard_strengths() if given.strength is None
@@ -531,9 +565,11 @@ class Denoiser:
                 break
             tried = given.filled(chosen)
             screen = GUARD_SCREEN_TOL if 0 < i < len(strengths) - 1 else 0.0
+            before = None if warm is None else (warm.result, warm.result.operator_applications)
             res, warm = self._surface_once(V, frame, tried, progress, callback, warm, screen)
             solves, used, last = solves + 1, strength, left
-            pairs += res.operator_applications
+            # a repeat at the same λ and ν goes on with the same result, whose count holds the solve before
+            pairs += res.operator_applications - (before[1] if before and res is before[0] else 0)
             res.residual_correlation = self._residual_correlation(V, res.vertices, frame, tried.resolve("surface"))
             keep_at = AUTO_RULE.keep_threshold(i, outliers, self._rough_correlation)
             if res.stopped or res.residual_correlation <= keep_at:
