@@ -122,7 +122,7 @@ BAD_INPUTS = {
     "oob.off": ("OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 7\n", "range"),
     "nofaces.off": ("OFF\n3 0 0\n0 0 0\n1 0 0\n0 1 0\n", "no"),
     "text.stl": ("solid x\nendsolid x\n", "no"),
-    "collapsed.off": ("OFF\n4 2 0\n0 0 0\n0 0 0\n0 0 0\n1 0 0\n3 0 1 2\n3 0 1 3\n", "welding"),
+    "collapsed.off": ("OFF\n4 2 0\n0 0 0\n0 0 0\n0 0 0\n1 0 0\n3 0 1 2\n3 0 1 3\n", "collapsed.off: Every triangle"),
 }
 
 

@@ -131,6 +131,17 @@ def _solver_kwargs(args) -> dict:
     return {name: getattr(args, name) for name in _OPTION_ARGS if getattr(args, name) is not None}
 
 
+@contextlib.contextmanager
+def _naming(path):
+    """A mesh that welding leaves empty is a bad input: its error names the file, as the others do."""
+    from .io import WeldError
+
+    try:
+        yield
+    except WeldError as exc:
+        raise UsageError(f"{path}: {exc}") from None
+
+
 def _notice(msg: str, args) -> None:
     if not getattr(args, "quiet", False):
         print(f"warpframe: note: {msg}", file=sys.stderr)
@@ -159,7 +170,8 @@ def cmd_denoise(args) -> int:
 
     mesh = _load_for_output(args)
     progress = (not args.quiet) and _stderr_is_terminal()
-    out, res = denoise_mesh(mesh, progress=progress, return_result=True, **_solver_kwargs(args))
+    with _naming(args.input):
+        out, res = denoise_mesh(mesh, progress=progress, return_result=True, **_solver_kwargs(args))
     save_mesh(out, args.output, inputs=[args.input], force=args.force)
     stats = {"input": str(args.input), "output": str(args.output), "vertices": len(mesh.vertices),
              "faces": len(mesh.faces), **res.stats()}
@@ -211,7 +223,8 @@ def cmd_noise(args) -> int:
     from .noise import add_mixed_noise
 
     mesh = _load_for_output(args)
-    V, F, inverse = welded(mesh)  # copies of a vertex (STL soups, UV seams) get the same noise: no cracks
+    with _naming(args.input):
+        V, F, inverse = welded(mesh)  # copies of a vertex (STL soups, UV seams) get the same noise: no cracks
     noisy, mask = add_mixed_noise(V, F, impulse_ratio=args.impulse_ratio, sigma=args.sigma,
                                   mu=args.mu, amplitude=args.amplitude, scale=args.scale, direction=args.direction,
                                   seed=args.seed)
@@ -233,7 +246,8 @@ def cmd_estimate(args) -> int:
     import numpy as np
 
     mesh = load_mesh(args.input)
-    V, F, _ = welded(mesh)
+    with _naming(args.input):
+        V, F, _ = welded(mesh)
     n_welded = len(V)
     part = readable_part(build_topology(F, len(V)))  # what 'denoise' reads
     if part.kept and not len(part.faces):

@@ -242,6 +242,10 @@ def weld_map(vertices) -> tuple[np.ndarray, np.ndarray] | None:
     return idx[by_first].astype(np.int64), rank[inv].astype(np.int64)
 
 
+class WeldError(ValueError):
+    """Welding a mesh (:func:`welded`) left no triangle."""
+
+
 def welded(mesh, *, weld: bool | None = None):
     """The connectivity to solve on: ``(vertices, faces, inverse)``.
 
@@ -272,8 +276,8 @@ def welded(mesh, *, weld: bool | None = None):
     Fw = inverse[F]
     ok = (Fw[:, 0] != Fw[:, 1]) & (Fw[:, 1] != Fw[:, 2]) & (Fw[:, 0] != Fw[:, 2])
     if len(F) and not ok.any():
-        raise ValueError(f"Every triangle of the mesh ({len(F)}) has at least two corners at one position: merging the "
-                         "vertices that share a position (welding) leaves none.")
+        raise WeldError(f"Every triangle of the mesh ({len(F)}) has at least two corners at one position: merging the "
+                        "vertices that share a position (welding) leaves none.")
     return V[first], Fw[ok], inverse
 
 
