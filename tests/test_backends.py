@@ -669,6 +669,8 @@ def test_normal_filtering_on_the_device_matches_the_host_oracle(backend, device,
     centre, scale = component_normalization(noisy, topo)
     be = warpframe.backends.get(backend)
     mesh = be.mesh(topo, device=device, dtype=dtype, layout=layout)
+    assert mesh.filter_normals(noisy, 0, sweeps=NORMAL_FILTER_SWEEPS, sigma_s=1.0, sigma_r=0.35).max() == 0
+    assert mesh._face_pairs is None  # no iteration: no tables built
     tol = {np.float32: 2e-4, np.float64: 1e-10}[dtype]
     rim = face_adjacency(topo)[1]
     assert np.count_nonzero(rim) > 10 and np.count_nonzero(topo.valence == 0) == 2
@@ -681,7 +683,6 @@ def test_normal_filtering_on_the_device_matches_the_host_oracle(backend, device,
             assert rel(got[half] - noisy[half], want[half] - noisy[half]) < tol, (k, half)
         still = rim | (topo.valence == 0)
         assert np.array_equal(got[still], noisy[still]) and np.array_equal(want[still], noisy[still])
-    assert mesh.filter_normals(noisy, 0, sweeps=NORMAL_FILTER_SWEEPS, sigma_s=1.0, sigma_r=0.35).max() == 0
 
 
 @pytest.mark.parametrize("backend, device", BACKENDS, ids=IDS)

@@ -318,8 +318,10 @@ class DeviceMesh:
         float64 displacement of the filtered positions from ``S`` in the working precision,
         which is exact (0 at a vertex that does not move)."""
         dev, n, m = self.dev, self.n, len(self.topo.faces)
+        if iterations <= 0:  # nothing to filter: no tables to build
+            return np.zeros((len(S), 3))
         tables = self.face_pair_tables()
-        if iterations <= 0 or tables is None:
+        if tables is None:
             return np.zeros((len(S), 3))
         fa_offsets, fa_faces, held = tables[:3]
         tri, vf_offsets, vf_faces = self.face_tables()
