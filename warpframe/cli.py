@@ -239,26 +239,25 @@ def cmd_noise(args) -> int:
 
 
 def cmd_estimate(args) -> int:
-    from .estimate import AUTO_MIN_INTERIOR, SMALL_COMPONENT, estimate_noise, readable_part
+    from .estimate import AUTO_MIN_INTERIOR, SMALL_COMPONENT, estimable, estimate_noise, readable_part
     from .io import json_text, load_mesh, welded
-    from .topology import BOUNDARY, ISOLATED, build_topology
-
-    import numpy as np
+    from .topology import build_topology
 
     mesh = load_mesh(args.input)
     with _naming(args.input):
         V, F, _ = welded(mesh)
     n_welded = len(V)
-    part = readable_part(build_topology(F, len(V)))  # what 'denoise' reads
+    topo = build_topology(F, len(V))
+    part = readable_part(topo)  # what 'denoise' reads
     if part.kept and not len(part.faces):
         raise UsageError(f"{args.input}: every component is too small to read (fewer than {AUTO_MIN_INTERIOR} "
                          f"vertices off its open boundaries and {SMALL_COMPONENT} in all): no estimate")
     if part.kept:
         _notice(f"the estimate reads the components large enough, as 'denoise' does: {part.kept} "
                 f"vert{'ices' if part.kept != 1 else 'ex'} of smaller ones left out", args)
-        V, F = V[part.vertices], part.faces
-    topo = build_topology(F, len(V))
-    if np.count_nonzero((topo.kind != BOUNDARY) & (topo.kind != ISOLATED)) < AUTO_MIN_INTERIOR:
+        V = V[part.vertices]
+        topo = build_topology(part.faces, len(V))
+    if not estimable(topo):
         _notice(f"fewer than {AUTO_MIN_INTERIOR} vertices off the open boundaries: 'denoise' takes the fixed "
                 "defaults, not this estimate", args)
     est = estimate_noise(V, topology=topo).as_dict()

@@ -622,11 +622,8 @@ def too_small_to_read(topology: Topology) -> np.ndarray:
     """(n,) bool: the vertices of the components with fewer than :data:`AUTO_MIN_INTERIOR`
     vertices off their open boundaries and fewer than :data:`SMALL_COMPONENT` in all (isolated
     vertices included), which the automatic parameters leave where they are."""
-    from .topology import BOUNDARY, ISOLATED
-
     count, label = topology.components()
-    inside = (topology.kind != BOUNDARY) & (topology.kind != ISOLATED)
-    small = ((np.bincount(label[inside], minlength=count) < AUTO_MIN_INTERIOR)
+    small = ((np.bincount(label[topology.inside()], minlength=count) < AUTO_MIN_INTERIOR)
              & (np.bincount(label, minlength=count) < SMALL_COMPONENT))
     return small[label]
 
@@ -651,14 +648,18 @@ def readable_part(topology: Topology) -> ReadablePart:
                         faces=new_of_old[faces])
 
 
+def estimable(topology: Topology) -> bool:
+    """Whether the mesh has the ``AUTO_MIN_INTERIOR`` vertices off its open boundaries that
+    :func:`automatic_estimate` needs (a thin strip has not: its statistics would be its rims')."""
+    return int(np.count_nonzero(topology.inside())) >= AUTO_MIN_INTERIOR
+
+
 def automatic_estimate(vertices: np.ndarray, topology: Topology, frame) -> NoiseEstimate | None:
     """The noise estimate that :data:`AUTO_RULE` reads, of validated ``vertices`` whose
-    ``component_normalization`` is ``frame``, or None where none can be made: fewer than
-    ``AUTO_MIN_INTERIOR`` vertices off the open boundaries (a thin strip: its statistics would be
-    those of its rims), or no edge of non-zero length. Then the fixed defaults apply."""
-    from .topology import BOUNDARY, ISOLATED
-
-    if np.count_nonzero((topology.kind != BOUNDARY) & (topology.kind != ISOLATED)) < AUTO_MIN_INTERIOR:
+    ``component_normalization`` is ``frame``, or None where none can be made: too few vertices
+    off the open boundaries (:func:`estimable`), or no edge of non-zero length. Then the fixed
+    defaults apply."""
+    if not estimable(topology):
         return None
     try:
         return _estimate(vertices, topology, frame)
@@ -716,10 +717,7 @@ def automatic_field_estimate(values: np.ndarray, topology: Topology) -> FieldNoi
     """The estimate that :data:`FIELD_RULE` reads, of validated (n, d) ``values``, or None where
     none can be made (fewer than ``FIELD_MIN_INTERIOR`` vertices off the open boundaries, or a
     constant field): then the fixed defaults apply."""
-    from .topology import BOUNDARY, ISOLATED
-
-    interior = np.count_nonzero((topology.kind != BOUNDARY) & (topology.kind != ISOLATED))
-    if interior < FIELD_MIN_INTERIOR:
+    if np.count_nonzero(topology.inside()) < FIELD_MIN_INTERIOR:
         return None
     est = _field_estimate(np.asarray(values, dtype=np.float64), topology)
     return est if est.scale > 0 else None

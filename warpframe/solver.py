@@ -526,9 +526,9 @@ class Denoiser:
     def _unsolved(self, V: np.ndarray, given: Options) -> DenoiseResult:
         """The result of an input with no component large enough to read: the input, no solve,
         and the parameters the estimate would have chosen left unset (None)."""
-        k = self.topology.components()[0]
+        count = self.topology.components()[0]
         warnings.warn(f"every component of this mesh is too small to read ({self.n_vertices} vertices, "
-                      f"{k} component{'s' if k != 1 else ''}): it comes back as it was; weld an unwelded "
+                      f"{count} component{'s' if count != 1 else ''}): it comes back as it was; weld an unwelded "
                       "triangle soup first (warpframe.io.welded, denoise_mesh(..., weld=True)), or give lam and nu "
                       "to solve it", UserWarning, stacklevel=_outside_the_package())
         opts = given.resolve("surface")

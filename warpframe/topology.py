@@ -212,6 +212,11 @@ class Topology:
         per_entry.setflags(write=False)
         return per_entry
 
+    def inside(self) -> np.ndarray:
+        """(n,) bool: the vertices that are neither ``BOUNDARY`` nor ``ISOLATED``, those whose
+        count the automatic parameters read (``estimate.AUTO_MIN_INTERIOR``)."""
+        return (self.kind != BOUNDARY) & (self.kind != ISOLATED)
+
     def open_rim(self) -> np.ndarray:
         """(n,) bool: the vertices on an open edge, an edge of one face (the ends of a half-edge
         whose edge has no other). Every ``BOUNDARY`` vertex, and the ``NONMANIFOLD`` ones on an
