@@ -93,9 +93,10 @@ def report(recs: list[dict]) -> None:
     train = [r for r in recs if r["split"] == "train"]
     test = [r for r in recs if r["split"] == "report"]
     fits = {k: summary(train, k) for k in COUNTS}
+    reports = {k: summary(test, k) for k in COUNTS}
     best = fit(recs)
-    rows = [[k, f"{fits[k]['gain']:+.2f}", fits[k]["worse"], f"{summary(test, k)['gain']:+.2f}",
-             summary(test, k)["worse"]] for k in COUNTS]
+    rows = [[k, f"{fits[k]['gain']:+.2f}", fits[k]["worse"], f"{reports[k]['gain']:+.2f}", reports[k]["worse"]]
+            for k in COUNTS]
     oracle = {s: float(np.mean([max(r["inliers"], r["outliers"]) - r["noisy"] for r in sel]))
               for s, sel in (("train", train), ("report", test))}
     lost = [[r["split"], r["mesh"], r["function"], r["sigma"], r["ratio"], r["estimate"]["isolated_count"],
