@@ -8,11 +8,13 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 import trimesh
 
 import warpframe as wf
 from warpframe.batch import denoise_many, find_meshes, process_one
+from warpframe.io import load_mesh
 from warpframe.meshes import box, cad_part, icosphere, omega1, torus
 
 distributed = pytest.importorskip("distributed", reason="dask.distributed is part of the test extra")
@@ -412,3 +414,18 @@ def test_manifest_is_strict_json(tmp_path):
     text = (tmp_path / "manifest.json").read_text()
     rec = json.loads(text, parse_constant=lambda c: (_ for _ in ()).throw(ValueError(c)))["meshes"][0]
     assert rec["snr"] is None and rec["theta"] is None
+
+
+def test_a_mesh_kept_as_it_was_is_recorded_with_its_warning(tiny, tmp_path):
+    """box(2), 26 vertices, is too small to read: it comes back as it was, and the record says
+    so in ``warnings`` (a worker's stderr would lose it); the 42-vertex sphere has none."""
+    kept = process_one(str(tiny / "sub" / "b.ply"), str(tmp_path / "b.ply"), {})
+    assert kept["status"] == "ok" and kept["stats"]["kept_vertices"] == 26
+    assert len(kept["warnings"]) == 1 and "too small to read" in kept["warnings"][0]
+    assert np.array_equal(load_mesh(tmp_path / "b.ply").vertices, load_mesh(tiny / "sub" / "b.ply").vertices)
+    solved = process_one(str(tiny / "a.ply"), str(tmp_path / "a.ply"), {})
+    assert solved["status"] == "ok" and solved["warnings"] == []
+    p = subprocess.run([sys.executable, "-m", "warpframe.cli", "batch", str(tiny), str(tmp_path / "out"), "--workers", "1"],
+                       capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert f"warning: {os.path.join('sub', 'b.ply')}: every component of this mesh is too small" in p.stdout

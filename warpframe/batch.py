@@ -6,7 +6,9 @@ atomically after every finished mesh) records status, time, statistics, errors, 
 parameters (solver options and noise settings) and the SHA-256 of the input and of the output,
 so a batch can be resumed: a rerun skips every mesh whose output is still the one recorded and
 whose input hash and parameters still match the record. One bad mesh is recorded as failed
-and does not stop the batch; a task whose worker dies is retried by Dask (``retries``).
+and does not stop the batch; a task whose worker dies is retried by Dask (``retries``). The
+warnings a mesh raises (a mesh too small to read, which comes back as it was) are its record's
+``warnings``, not lines on a worker's stderr.
 
 Everything that can be checked before any work starts is checked before a cluster starts, and
 refused with a ``ValueError``/``TypeError`` (the CLI: one line, exit 2): the solver and noise
@@ -26,6 +28,7 @@ import math
 import os
 import socket
 import time
+import warnings
 from pathlib import Path
 
 MANIFEST = "manifest.json"
@@ -101,7 +104,7 @@ def process_one(src: str, dst: str, denoise_kwargs: dict, noise: dict | None = N
     from .io import load_mesh, save_mesh
 
     t0 = time.perf_counter()
-    rec = {"input": src, "output": dst, "input_sha256": None}
+    rec = {"input": src, "output": dst, "input_sha256": None, "warnings": []}
     try:
         rec["input_sha256"] = file_sha256(src)
         mesh = load_mesh(src)
@@ -113,7 +116,10 @@ def process_one(src: str, dst: str, denoise_kwargs: dict, noise: dict | None = N
             noisy, _ = add_mixed_noise(mesh.vertices, mesh.faces, **noise)
             mesh = mesh.copy()
             mesh.vertices = noisy
-        out, res = denoise_mesh(mesh, return_result=True, **denoise_kwargs)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            out, res = denoise_mesh(mesh, return_result=True, **denoise_kwargs)
+        rec["warnings"] = list(dict.fromkeys(str(w.message).splitlines()[0] for w in caught))
         Path(dst).parent.mkdir(parents=True, exist_ok=True)
         save_mesh(out, dst, inputs=[src], force=True)
         rec.update(status="ok", stats=res.stats(), vertices=len(mesh.vertices), output_sha256=file_sha256(dst))
@@ -337,7 +343,8 @@ def denoise_many(paths, out_dir, client=None, *, input_root=None, workers: int =
     -------
     list of dict
         One record per input: ``status`` ("ok" or "failed"), ``skipped`` (True when the output
-        was up to date and not recomputed), times, statistics, ``params`` and errors.
+        was up to date and not recomputed), times, statistics, ``params``, errors and
+        ``warnings`` (the first line of each distinct warning its denoise raised).
 
     Raises
     ------

@@ -378,6 +378,9 @@ def cmd_batch(args) -> int:
         print(f"{ok} ok ({skipped} up to date, skipped), {len(failed)} failed; manifest: {dst / 'manifest.json'}")
         for r in failed:
             print(f"  failed: {r['key']}: {r.get('error', '')}")
+        for r in recs:
+            for msg in r.get("warnings") or ():
+                print(f"  warning: {r['key']}: {msg}")
     return EXIT_SOME_FAILED if failed else EXIT_OK
 
 
