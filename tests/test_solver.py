@@ -249,6 +249,22 @@ def test_surface_changes_count_folds_and_travel():
                     "max_boundary_displacement": 0.0}
 
 
+def test_displacement_is_measured_in_each_components_own_edges():
+    """A small sphere beside a large one: a vertex of each moved by two of its own component's
+    mean edge lengths reads 2, not a fraction of the mesh's mean edge (the large sphere's
+    edges, ten times longer, are most of the mesh's)."""
+    Vb, Fb = icosphere(3)
+    Vs, Fs = icosphere(2)
+    V = np.vstack([10.0 * Vb, Vs + 30.0])
+    F = np.vstack([Fb, Fs + len(Vb)])
+    t = build_topology(F, len(V))
+    small, big = mean_edge_length(Vs, Fs), mean_edge_length(10.0 * Vb, Fb)
+    for v, edge in ((len(Vb) + 5, small), (7, big)):
+        W = V.copy()
+        W[v] += 2.0 * edge * np.array([0.6, 0.0, 0.8])
+        assert surface_changes(V, W, t)["max_displacement"] == pytest.approx(2.0, rel=1e-12)
+
+
 def test_denoise_reports_surface_changes():
     V, F = icosphere(3)
     noisy, _ = wf.add_mixed_noise(V, F, impulse_ratio=0.3, sigma=0.2, amplitude=1.0, seed=2)

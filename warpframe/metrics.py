@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from .kernels.layout import NORMAL_CANCEL
-from .model import bbox_normalization
+from .model import bbox_normalization, component_mean_edges
 from .topology import HOST_BLOCK, Topology, squared_edge_lengths
 
 
@@ -101,22 +101,27 @@ def surface_changes(before, after, topo: Topology) -> dict:
 
     ``folded_faces``: the faces of ``after`` that :func:`folded_faces` flags;
     ``new_folds``: those of them that are not folded in ``before``;
-    ``max_displacement``: the largest vertex displacement, in mean edge lengths of ``before``;
-    None if every edge has length 0; ``max_boundary_displacement``: the same over the vertices
-    of open boundaries (0 without any).
+    ``max_displacement``: the largest vertex displacement, each in mean edge lengths of its own
+    connected component of ``before`` (the unit the solver measures each component in: a small
+    part beside a large one is not measured in the large one's edges); None if every edge has
+    length 0; ``max_boundary_displacement``: the same over the vertices of open boundaries (0
+    without any).
     """
     A = np.asarray(before, dtype=np.float64)
     B = np.asarray(after, dtype=np.float64)
     folds = folded_faces(B, topo.faces)
     new = folds & ~folded_faces(A, topo.faces)
-    edge = mean_edge_length(A, topo) if topo.n_entries else 0.0
-    moved = np.linalg.norm(B - A, axis=1)
+    ncomp, label = topo.components()
+    edge = np.take(component_mean_edges(A, topo, label, np.ones(ncomp)), label)
+    measured = edge > 0  # a vertex of a component with edges of some length (isolated ones do not move)
+    if not np.any(measured):
+        return {"folded_faces": int(folds.sum()), "new_folds": int(new.sum()), "max_displacement": None,
+                "max_boundary_displacement": None}
+    moved = np.zeros(len(A))
+    moved[measured] = np.linalg.norm(B[measured] - A[measured], axis=1) / edge[measured]
     rim = topo.open_rim()
-    travel = float(np.max(moved)) if len(A) else 0.0
-    rim_travel = float(np.max(moved[rim])) if np.any(rim) else 0.0
-    return {"folded_faces": int(folds.sum()), "new_folds": int(new.sum()),
-            "max_displacement": travel / edge if edge > 0 else None,
-            "max_boundary_displacement": rim_travel / edge if edge > 0 else None}
+    return {"folded_faces": int(folds.sum()), "new_folds": int(new.sum()), "max_displacement": float(np.max(moved)),
+            "max_boundary_displacement": float(np.max(moved[rim])) if np.any(rim) else 0.0}
 
 
 def _shape_check(S, S_true):

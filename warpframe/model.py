@@ -301,15 +301,16 @@ def component_normalization(vertices, topo: Topology) -> tuple[np.ndarray, np.nd
         hi = np.maximum.reduceat(V[order], starts, axis=0)
     diag = _diagonal(lo, hi)
     diag[~(diag > 0)] = 1.0
-    unit = diag * (FRAME_EDGES * _mean_edge_over_diagonal(V, topo, label, diag))  # no overflow near 1e308
+    unit = diag * (FRAME_EDGES * component_mean_edges(V, topo, label, diag))  # no overflow near 1e308
     unit = np.where(unit > 0, unit, diag)
     centre = 0.5 * lo + 0.5 * hi
     return np.take(centre, label, axis=0), np.take(unit, label)[:, None]  # np.take: rows faster than [label]
 
 
-def _mean_edge_over_diagonal(V: np.ndarray, topo: Topology, label: np.ndarray, diag: np.ndarray) -> np.ndarray:
-    """Per component, its mean edge length over its diagonal (0 without edges); each edge vector
-    is divided by the diagonal, which keeps the lengths finite near the float64 limits."""
+def component_mean_edges(V: np.ndarray, topo: Topology, label: np.ndarray, diag: np.ndarray) -> np.ndarray:
+    """Per component of ``topo.components()`` (``label``), its mean edge length in units of
+    ``diag`` (one per component: its diagonal keeps the lengths finite near the float64 limits,
+    ones give the lengths themselves); 0 for a component without edges."""
     comp = label[topo.edges()[0]]
     scale = diag[0] if len(diag) == 1 else diag[comp]  # one component: one divisor, no gather
     length = np.sqrt(squared_edge_lengths(V, topo, scale))
