@@ -173,6 +173,26 @@ def test_fold_guard_leaves_no_new_fold():
     assert 0 < moved.sum() < 0.1 * len(V)
 
 
+def test_fold_guard_leaves_a_pinned_rim_where_it_was():
+    """With pin_boundary the fold guard's averaging rounds move the other vertices only: the rim
+    stays at the input's positions and still no new fold is left (before, the guard averaged
+    rim vertices of folded faces too, up to 1.7 mean edges on the angel scan)."""
+    V, F, noisy = sliver_grid()
+    before = folded_faces(noisy, F)
+    topo = build_topology(F, len(V))
+    rim = topo.open_rim()
+    for normal_filter in (0, 2):
+        res = wf.denoise(noisy, F, unfold=True, pin_boundary=True, auto=False, normal_filter=normal_filter)
+        np.testing.assert_array_equal(res.vertices[rim], noisy[rim])
+        assert res.surface()["max_boundary_displacement"] == 0.0 and res.surface()["new_folds"] == 0
+        assert not np.any(folded_faces(res.vertices, F) & ~before)
+    raw = wf.denoise(noisy, F, pin_boundary=True, auto=False)
+    folded_rim = np.unique(F[folded_faces(raw.vertices, F) & ~before])
+    assert rim[folded_rim].any()  # the guard has rim vertices among those of the new folds
+    assert np.any(unfold(noisy, raw.vertices, topo)[rim] != noisy[rim])  # and moves them unless pinned
+    np.testing.assert_array_equal(unfold(noisy, raw.vertices, topo, pinned=rim)[rim], noisy[rim])
+
+
 def test_fold_guard_keeps_the_folds_of_the_input():
     """Folds that the input has (creases sharper than 90° among them) are not the guard's: given
     the input itself it changes nothing."""

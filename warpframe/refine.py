@@ -112,7 +112,7 @@ def refine(S_noisy: np.ndarray, S: np.ndarray, topo: Topology, *, polish: int, s
         if displacement == "normal":
             X = normal_displacement(S_noisy, X, topo.faces)
     if unfold_folds:
-        X = unfold(S_noisy, X, topo)
+        X = unfold(S_noisy, X, topo, pinned=rim)
     return X
 
 
@@ -136,7 +136,8 @@ def filter_normals(S: np.ndarray, topo: Topology, iterations: int) -> np.ndarray
                             face_component=topo.components()[1][F[:, 0]])
 
 
-def unfold(S_noisy: np.ndarray, S: np.ndarray, topo: Topology, rounds: int = UNFOLD_ROUNDS) -> np.ndarray:
+def unfold(S_noisy: np.ndarray, S: np.ndarray, topo: Topology, rounds: int = UNFOLD_ROUNDS, *,
+           pinned: np.ndarray | None = None) -> np.ndarray:
     """The fold guard: the result has no fold that the input does not have.
 
     A fold is a face that :func:`~warpframe.metrics.folded_faces` flags (its normal against the
@@ -145,7 +146,8 @@ def unfold(S_noisy: np.ndarray, S: np.ndarray, topo: Topology, rounds: int = UNF
     at most ``rounds`` rounds; the vertices of any fold still new, and their neighbours, then
     take the input's positions, until none is left (a face whose neighbourhood is the input's
     folds only where the input does, so this ends). Folds of the input stay: they may be
-    creases sharper than 90°.
+    creases sharper than 90°. The vertices of the (n,) bool mask ``pinned`` (the open rim under
+    ``pin_boundary``) are at their input positions and stay there: the rounds move the others.
     """
     F = topo.faces
     X = np.array(S, dtype=np.float64)
@@ -159,6 +161,8 @@ def unfold(S_noisy: np.ndarray, S: np.ndarray, topo: Topology, rounds: int = UNF
     P = umbrella(topo)
     for _ in range(rounds):
         v = np.unique(F[new])
+        if pinned is not None:
+            v = v[~pinned[v]]
         X[v] = P[v] @ X
         new = folded_faces(X, F) & ~allowed
         if not np.any(new):

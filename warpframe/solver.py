@@ -585,12 +585,17 @@ class Denoiser:
         if kept.normal_filter:  # after the guard, which judges the solve and its refine stages (no fold guard)
             res.vertices = self._filter_normals(res.vertices, frame, kept)
             if kept.unfold:
-                res.vertices = unfold(V, res.vertices, self.topology)
+                res.vertices = unfold(V, res.vertices, self.topology, pinned=self._pinned(kept))
         res.noise = None if noise is None else noise.as_dict()
         res.params["auto"] = sorted(last) if last else False
         res.params["strength"] = given.strength if noise is None else used
         res.params["strength_guarded"] = noise is not None and given.strength is None
         return res
+
+    def _pinned(self, opts: Options) -> np.ndarray | None:
+        """The vertices the fold guard must leave at their input positions: the open rim under
+        ``pin_boundary``."""
+        return self.topology.open_rim() if opts.pin_boundary else None
 
     def _residual_correlation(self, V: np.ndarray, S: np.ndarray, frame, opts: Options) -> float:
         """:func:`~warpframe.estimate.residual_correlation` of the input ``V`` and a solve's
@@ -645,7 +650,7 @@ class Denoiser:
             moved = on_device(**stages, lam=TAUBIN_LAMBDA, mu=TAUBIN_MU)
         res.vertices = V + moved * scale
         if last:
-            res.vertices = unfold(V, res.vertices, self.topology)
+            res.vertices = unfold(V, res.vertices, self.topology, pinned=self._pinned(opts))
         return res, warm
 
     def denoise_field(self, values, options: Options | None = None, *, progress: bool = False, callback=None,
