@@ -365,6 +365,46 @@ def test_obj_relative_indices_rewrite_only_face_references():
     assert _obj_absolute_indices(src, "x") == b"v 0 0 -1\nv 1 0 0\nvt 0 0\nv 0 1 0\nf 1/1 2/1 3/1 # -1\n  f\t3 2 1\n"
 
 
+def test_obj_vertices_in_no_face_are_kept_in_file_order(tmp_path):
+    """Without texture coordinates every v line is a vertex, as in PLY and OFF: the ones no face
+    references stay where they are and the numbering is the file's (before, the first of them
+    went missing and every later vertex moved up one). Face normals do not change that. With
+    texture coordinates (trimesh splits v/vt pairs) a notice says how many are not kept."""
+    V, F = icosphere(2)
+    V = np.vstack([[[9.0, 9.0, 9.0]], V, [[5.0, 5.0, 5.0]]])  # vertex 1 and the last one: in no face
+    F = F + 1
+    v_lines = "".join("v %r %r %r\n" % tuple(x) for x in V.tolist())
+    plain = v_lines + "".join("f %d %d %d\n" % tuple(f) for f in (F + 1).tolist())
+    normals = v_lines + "vn 0 0 1\n" + "".join("f %d//1 %d//1 %d//1\n" % tuple(f) for f in (F + 1).tolist())
+    for name, text in (("plain.obj", plain), ("normals.obj", normals)):
+        (tmp_path / name).write_text(text)
+        m = load_mesh(tmp_path / name)
+        np.testing.assert_array_equal(m.vertices, V)
+        np.testing.assert_array_equal(m.faces, F)
+    p = run("denoise", tmp_path / "plain.obj", "-o", tmp_path / "out.obj", *FAST)
+    assert p.returncode == 0, p.stderr
+    out = load_mesh(tmp_path / "out.obj")
+    np.testing.assert_array_equal(out.vertices[[0, -1]], V[[0, -1]])  # isolated: exactly where they were
+    assert snr(out.vertices[1:-1], V[1:-1]) > 30  # the sphere itself in the same order
+    textured = v_lines + "vt 0 0\n" + "".join("f %d/1 %d/1 %d/1\n" % tuple(f) for f in (F + 1).tolist())
+    (tmp_path / "uv.obj").write_text(textured)
+    notices = []
+    assert len(load_mesh(tmp_path / "uv.obj", notices=notices).vertices) == len(V) - 2
+    assert notices == [f"{tmp_path / 'uv.obj'}: 2 of its {len(V)} vertices are in no face; with texture coordinates "
+                       "they are not kept (the output numbers the rest from 1)"]
+
+
+def test_obj_with_a_byte_order_mark_reads_as_without(tmp_path):
+    """A UTF-8 BOM before the first line hid its v keyword: every face then pointed one vertex off."""
+    V, F = icosphere(1)
+    text = "".join("v %r %r %r\n" % tuple(x) for x in V.tolist()) + "".join("f %d %d %d\n" % tuple(f) for f in (F + 1).tolist())
+    (tmp_path / "plain.obj").write_text(text)
+    (tmp_path / "bom.obj").write_bytes(b"\xef\xbb\xbf" + text.encode())
+    a, b = load_mesh(tmp_path / "plain.obj"), load_mesh(tmp_path / "bom.obj")
+    np.testing.assert_array_equal(b.vertices, V)
+    np.testing.assert_array_equal(b.faces, a.faces)
+
+
 def test_obj_relative_index_before_the_first_vertex_is_an_error(tmp_path):
     (tmp_path / "bad.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf -4 -2 -1\n")
     with pytest.raises(MeshFileError, match="bad.obj"):

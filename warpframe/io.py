@@ -86,6 +86,62 @@ def _line_keywords(pad: np.ndarray, starts: np.ndarray):
     return code
 
 
+_UTF8_BOM = b"\xef\xbb\xbf"
+
+
+def _without_bom(data: bytes) -> bytes:
+    """``data`` without a leading UTF-8 byte-order mark (some editors write one; read as text it
+    would hide the first line's keyword, and every index after it would shift)."""
+    return data[len(_UTF8_BOM):] if data.startswith(_UTF8_BOM) else data
+
+
+def _read_obj(p: Path, data: bytes, notices: list | None):
+    """The OBJ mesh of ``data`` (the file ``p``'s bytes): without texture coordinates, every
+    ``v`` line is a vertex in file order, referenced by a face or not (an isolated vertex, kept
+    as it is); with them, one vertex per distinct ``v/vt`` pair (trimesh's split, which keeps
+    the UV seams) and the unreferenced ``v`` lines are not kept (a notice says how many)."""
+    import trimesh
+
+    textured = re.search(rb"(?m)^[ \t]*vt[ \t]", data) is not None
+    fixed = _obj_absolute_indices(data, p)
+    resolver = trimesh.resolvers.FilePathResolver(str(p))
+    if not textured:  # trimesh would split the vertices by their normals: the positions are what is denoised
+        fixed = _obj_positions_only(fixed)
+    mesh = trimesh.load(io.BytesIO(fixed), file_type="obj", resolver=resolver, process=False, force="mesh",
+                        maintain_order=not textured)
+    if textured and notices is not None and isinstance(mesh, trimesh.Trimesh):
+        lines = len(re.findall(rb"(?m)^[ \t]*v[ \t]", data))
+        refs = b" ".join(re.findall(rb"(?m)^[ \t]*f[ \t]+([^#\r\n]*)", fixed)).split()
+        used = len({r.split(b"/", 1)[0] for r in refs})  # the distinct v of the faces (absolute indices)
+        if 0 < used < lines:
+            notices.append(f"{p}: {lines - used} of its {lines} vertices are in no face; with texture coordinates "
+                           "they are not kept (the output numbers the rest from 1)")
+    return mesh
+
+
+def _obj_positions_only(data: bytes) -> bytes:
+    """``data`` with the ``/vt/vn`` part of each reference on its ``f`` lines cut (``f 1//4 2//4
+    3//4`` reads ``f 1 2 3``), vectorised over the bytes; ``data`` itself when no f line has one."""
+    if b"/" not in data:
+        return data
+    buf = np.frombuffer(data, dtype=np.uint8)
+    pad = np.concatenate([buf, np.full(20, ord("\n"), dtype=np.uint8)])
+    nl = np.flatnonzero(buf == ord("\n"))
+    faces = _line_keywords(pad, np.concatenate([[0], nl + 1])) == 4
+    slash = np.flatnonzero(buf == ord("/"))
+    slash = slash[faces[np.searchsorted(nl, slash)]]
+    if not slash.size:
+        return data
+    seps = np.flatnonzero((buf == ord(" ")) | (buf == ord("\t")) | (buf == ord("\n")) | (buf == ord("\r")))
+    at = np.searchsorted(seps, slash)
+    end = np.where(at < seps.size, seps[np.minimum(at, seps.size - 1)], buf.size)  # the reference's end
+    first = np.r_[True, end[1:] != end[:-1]]  # a reference's first slash: the cuts do not overlap
+    cut = np.zeros(buf.size + 1, dtype=np.int8)
+    cut[slash[first]] = 1
+    cut[end[first]] = -1
+    return buf[np.cumsum(cut[:-1], dtype=np.int8) == 0].tobytes()
+
+
 def _obj_absolute_indices(data: bytes, name) -> bytes:
     """Rewrite the relative (negative) indices of OBJ ``f`` lines as absolute ones.
 
@@ -306,8 +362,10 @@ def load_mesh(path, *, notices: list | None = None):
     Returns
     -------
     trimesh.Trimesh
-        Loaded with ``process=False``: vertex order and faces are those of the file (OBJ: one
-        vertex per distinct ``v/vt`` pair, as trimesh reads it). ``mesh.metadata[META]``
+        Loaded with ``process=False``: vertex order and faces are those of the file (OBJ: every
+        ``v`` line, in a face or not; with texture coordinates, one vertex per distinct
+        ``v/vt`` pair, as trimesh reads it, and a notice for the ``v`` lines in no face; a
+        UTF-8 byte-order mark is skipped). ``mesh.metadata[META]``
         records the file's coordinate precision and, where vertices repeat a position (STL
         triangle soups, OBJ UV seams), the weld map that :func:`~warpframe.denoise_mesh`
         solves on.
@@ -337,13 +395,8 @@ def load_mesh(path, *, notices: list | None = None):
     data = None
     try:
         if ext == "obj":
-            data = p.read_bytes()
-            fixed = _obj_absolute_indices(data, p)
-            if fixed is not data:
-                resolver = trimesh.resolvers.FilePathResolver(str(p))
-                mesh = trimesh.load(io.BytesIO(fixed), file_type="obj", resolver=resolver, process=False, force="mesh")
-            else:
-                mesh = trimesh.load(p, process=False, force="mesh")
+            data = _without_bom(p.read_bytes())
+            mesh = _read_obj(p, data, notices)
         elif ext == "ply":
             mesh = _read_ply(p)
         else:
