@@ -13,7 +13,7 @@ import pytest
 import trimesh
 
 import warpframe as wf
-from warpframe.batch import denoise_many, find_meshes, process_one
+from warpframe.batch import BatchError, denoise_many, find_meshes, process_one
 from warpframe.io import load_mesh
 from warpframe.meshes import box, cad_part, icosphere, omega1, torus
 
@@ -429,3 +429,40 @@ def test_a_mesh_kept_as_it_was_is_recorded_with_its_warning(tiny, tmp_path):
                        capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert p.returncode == 0, p.stderr
     assert f"warning: {os.path.join('sub', 'b.ply')}: every component of this mesh is too small" in p.stdout
+
+
+def test_an_interrupted_batch_resumes_without_force(tiny, tmp_path, client):
+    """Ctrl-C between a worker's write and the manifest's left an output that no record owned,
+    and the rerun refused it without --force. The meshes are now recorded as pending before any
+    task runs: the rerun redoes them and overwrites what they left."""
+    out = tmp_path / "out"
+    paths = find_meshes(tiny, "*.ply")
+
+    class Interrupted:  # a client whose first submit is where Ctrl-C lands
+        def submit(self, *a, **k):
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        denoise_many(paths, out, Interrupted(), input_root=tiny)
+    man = _manifest(out)
+    assert sorted(man) == ["a.ply", os.path.join("sub", "b.ply")]
+    assert {r["status"] for r in man.values()} == {"pending"}
+    (out / "a.ply").write_bytes(b"half written by a worker that was stopped")  # what the interruption left
+    recs = denoise_many(paths, out, client, input_root=tiny)
+    assert [r["status"] for r in recs] == ["ok", "ok"] and not any(r["skipped"] for r in recs)
+    assert len(load_mesh(out / "a.ply").vertices) == 42
+    # a file that no record owns is still refused
+    (out / "stray.ply").write_bytes(b"not ours")
+    (tiny / "stray.ply").write_bytes((tiny / "a.ply").read_bytes())
+    with pytest.raises(BatchError, match="not an output recorded"):
+        denoise_many(find_meshes(tiny, "*.ply"), out, client, input_root=tiny)
+
+
+@pytest.mark.parametrize("pattern", ["../*.ply", "sub/../../*.ply", "/tmp/*.ply"])
+def test_a_pattern_that_leaves_the_input_folder_is_refused(tiny, tmp_path, pattern):
+    with pytest.raises(ValueError, match="must stay inside"):
+        find_meshes(tiny / "sub", pattern)
+    p = subprocess.run([sys.executable, "-m", "warpframe.cli", "batch", str(tiny / "sub"), str(tmp_path / "out"),
+                        "--pattern", pattern], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert p.returncode == 2 and "must stay inside" in p.stderr and "Traceback" not in p.stderr
+    assert not (tmp_path / "out").exists()

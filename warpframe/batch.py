@@ -5,7 +5,9 @@ atomically under the same relative path. A manifest (``OUTPUT_DIR/manifest.json`
 atomically after every finished mesh) records status, time, statistics, errors, the resolved
 parameters (solver options and noise settings) and the SHA-256 of the input and of the output,
 so a batch can be resumed: a rerun skips every mesh whose output is still the one recorded and
-whose input hash and parameters still match the record. One bad mesh is recorded as failed
+whose input hash and parameters still match the record. The meshes a batch is about to denoise
+are recorded as ``pending`` before any task runs, so that a batch stopped by Ctrl-C or a crash
+knows the outputs it left as its own and a rerun redoes them without ``force``. One bad mesh is recorded as failed
 and does not stop the batch; a task whose worker dies is retried by Dask (``retries``). The
 warnings a mesh raises (a mesh too small to read, which comes back as it was) are its record's
 ``warnings``, not lines on a worker's stderr.
@@ -32,6 +34,9 @@ import warnings
 from pathlib import Path
 
 MANIFEST = "manifest.json"
+#: The status of a mesh that a batch has started on and not finished: recorded before any task
+#: runs, so that a batch stopped by Ctrl-C or a crash knows its half-done outputs as its own.
+PENDING = "pending"
 #: Held (created with O_EXCL) while a batch writes into a folder.
 LOCK = ".warpframe-batch.lock"
 
@@ -66,7 +71,9 @@ def _inside(path: Path, folder: Path) -> bool:
 
 
 def find_meshes(input_dir, pattern: str = "*.ply", *, exclude=None) -> list[Path]:
-    """The files under ``input_dir`` that match ``pattern`` (recursively), sorted.
+    """The files under ``input_dir`` that match ``pattern`` (recursively), sorted. The pattern is
+    relative and has no ``..``: every file it finds is under ``input_dir`` (and so is its output
+    under the output folder); a symbolic link to a folder elsewhere is followed, as the user made it.
 
     ``exclude`` (a folder, or several) is left out of the search: pass the output folder, so
     that an output folder inside the input folder never has its outputs (or its manifest)
@@ -75,6 +82,10 @@ def find_meshes(input_dir, pattern: str = "*.ply", *, exclude=None) -> list[Path
     root = Path(input_dir)
     if not root.is_dir():
         raise ValueError(f"{root}: not a directory")
+    parts = Path(pattern).parts
+    if Path(pattern).is_absolute() or ".." in parts:
+        raise ValueError(f"pattern {pattern!r} must stay inside {root}: a relative pattern without '..' "
+                         "(for example '*.ply' or 'scans/*.obj')")
     if exclude is None:
         exclude = []
     elif isinstance(exclude, (str, os.PathLike)):
@@ -294,7 +305,11 @@ def folder_lock(out_dir):
 
 
 def _is_own(rec: dict | None, dst: Path) -> bool:
-    """``dst`` is the output this batch recorded (manifests before output hashes: status ok)."""
+    """``dst`` is the output this batch recorded (manifests before output hashes: status ok), or
+    one it was about to write when it stopped (status pending: written before the batch ended,
+    or not at all)."""
+    if rec and rec.get("status") == PENDING:
+        return True
     if not rec or rec.get("status") != "ok" or not dst.is_file():
         return False
     return "output_sha256" not in rec or rec["output_sha256"] == file_sha256(dst)
@@ -421,6 +436,12 @@ def _run(jobs, todo, results, known, out, client, workers, retries, noise, progr
     try:
         if todo:
             from distributed import as_completed
+
+            # recorded before any output is written: a rerun after an interruption recomputes these
+            # and overwrites what they left, which is this batch's, without --force
+            for key, src, dst in todo:
+                results[key] = {"key": key, "input": str(src), "output": str(dst), "status": PENDING, "params": params}
+            write_manifest(out, {**known, **results})
 
             futs = {client.submit(process_one, str(src), str(dst), denoise_kwargs, noise, key=f"warpframe-{key}-{time.time_ns()}",
                                   retries=retries, pure=False): (key, src, dst) for key, src, dst in todo}
