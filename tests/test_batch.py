@@ -84,11 +84,17 @@ def test_killed_worker_still_gives_complete_manifest(collection, tmp_path):
         pids = list(client.run(os.getpid).values())
         seen = {}
 
+        def done():  # the meshes the manifest records as finished (the others: pending)
+            try:
+                return sum(r["status"] == "ok" for r in json.loads((out / "manifest.json").read_text())["meshes"])
+            except (OSError, ValueError):
+                return 0
+
         def killer():  # kill a worker as soon as the first mesh is done, so the rest is in flight
             deadline = time.time() + 120
-            while not (out / "manifest.json").exists() and time.time() < deadline:
+            while not done() and time.time() < deadline:
                 time.sleep(0.01)
-            seen["done_at_kill"] = len(json.loads((out / "manifest.json").read_text())["meshes"])
+            seen["done_at_kill"] = done()
             os.kill(pids[0], signal.SIGKILL)
 
         import threading
