@@ -312,12 +312,35 @@ def test_colours_dropped_by_the_format_get_a_notice(tmp_path, ext, cmd):
     trimesh.Trimesh(noisy, F, vertex_colors=colours, process=False).export(src)
     p = run(cmd, src, "-o", tmp_path / f"out.{ext}", *(FAST if cmd == "denoise" else []))
     assert p.returncode == 0, p.stderr
-    notes = [ln for ln in p.stderr.splitlines() if ln.startswith("warpframe: note:")]
+    notes = [ln for ln in p.stderr.splitlines() if ln.startswith("warpframe: note:") and "float32" not in ln]
     assert len(notes) == 1 and "colours" in notes[0] and f"out.{ext}" in notes[0], p.stderr
     # a format that holds them: no notice, and the colours are there
     p = run(cmd, src, "-o", tmp_path / "out.ply", *(FAST if cmd == "denoise" else []))
     assert p.returncode == 0 and "note:" not in p.stderr, p.stderr
     np.testing.assert_array_equal(trimesh.load(tmp_path / "out.ply", process=False).visual.vertex_colors, colours)
+
+
+def test_formats_that_lose_precision_or_alpha_say_so(tmp_path):
+    """A double PLY written as STL or GLB is rounded to float32, and RGBA colours written as OBJ
+    lose their alpha: each with a notice that names the output (a float32 input, or a PLY
+    output, gets none)."""
+    from warpframe.io import META, dropped_on_save
+
+    V, F, noisy = noisy_sphere(1)
+    src = tmp_path / "in.ply"
+    rgba = np.tile(np.array([[10, 20, 30, 128]], dtype=np.uint8), (len(V), 1))
+    save_mesh(trimesh.Trimesh(noisy, F, vertex_colors=rgba, process=False), src)  # double coordinates
+    m = load_mesh(src)
+    assert m.metadata[META]["dtype"] == "float64"
+    for ext in ("stl", "glb"):
+        notes = [n for n in dropped_on_save(m, tmp_path / f"o.{ext}") if "float32" in n]
+        assert len(notes) == 1 and f"o.{ext}" in notes[0]
+    assert any("colour alpha" in n for n in dropped_on_save(m, tmp_path / "o.obj"))
+    assert dropped_on_save(m, tmp_path / "o.ply") == []
+    m.metadata[META]["dtype"] = "float32"  # as a float32 file records it
+    assert not any("float32" in n for n in dropped_on_save(m, tmp_path / "o.stl"))
+    p = run("noise", src, "-o", tmp_path / "out.stl")
+    assert p.returncode == 0 and "hold float32 coordinates only" in p.stderr, p.stderr
 
 
 # --------------------------------------------------------------------------- 20a. OBJ relative indices

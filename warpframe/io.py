@@ -873,13 +873,29 @@ def dropped_on_save(mesh, path) -> list[str]:
             lost.append(f"{kind} colours")
         if _uv(mesh, len(mesh.vertices)) is not None:
             lost.append("texture coordinates")
+    elif ext == "obj" and _has_alpha(mesh):
+        lost.append("colour alpha")
     if ext != "ply":
         extra = _ply_extra_names(mesh)
         if extra:
             lost.append("PLY vertex propert" + ("ies " if len(extra) > 1 else "y ") + ", ".join(extra))
-    if not lost:
-        return []
-    return [f"{out}: .{ext} files cannot hold the input's {' and '.join(lost)}; they are dropped"]
+    notices = [f"{out}: .{ext} files cannot hold the input's {' and '.join(lost)}: not written"] if lost else []
+    if ext in ("stl", "glb") and _record(mesh).get("dtype", "float64") == "float64":
+        notices.append(f"{out}: .{ext} files hold float32 coordinates only: the float64 ones are rounded to float32 "
+                       "(PLY, OBJ and OFF keep them)")
+    return notices
+
+
+def _has_alpha(mesh) -> bool:
+    """Whether ``mesh`` has vertex or face colours with an alpha below 255 somewhere."""
+    vis = getattr(mesh, "visual", None)
+    kind = getattr(vis, "kind", None)
+    if kind not in ("vertex", "face"):
+        return False
+    with contextlib.suppress(Exception):
+        c = np.asarray(vis.vertex_colors if kind == "vertex" else vis.face_colors)
+        return c.ndim == 2 and c.shape[1] == 4 and bool(np.any(c[:, 3] != 255))
+    return False
 
 
 def save_mesh(mesh, path, *, inputs=(), force: bool = False) -> Path:
