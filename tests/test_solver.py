@@ -216,6 +216,17 @@ def test_field_length_mismatch():
         wf.denoise_field(np.zeros(len(V) - 1), F)
 
 
+@pytest.mark.parametrize("kw", [{"polish": 3}, {"pin_boundary": True}, {"displacement": "free", "normal_filter": 2}])
+def test_field_refuses_the_surface_stages_it_would_ignore(kw):
+    """A function on a mesh has no refine stages: their keywords were accepted and changed
+    nothing; now they are refused by name, through the function and a Denoiser alike."""
+    V, F = icosphere(1)
+    values = V[:, 0]
+    for call in (lambda: wf.denoise_field(values, F, **kw), lambda: wf.Denoiser(F, len(V)).denoise_field(values, **kw)):
+        with pytest.raises(ValueError, match=f"no refine stages: {', '.join(kw)}"):
+            call()
+
+
 def _folded_by_loops(V, F):
     """The folds of metrics.folded_faces, with loops: a face whose unit normal has a negative dot
     product with the sum of its corners' area-weighted vertex normals."""

@@ -39,6 +39,18 @@ AUTO_SOLVE_FIELDS = ("lam", "nu", "polish", "displacement")
 AUTO_FIELDS = AUTO_SOLVE_FIELDS + ("normal_filter",)
 #: The same for functions on meshes (warpframe.estimate.FieldRule).
 AUTO_FIELD_FIELDS = ("lam", "nu")
+#: The options of the surface's refine stages and normal filtering: a function on a mesh has
+#: none of them, and ``denoise_field`` refuses them as keywords rather than ignore them.
+SURFACE_ONLY_FIELDS = ("polish", "sharpness", "displacement", "unfold", "pin_boundary", "normal_filter")
+
+
+def check_field_keywords(overrides: dict) -> None:
+    """ValueError naming the keywords of ``overrides`` that only surfaces have
+    (:data:`SURFACE_ONLY_FIELDS`), for ``denoise_field``."""
+    given = [k for k in SURFACE_ONLY_FIELDS if k in overrides]
+    if given:
+        raise ValueError(f"denoise_field has no refine stages: {', '.join(given)} "
+                         f"{'applies' if len(given) == 1 else 'apply'} to surfaces only (denoise)")
 
 
 @dataclass(frozen=True)

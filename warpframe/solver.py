@@ -32,8 +32,8 @@ from .estimate import (AUTO_RULE, FIELD_RULE, automatic_estimate, automatic_fiel
                        residual_correlation, rough_correlation)
 from .metrics import surface_changes
 from .model import component_normalization, denormalize, field_normalization, normalize
-from .options import (AUTO_FIELDS, AUTO_SOLVE_FIELDS, RESIDUAL_TOL, SCHEDULES, Options, Schedule, check_positive,
-                      fidelity_weights)
+from .options import (AUTO_FIELDS, AUTO_SOLVE_FIELDS, RESIDUAL_TOL, SCHEDULES, Options, Schedule, check_field_keywords,
+                      check_positive, fidelity_weights)
 from .refine import (NORMAL_FILTER_SIGMA_R, NORMAL_FILTER_SIGMA_S, NORMAL_FILTER_SWEEPS, TAUBIN_LAMBDA, TAUBIN_MU,
                      filter_normals, refine, unfold)
 from .topology import Topology, build_topology, validate_vertices
@@ -658,6 +658,7 @@ class Denoiser:
         """Denoise a function on this mesh, ``values`` of shape (n,) or (n, d). Parameters as in
         :func:`warpframe.denoise_field`."""
         t0 = time.perf_counter()
+        check_field_keywords(overrides)
         F = self._check_rows(validate_vertices(values, name="values", ncols=None), "values")
         F2 = F[:, None] if F.ndim == 1 else F
         given = _merge(options or self.options, overrides)
@@ -828,8 +829,10 @@ def denoise_field(values, faces, options: Options | None = None, *, progress: bo
     ``auto`` (the default, ``"l1+l2"``), λ and ν left unset follow the field's noise estimate
     (:func:`warpframe.estimate_field_noise`, :data:`warpframe.estimate.FIELD_RULE`; ``strength``
     > 1 smooths more); without it, or on a mesh too small to estimate, the paper model's
-    defaults apply (λ = 11, ν = 2). ω = 1, no refine stages. Other parameters as in
-    :func:`denoise`. ``result.vertices`` holds the denoised values, with the shape of ``values``.
+    defaults apply (λ = 11, ν = 2). ω = 1, no refine stages (their keywords, ``polish``,
+    ``sharpness``, ``displacement``, ``unfold``, ``pin_boundary`` and ``normal_filter``, are a
+    ValueError). Other parameters as in :func:`denoise`. ``result.vertices`` holds the denoised values, with the shape of ``values``.
     """
+    check_field_keywords(overrides)
     n = validate_vertices(values, name="values", ncols=None).shape[0]
     return Denoiser(faces, n, options=options, **overrides).denoise_field(values, progress=progress, callback=callback)
