@@ -608,6 +608,23 @@ def test_denoise_says_when_the_whiteness_guard_weakened_it(tmp_path):
     assert p.returncode == 0 and json.loads(p.stdout)["solves"] == 1 and p.stderr == ""
 
 
+def test_a_strength_past_the_floor_of_lam_says_it_smooths_no_more(tmp_path):
+    """With outliers λ = 30 / strength down to its floor of 10: strength 3 and 100 give the same
+    λ, and the CLI says so (a user pushing the knob further saw nothing change, unexplained)."""
+    V, F = icosphere(3)
+    src = tmp_path / "n.ply"
+    trimesh.Trimesh(wf.add_mixed_noise(V, F, impulse_ratio=0.3, sigma=0.2, amplitude=1.0, seed=1)[0], F,
+                    process=False).export(src)
+    lams = []
+    for k, strength in enumerate((1, 3, 100)):
+        p = run("denoise", src, "-o", tmp_path / f"{k}.ply", "--json", "--strength", strength, "--backend", "numpy",
+                "--max-outer", "3")
+        assert p.returncode == 0, p.stderr
+        lams.append(json.loads(p.stdout)["lam"])
+        assert ("a larger --strength smooths no more" in p.stderr) == (strength > 1), p.stderr
+    assert lams[0] > lams[1] == lams[2] == 10.0
+
+
 def test_a_component_too_small_to_read_is_kept_with_a_notice(tmp_path):
     V, F = box(1)  # 8 vertices: the fixed defaults shrink it to a third of its size
     src = tmp_path / "cube.ply"

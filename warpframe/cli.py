@@ -112,9 +112,10 @@ def _add_solver_options(p):
                         "40 vertices off its open boundaries and 100 in all) then keeps its positions unless --lam "
                         "and --nu are both given; --no-auto takes the fixed defaults (default on)")
     g.add_argument("--strength", type=_number, default=None,
-                   help="with --auto: treat the noise as this many times its estimate; above 1 smooths more, "
-                        "below 1 keeps more detail (default: 1, and when what it removes is structure rather than "
-                        "white noise, halved until what is removed is mostly rough; a given value is used as it is)")
+                   help="with --auto: treat the noise as this many times its estimate; above 1 smooths more "
+                        "(until λ reaches its floor of 10, with outliers from about 3 on), below 1 keeps more detail "
+                        "(default: 1, and when what it removes is structure rather than white noise, halved until "
+                        "what is removed is mostly rough; a given value is used as it is)")
     g.add_argument("--schedule", default=None, choices=tuple(SCHEDULES),
                    help="solver: 'primal-dual' (default; 'fast' for --fidelity l1), or ALM-APG with the "
                         "'fast' or the paper's penalty schedule")
@@ -186,6 +187,9 @@ def cmd_denoise(args) -> int:
     if args.strength is not None and not res.params["auto"]:
         _notice("--strength has no effect: the parameters it scales were given, --no-auto was set, the fidelity "
                 "is not l1+l2, or the mesh is too small to estimate its noise", args)
+    elif args.strength is not None and "lam" in res.params["auto"] and res.params["lam"] <= _lam_floor():
+        _notice(f"λ is at its floor ({_lam_floor():g}): a larger --strength smooths no more; --lam below "
+                "it, or --nu above the chosen one, smooths more", args)
     if res.params.get("kept_vertices"):
         from .estimate import AUTO_MIN_INTERIOR, SMALL_COMPONENT
 
@@ -337,6 +341,13 @@ def cmd_demo(args) -> int:
         print(format_table(rows))
         print(f"\nwrote PLYs and demo.png to {args.output} in {time.perf_counter() - t0:.1f} s")
     return EXIT_OK
+
+
+def _lam_floor() -> float:
+    """The least λ the automatic parameters choose (``AutoRule.lam_range``)."""
+    from .estimate import AUTO_RULE
+
+    return AUTO_RULE.lam_range[0]
 
 
 def cmd_batch(args) -> int:
