@@ -77,6 +77,8 @@ def test_cli_render_options(tmp_path):
     assert img.shape[:2] == (100, 200)  # two 2-inch panels at 50 dpi
     assert img[..., :3].std() > 0.05
     for args, msg in [(["--elev", 10], "--elev and --azim"), (["--title", "x"], "1 title(s) for 2 mesh(es)"),
-                      (["--title", "x", "--title", "y", "--titles", "x,y"], "not both"), (["--dpi", 0], "--dpi")]:
+                      (["--title", "x", "--title", "y", "--titles", "x,y"], "not both"), (["--dpi", 0], "--dpi"),
+                      (["--zoom", "nan", 0, 0, 1], "zoom limits must be finite"),
+                      (["--zoom", 1, 1, 0, 0], "X0 < X1 and Y0 < Y1")]:
         p = _cli("render", a, b, "-o", tmp_path / "bad.png", *args)
         assert p.returncode == 2 and msg in p.stderr and len(p.stderr.strip().splitlines()) == 1, (args, p.stderr)

@@ -97,6 +97,23 @@ def draw_mesh(ax, vertices, faces, *, elev: float | None = 20.0, azim: float | N
         ax.set_title(title, fontsize=10)
 
 
+def _checked_zoom(zoom):
+    """``zoom`` as ((x0, x1), (y0, y1)) floats, or None; ValueError unless every limit is finite
+    and each range runs upwards (x0 < x1, y0 < y1): an empty range draws a blank picture."""
+    if zoom is None:
+        return None
+    try:
+        (x0, x1), (y0, y1) = ((float(a), float(b)) for a, b in zoom)
+    except (TypeError, ValueError):
+        raise ValueError(f"zoom must be ((x0, x1), (y0, y1)), got {zoom!r}") from None
+    if not all(np.isfinite([x0, x1, y0, y1])):
+        raise ValueError(f"zoom limits must be finite numbers, got x {x0:g}..{x1:g}, y {y0:g}..{y1:g}")
+    if not (x0 < x1 and y0 < y1):
+        raise ValueError(f"zoom needs X0 < X1 and Y0 < Y1 (a range that runs upwards), got x {x0:g}..{x1:g}, "
+                         f"y {y0:g}..{y1:g}")
+    return (x0, x1), (y0, y1)
+
+
 def render_meshes(meshes, path, *, titles=None, elev: float | None = None, azim: float | None = None,
                   size: float = 4.0, dpi: int = 110, zoom=None):
     """Render ``[(vertices, faces), ...]`` side by side into a PNG at ``path`` (written
@@ -112,6 +129,7 @@ def render_grid(rows, path, *, titles=None, elev: float | None = 20.0, azim: flo
     Every panel of a row is drawn in the frame (centre, scale, view) of the row's first mesh,
     so that the variants of one model line up, zoomed or not.
     """
+    zoom = _checked_zoom(zoom)
     import matplotlib
 
     matplotlib.use("Agg", force=True)
