@@ -444,8 +444,9 @@ def test_a_component_too_small_to_read_comes_back_as_it_was(mesh):
     torus at 10 dB). With ``auto=False`` the model moves it as asked."""
     small, Fs = mesh()
     small = np.asarray(small, dtype=np.float64) + 5.0
-    with pytest.warns(UserWarning, match="every component of this mesh is too small to read"):
+    with pytest.warns(UserWarning, match="every component of this mesh is too small to read") as caught:
         alone = wf.denoise(small, Fs)
+    assert "weld" not in str(caught[0].message)  # its faces share vertices: no advice to weld it
     assert np.array_equal(alone.vertices, small) and alone.params["kept_vertices"] == len(small)
     assert alone.noise is None and alone.params["auto"] is False and alone.solves == 0 and alone.params["lam"] is None
     big, Fb = icosphere(3)
@@ -566,6 +567,9 @@ def test_too_small_or_degenerate_meshes_take_the_fixed_defaults():
         one = wf.denoise(tri, np.array([[0, 1, 2]]))
     assert one.noise is None and one.params["auto"] is False and one.solves == 0
     np.testing.assert_array_equal(one.vertices, tri)
+    soup = np.vstack([tri, tri + [0.0, 0.0, 1.0]])  # two triangles that share no vertex: welding is the advice
+    with pytest.warns(UserWarning, match="its faces share no vertex: weld it first"):
+        wf.denoise(soup, np.array([[0, 1, 2], [3, 4, 5]]))
     fixed = wf.denoise(tri, np.array([[0, 1, 2]]), auto=False)
     assert fixed.params["lam"] == SURFACE.lam
     np.testing.assert_allclose(fixed.vertices, tri, atol=1e-12)

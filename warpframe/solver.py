@@ -527,10 +527,13 @@ class Denoiser:
         """The result of an input with no component large enough to read: the input, no solve,
         and the parameters the estimate would have chosen left unset (None)."""
         count = self.topology.components()[0]
+        m = len(self.topology.faces)
+        soup = m > 1 and count - int(np.count_nonzero(self.topology.valence == 0)) == m  # no face shares a vertex
+        weld = ("; its faces share no vertex: weld it first (warpframe.io.welded, or denoise_mesh(..., weld=True); "
+                "denoise_mesh and the CLI weld the repeated positions of a file by themselves)") if soup else ""
         warnings.warn(f"every component of this mesh is too small to read ({self.n_vertices} vertices, "
-                      f"{count} component{'s' if count != 1 else ''}): it comes back as it was; weld an unwelded "
-                      "triangle soup first (warpframe.io.welded, denoise_mesh(..., weld=True)), or give lam and nu "
-                      "to solve it", UserWarning, stacklevel=_outside_the_package())
+                      f"{count} component{'s' if count != 1 else ''}): it comes back as it was{weld}; give lam and "
+                      "nu to solve it", UserWarning, stacklevel=_outside_the_package())
         opts = given.resolve("surface")
         params = _params(opts, "surface")
         params.update({k: getattr(given, k) for k in AUTO_FIELDS}, auto=False, strength=given.strength,
