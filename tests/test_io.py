@@ -212,6 +212,18 @@ def test_unusable_output_is_refused_before_any_work(tmp_path, case):
     assert no_temp_files(tmp_path)
 
 
+def test_an_empty_file_name_is_named_as_such(tmp_path):
+    """Path("") is ".", which read as 'is a directory': the message now says what is wrong."""
+    src = tmp_path / "in.ply"
+    V, F = icosphere(1)
+    trimesh.Trimesh(V, F, process=False).export(src)
+    for args, what in ((["", "-o", tmp_path / "o.ply"], "input"), ([src, "-o", ""], "output")):
+        p = run("denoise", *args)
+        assert p.returncode == 2 and p.stderr.strip() == f"warpframe: error: the {what} file name is empty", p.stderr
+    with pytest.raises(MeshFileError, match="the input file name is empty"):
+        load_mesh("")
+
+
 def test_unknown_extension_is_refused_before_the_solve(tmp_path):
     """A mesh whose solve would run for minutes: the refusal comes at once."""
     V, F = icosphere(5)

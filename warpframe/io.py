@@ -377,7 +377,7 @@ def load_mesh(path, *, notices: list | None = None):
     """
     import trimesh
 
-    p = Path(path)
+    p = _file_path(path, "input")
     if not p.exists():
         raise MeshFileError(f"{p}: no such file")
     if p.is_dir():
@@ -448,6 +448,13 @@ def _same_file(a: Path, b: Path) -> bool:
         return False
 
 
+def _file_path(path, what: str) -> Path:
+    """``path`` as a Path; an empty name (which Path reads as ".") is a MeshFileError."""
+    if isinstance(path, (str, bytes)) and not path:
+        raise MeshFileError(f"the {what} file name is empty")
+    return Path(path)
+
+
 def check_output(path, *, inputs=(), force: bool = False, formats=None) -> Path:
     """Check an output path before any work is done.
 
@@ -456,7 +463,7 @@ def check_output(path, *, inputs=(), force: bool = False, formats=None) -> Path:
     temporary file, so that read-only mounts and ``/proc`` count too). Every message names
     ``path``.
     """
-    out = Path(path)
+    out = _file_path(path, "output")
     for src in inputs:
         if _same_file(out, Path(src)) or out.resolve() == Path(src).resolve():
             raise MeshFileError(f"{out}: refusing to overwrite the input file")
