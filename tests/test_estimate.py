@@ -275,6 +275,43 @@ def test_guard_thresholds_start_at_zero_and_settle_only_without_outliers():
     assert AUTO_RULE.has_outliers(AUTO_RULE.outlier_ratio * 1.01) and not AUTO_RULE.has_outliers(0.0)
 
 
+def test_light_noise_makes_the_first_solve_settle_too(monkeypatch):
+    """Below ``light_sigma`` (and without outliers) the first solve is kept only at the settling
+    level, as every repeat is. A sphere whose own detail is white at 0.03 edge lengths, under
+    noise of 0.01: the estimate reads 0.03, the first solve removes the detail and still looks
+    white (ρ ≈ −0.07, which the first threshold 0 keeps: 6 dB below the input); settling weakens
+    it, and the result is better by more than 2 dB."""
+    def rough():
+        return -0.24
+
+    assert AUTO_RULE.keep_threshold(0, False, rough, True) == AUTO_RULE.keep_threshold(1, False, rough)
+    assert AUTO_RULE.keep_threshold(0, False, rough, False) == AUTO_RULE.max_residual_correlation
+    assert AUTO_RULE.keep_threshold(0, True, rough, True) == AUTO_RULE.max_residual_correlation  # outliers: as before
+    quiet = dict(sigma=0.5 * AUTO_RULE.light_sigma, tangential=0.0, outlier_ratio=0.0, outlier_amplitude=0.0,
+                 edge_length=1.0)
+    assert AUTO_RULE.light(NoiseEstimate(**quiet))
+    assert not AUTO_RULE.light(NoiseEstimate(**{**quiet, "sigma": AUTO_RULE.light_sigma}))
+    assert not AUTO_RULE.light(NoiseEstimate(**{**quiet, "outlier_ratio": 2 * AUTO_RULE.outlier_ratio}))
+    # tangential noise that the free displacement repairs: the halvings would take the repair back
+    jitter = NoiseEstimate(**{**quiet, "tangential": 2 * AUTO_RULE.free_tangential})
+    assert AUTO_RULE.parameters(jitter)["displacement"] == "free" and not AUTO_RULE.light(jitter)
+    import warpframe.solver as solver
+    from warpframe.metrics import mean_edge_length, vertex_normals
+
+    V, F = icosphere(4)
+    topo = build_topology(F, len(V))
+    detail = np.random.default_rng(100).standard_normal(len(V))
+    C = V + (0.03 * mean_edge_length(V, topo) * detail / detail.std())[:, None] * vertex_normals(V, F)
+    X = noisy(C, F, 0.01)
+    res = wf.denoise(X, F)
+    assert res.noise["sigma"] < AUTO_RULE.light_sigma and res.params["strength"] < 1.0
+    assert res.residual_correlation <= AUTO_RULE.keep_threshold(1, False, lambda: rough_correlation(topo))
+    monkeypatch.setattr(solver, "AUTO_RULE", dataclasses.replace(AUTO_RULE, light_sigma=0.0))
+    before = wf.denoise(X, F)
+    assert before.params["strength"] == 1.0 and before.residual_correlation <= AUTO_RULE.max_residual_correlation
+    assert wf.snr(res.vertices, C) > wf.snr(before.vertices, C) + 2.0
+
+
 def test_denoiser_settles_by_the_estimates_branch(monkeypatch):
     import dataclasses
 

@@ -522,6 +522,7 @@ class AutoRule:
     settle_fraction: float = 0.0
     guard_halvings: int = 6
     sigma_floor: float = 0.02
+    light_sigma: float = 0.0
     lam_range: tuple = (10.0, 1e5)
     normal_filter_sigma: float = np.inf
     normal_filter_iterations: int = 0
@@ -565,7 +566,15 @@ class AutoRule:
         """Whether an estimated outlier ratio takes the rule's outlier branch (element by element)."""
         return np.asarray(outlier_ratio) > self.outlier_ratio
 
-    def keep_threshold(self, tried: int, outliers: bool, rough) -> float:
+    def light(self, estimate: NoiseEstimate) -> bool:
+        """Whether ``estimate`` is light noise for the guard (:meth:`keep_threshold`): σ̂ below
+        ``light_sigma``, no outliers, and the normal displacement (no tangential noise for the
+        solve to repair, which the guard's heights do not see and its halvings would take back)."""
+        e = {k: np.asarray(v) for k, v in estimate.as_dict().items()}
+        free = self.choices(e)[3]
+        return bool(estimate.sigma < self.light_sigma and not self.has_outliers(estimate.outlier_ratio) and not free)
+
+    def keep_threshold(self, tried: int, outliers: bool, rough, light: bool = False) -> float:
         """The residual correlation at or below which the guard keeps its solve number ``tried``
         (0: the first, at the starting strength): ``max_residual_correlation`` for the first,
         then ``settle_fraction`` times ``rough()`` (the mesh's :func:`rough_correlation`, asked
@@ -573,8 +582,12 @@ class AutoRule:
         estimate takes the outlier branch), ``max_residual_correlation`` again. The part removed
         from an input with outliers holds them, isolated spikes that no neighbour shares, and
         they pull its correlation towards 0 whatever else went with them: the settling level is
-        out of reach there, and each halving doubles λ, which lets the outliers back."""
-        if tried == 0 or outliers:
+        out of reach there, and each halving doubles λ, which lets the outliers back.
+
+        On ``light`` noise (:meth:`light`) the first solve too must reach the settling level:
+        there the estimate reads the mesh's own fine detail as noise, and a first solve that
+        removes that detail can still look white (bench/results/light_noise.md)."""
+        if outliers or (tried == 0 and not light):
             return self.max_residual_correlation
         return self.settle_fraction * rough()
 
@@ -727,7 +740,7 @@ def automatic_field_estimate(values: np.ndarray, topology: Topology) -> FieldNoi
 AUTO_RULE = AutoRule(lam_log10_at_unit=1.75, lam_slope=-1.0, outlier_ratio=0.06, lam_outliers=30.0, nu_inliers=6.0,
                      nu_outliers=4.0, light_polish_sigma=0.05, full_polish_sigma=0.15, free_share=0.45,
                      free_tangential=0.2, free_isolated=0.01, free_outlier_tangent=0.45, max_residual_correlation=0.0,
-                     settle_fraction=0.5, normal_filter_sigma=0.1, normal_filter_iterations=2)
+                     settle_fraction=0.5, light_sigma=0.05, normal_filter_sigma=0.1, normal_filter_iterations=2)
 
 #: The fitted rule for functions on meshes (bench/results/field_params.md; ``min_isolated``:
 #: bench/results/field_coarse.md).

@@ -561,6 +561,7 @@ class Denoiser:
         # twice).
         pairs, solves, used, last, warm, tried = 0, 0, None, None, None, None
         outliers = noise is not None and bool(AUTO_RULE.has_outliers(noise.outlier_ratio))
+        light = noise is not None and AUTO_RULE.light(noise)
         for i, strength in enumerate(strengths):
             chosen = {} if strength is None else AUTO_RULE.parameters(noise, strength)
             left = {k: v for k, v in chosen.items() if getattr(given, k) is None}
@@ -574,7 +575,7 @@ class Denoiser:
             # a repeat at the same λ and ν goes on with the same result, whose count holds the solve before
             pairs += res.operator_applications - (before[1] if before and res is before[0] else 0)
             res.residual_correlation = self._residual_correlation(V, res.vertices, frame, tried.resolve("surface"))
-            keep_at = AUTO_RULE.keep_threshold(i, outliers, self._rough_correlation)
+            keep_at = AUTO_RULE.keep_threshold(i, outliers, self._rough_correlation, light)
             if res.stopped or res.residual_correlation <= keep_at:
                 break
         if screen and res.gap and res.gap[-1] <= screen and not (res.converged or res.stopped):
