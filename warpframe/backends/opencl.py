@@ -270,8 +270,14 @@ class OpenCLDevice:
         return self.array(np.asarray(a, dtype=self.real))
 
     def zeros(self, shape, dtype, *, lanes=False):
-        shape = tuple(np.atleast_1d(shape)) + ((3,) if lanes else ())
-        return self.array(np.zeros(shape, dtype=self.real if lanes else dtype))
+        # filled on the device: no host array of zeros to touch and copy (34 buffers, 0.14 s of a
+        # default denoise at 655k vertices on PoCL)
+        shape = tuple(int(k) for k in np.atleast_1d(shape)) + ((3,) if lanes else ())
+        dtype = np.dtype(self.real if lanes else dtype)
+        nbytes = max(int(np.prod(shape)) * dtype.itemsize, dtype.itemsize)
+        buf = self.cl.Buffer(self.ctx, self.cl.mem_flags.READ_WRITE, size=nbytes)
+        self.cl.enqueue_fill_buffer(self.queue, buf, np.zeros(1, dtype), 0, nbytes)
+        return _Buffer(buf, shape, dtype)
 
     def read(self, h):
         out = np.empty(h.shape, dtype=h.dtype)
