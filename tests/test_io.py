@@ -429,6 +429,25 @@ def test_obj_vertices_in_no_face_are_kept_in_file_order(tmp_path):
                        "they are not kept (the output numbers the rest from 1)"]
 
 
+def test_obj_groups_and_continued_lines_keep_one_vertex_per_v_line(tmp_path):
+    """Material and object groups split trimesh's mesh, and in file order each part took a copy
+    of every vertex (a 162-vertex sphere in two usemtl groups loaded as 324 vertices); a face
+    line continued with a backslash lost its face where the reference was cut with it."""
+    V, F = icosphere(2)
+    half = len(F) // 2
+    text = "".join("v %r %r %r\n" % tuple(x) for x in V.tolist()) + "vn 0 0 1\nusemtl a\no part\n"
+    text += "".join("f %d//1 %d//1 %d//1\n" % tuple(f) for f in (F[:half] + 1).tolist()) + "usemtl b\ng other\n"
+    a, b, c = (F[half] + 1).tolist()
+    text += f"f {a}//1 {b}//1\\\r\n  {c}//1\r\n"  # a continued line, CRLF
+    text += "".join("f %d %d %d\n" % tuple(f) for f in (F[half + 1:] + 1).tolist())
+    (tmp_path / "groups.obj").write_text(text)
+    m = load_mesh(tmp_path / "groups.obj")
+    np.testing.assert_array_equal(m.vertices, V)
+    np.testing.assert_array_equal(m.faces, F)
+    (tmp_path / "rel.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf -3 -2 \\\n -1\nv 5 5 5\n")
+    np.testing.assert_array_equal(load_mesh(tmp_path / "rel.obj").faces, [[0, 1, 2]])  # relative, continued
+
+
 def test_obj_with_a_byte_order_mark_reads_as_without(tmp_path):
     """A UTF-8 BOM before the first line hid its v keyword: every face then pointed one vertex off."""
     V, F = icosphere(1)

@@ -96,17 +96,19 @@ def _without_bom(data: bytes) -> bytes:
 
 
 def _read_obj(p: Path, data: bytes, notices: list | None):
-    """The OBJ mesh of ``data`` (the file ``p``'s bytes): without texture coordinates, every
-    ``v`` line is a vertex in file order, referenced by a face or not (an isolated vertex, kept
-    as it is); with them, one vertex per distinct ``v/vt`` pair (trimesh's split, which keeps
-    the UV seams) and the unreferenced ``v`` lines are not kept (a notice says how many)."""
+    """The OBJ mesh of ``data`` (the file ``p``'s bytes, lines continued with ``\\`` joined):
+    without texture coordinates, the geometry alone (:func:`_obj_geometry`), every ``v`` line a
+    vertex in file order, referenced by a face or not (an isolated vertex, kept as it is); with
+    them, one vertex per distinct ``v/vt`` pair (trimesh's split, which keeps the UV seams) and
+    the unreferenced ``v`` lines are not kept (a notice says how many)."""
     import trimesh
 
+    data = data.replace(b"\\\r\n", b" ").replace(b"\\\n", b" ")
     textured = re.search(rb"(?m)^[ \t]*vt[ \t]", data) is not None
     fixed = _obj_absolute_indices(data, p)
+    if not textured:
+        fixed = _obj_geometry(fixed)
     resolver = trimesh.resolvers.FilePathResolver(str(p))
-    if not textured:  # trimesh would split the vertices by their normals: the positions are what is denoised
-        fixed = _obj_positions_only(fixed)
     mesh = trimesh.load(io.BytesIO(fixed), file_type="obj", resolver=resolver, process=False, force="mesh",
                         maintain_order=not textured)
     if textured and notices is not None and isinstance(mesh, trimesh.Trimesh):
@@ -119,27 +121,36 @@ def _read_obj(p: Path, data: bytes, notices: list | None):
     return mesh
 
 
-def _obj_positions_only(data: bytes) -> bytes:
-    """``data`` with the ``/vt/vn`` part of each reference on its ``f`` lines cut (``f 1//4 2//4
-    3//4`` reads ``f 1 2 3``), vectorised over the bytes; ``data`` itself when no f line has one."""
-    if b"/" not in data:
-        return data
+def _obj_lines(data: bytes):
+    """(bytes, the bytes padded with 20 newlines, the newlines' positions, each line's first
+    byte, each line's keyword code of :func:`_line_keywords`) of an OBJ file's ``data``."""
     buf = np.frombuffer(data, dtype=np.uint8)
     pad = np.concatenate([buf, np.full(20, ord("\n"), dtype=np.uint8)])
     nl = np.flatnonzero(buf == ord("\n"))
-    faces = _line_keywords(pad, np.concatenate([[0], nl + 1])) == 4
+    starts = np.concatenate([[0], nl + 1])
+    return buf, pad, nl, starts, _line_keywords(pad, starts)
+
+
+def _obj_geometry(data: bytes) -> bytes:
+    """The ``v`` and ``f`` lines of ``data`` alone, each face reference cut to its vertex
+    (``f 1//4 2//4 3//4`` reads ``f 1 2 3``), vectorised over the bytes. trimesh would split
+    the vertices by their normals, and give each ``o``, ``g`` or ``usemtl`` group a copy of
+    every vertex in file order: the positions and the faces are what is denoised."""
+    buf, _, nl, starts, code = _obj_lines(data)
+    ends = np.append(nl + 1, buf.size)  # each line with its newline
+    keep = np.repeat((code == 1) | (code == 4), ends - starts)
     slash = np.flatnonzero(buf == ord("/"))
-    slash = slash[faces[np.searchsorted(nl, slash)]]
-    if not slash.size:
-        return data
-    seps = np.flatnonzero((buf == ord(" ")) | (buf == ord("\t")) | (buf == ord("\n")) | (buf == ord("\r")))
-    at = np.searchsorted(seps, slash)
-    end = np.where(at < seps.size, seps[np.minimum(at, seps.size - 1)], buf.size)  # the reference's end
-    first = np.r_[True, end[1:] != end[:-1]]  # a reference's first slash: the cuts do not overlap
-    cut = np.zeros(buf.size + 1, dtype=np.int8)
-    cut[slash[first]] = 1
-    cut[end[first]] = -1
-    return buf[np.cumsum(cut[:-1], dtype=np.int8) == 0].tobytes()
+    slash = slash[code[np.searchsorted(nl, slash)] == 4]
+    if slash.size:  # a reference's /vt/vn part: from its first slash to the blank or line end after it
+        seps = np.flatnonzero((buf == ord(" ")) | (buf == ord("\t")) | (buf == ord("\n")) | (buf == ord("\r")))
+        at = np.searchsorted(seps, slash)
+        end = np.where(at < seps.size, seps[np.minimum(at, seps.size - 1)], buf.size)
+        first = np.r_[True, end[1:] != end[:-1]]  # a reference's first slash: the cuts do not overlap
+        cut = np.zeros(buf.size + 1, dtype=np.int8)
+        cut[slash[first]] = 1
+        cut[end[first]] = -1
+        keep &= np.cumsum(cut[:-1], dtype=np.int8) == 0
+    return data if keep.all() else buf[keep].tobytes()
 
 
 def _obj_absolute_indices(data: bytes, name) -> bytes:
@@ -152,19 +163,16 @@ def _obj_absolute_indices(data: bytes, name) -> bytes:
     """
     if b"-" not in data:
         return data
-    buf = np.frombuffer(data, dtype=np.uint8)
+    buf, pad, nl, starts, code = _obj_lines(data)
     n = buf.size
-    pad = np.concatenate([buf, np.full(20, ord("\n"), dtype=np.uint8)])
     minus = np.flatnonzero(buf == ord("-"))
     nxt = pad[minus + 1]
     prev = pad[minus - 1]  # minus - 1 == -1 reads the padding: a newline
     minus = minus[(nxt >= ord("0")) & (nxt <= ord("9")) & ((prev == ord(" ")) | (prev == ord("\t")) | (prev == ord("/")))]
     if minus.size == 0:
         return data
-    nl = np.flatnonzero(buf == ord("\n"))
-    starts = np.concatenate([[0], nl + 1])  # first byte of every line
     line = np.searchsorted(nl, minus)  # the line of every candidate
-    keep = _line_keywords(pad, starts[line]) == 4
+    keep = code[line] == 4
     if not keep.any():
         return data  # minus signs of coordinates only
     minus, line = minus[keep], line[keep]
@@ -175,7 +183,6 @@ def _obj_absolute_indices(data: bytes, name) -> bytes:
         minus, line = minus[keep], line[keep]
         if minus.size == 0:
             return data
-    code = _line_keywords(pad, starts)
     counts = np.stack([np.cumsum(code == 1), np.cumsum(code == 2), np.cumsum(code == 3)])  # defined up to each line
     # which field of the v/vt/vn reference: slashes since the last blank before the number
     blanks = np.flatnonzero((buf == ord(" ")) | (buf == ord("\t")))
