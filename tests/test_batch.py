@@ -431,6 +431,15 @@ def test_a_mesh_kept_as_it_was_is_recorded_with_its_warning(tiny, tmp_path):
     assert np.array_equal(load_mesh(tmp_path / "b.ply").vertices, load_mesh(tiny / "sub" / "b.ply").vertices)
     solved = process_one(str(tiny / "a.ply"), str(tmp_path / "a.ply"), {})
     assert solved["status"] == "ok" and solved["warnings"] == []
+    # the notices of the load and the save too: a quad triangulated, colours an STL cannot hold
+    V, F = icosphere(2)
+    quads = "".join("v %r %r %r\n" % tuple(x) for x in V.tolist()) + "f 1 2 3 4\n" + "".join(
+        "f %d %d %d\n" % tuple(f) for f in (F + 1).tolist())
+    (tmp_path / "q.obj").write_text(quads)
+    rec = process_one(str(tmp_path / "q.obj"), str(tmp_path / "q.stl"), {"max_outer": 3})
+    assert rec["status"] == "ok", rec.get("error")
+    assert any("were triangulated" in w for w in rec["warnings"]), rec["warnings"]
+    assert any("float32" in w for w in rec["warnings"]), rec["warnings"]
     p = subprocess.run([sys.executable, "-m", "warpframe.cli", "batch", str(tiny), str(tmp_path / "out"), "--workers", "1"],
                        capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert p.returncode == 0, p.stderr

@@ -295,6 +295,8 @@ def test_light_noise_makes_the_first_solve_settle_too(monkeypatch):
     # tangential noise that the free displacement repairs: the halvings would take the repair back
     jitter = NoiseEstimate(**{**quiet, "tangential": 2 * AUTO_RULE.free_tangential})
     assert AUTO_RULE.parameters(jitter)["displacement"] == "free" and not AUTO_RULE.light(jitter)
+    # a displacement the caller gives decides, not the rule's choice
+    assert AUTO_RULE.light(jitter, "normal") and not AUTO_RULE.light(NoiseEstimate(**quiet), "free")
     import warpframe.solver as solver
     from warpframe.metrics import mean_edge_length, vertex_normals
 
@@ -604,9 +606,13 @@ def test_too_small_or_degenerate_meshes_take_the_fixed_defaults():
         one = wf.denoise(tri, np.array([[0, 1, 2]]))
     assert one.noise is None and one.params["auto"] is False and one.solves == 0
     np.testing.assert_array_equal(one.vertices, tri)
-    soup = np.vstack([tri, tri + [0.0, 0.0, 1.0]])  # two triangles that share no vertex: welding is the advice
-    with pytest.warns(UserWarning, match="its faces share no vertex: weld it first"):
+    soup = np.vstack([tri, tri[[0, 2]], [[-1.0, 0, 0]]])  # two triangles on a shared edge, unwelded
+    with pytest.warns(UserWarning, match="its faces share no vertex but share positions: weld it first"):
         wf.denoise(soup, np.array([[0, 1, 2], [3, 4, 5]]))
+    apart = np.vstack([tri, tri + [0.0, 0.0, 1.0]])  # two triangles apart: welding would change nothing
+    with pytest.warns(UserWarning, match="too small to read") as caught:
+        wf.denoise(apart, np.array([[0, 1, 2], [3, 4, 5]]))
+    assert "weld" not in str(caught[0].message)
     fixed = wf.denoise(tri, np.array([[0, 1, 2]]), auto=False)
     assert fixed.params["lam"] == SURFACE.lam
     np.testing.assert_allclose(fixed.vertices, tri, atol=1e-12)

@@ -274,6 +274,13 @@ def test_displacement_is_measured_in_each_components_own_edges():
         W = V.copy()
         W[v] += 2.0 * edge * np.array([0.6, 0.0, 0.8])
         assert surface_changes(V, W, t)["max_displacement"] == pytest.approx(2.0, rel=1e-12)
+    # a component collapsed to a point, moved by one unit: in the whole mesh's mean edge
+    Vc = np.vstack([V, np.zeros_like(Vs)])
+    Fc = np.vstack([F, Fs + len(V)])
+    tc = build_topology(Fc, len(Vc))
+    Wc = Vc.copy()
+    Wc[len(V):] += [1.0, 0.0, 0.0]
+    assert surface_changes(Vc, Wc, tc)["max_displacement"] == pytest.approx(1.0 / mean_edge_length(Vc, tc), rel=1e-12)
 
 
 def test_denoise_reports_surface_changes():

@@ -9,8 +9,10 @@ whose input hash and parameters still match the record. The meshes a batch is ab
 are recorded as ``pending`` before any task runs, so that a batch stopped by Ctrl-C or a crash
 knows the outputs it left as its own and a rerun redoes them without ``force``. One bad mesh is recorded as failed
 and does not stop the batch; a task whose worker dies is retried by Dask (``retries``). The
-warnings a mesh raises (a mesh too small to read, which comes back as it was) are its record's
-``warnings``, not lines on a worker's stderr.
+warnings a mesh raises (a mesh too small to read, which comes back as it was) and the notices
+of its load and save (polygons triangulated, what the output format cannot hold) are its
+record's ``warnings``, not lines on a worker's stderr (caught per task: on workers of one thread
+each, as ``local_cluster`` starts them, since Python's warning filters are per process).
 
 Everything that can be checked before any work starts is checked before a cluster starts, and
 refused with a ``ValueError``/``TypeError`` (the CLI: one line, exit 2): the solver and noise
@@ -73,7 +75,7 @@ def _inside(path: Path, folder: Path) -> bool:
 def find_meshes(input_dir, pattern: str = "*.ply", *, exclude=None) -> list[Path]:
     """The files under ``input_dir`` that match ``pattern`` (recursively), sorted. The pattern is
     relative and has no ``..``: every file it finds is under ``input_dir`` (and so is its output
-    under the output folder); a symbolic link to a folder elsewhere is followed, as the user made it.
+    under the output folder).
 
     ``exclude`` (a folder, or several) is left out of the search: pass the output folder, so
     that an output folder inside the input folder never has its outputs (or its manifest)
@@ -112,13 +114,14 @@ def local_cluster(workers: int = 1, **kwargs):
 def process_one(src: str, dst: str, denoise_kwargs: dict, noise: dict | None = None) -> dict:
     """Denoise one mesh file into ``dst``; never raises: failures come back as records."""
     from .api import denoise_mesh
-    from .io import load_mesh, save_mesh
+    from .io import dropped_on_save, load_mesh, save_mesh
 
     t0 = time.perf_counter()
     rec = {"input": src, "output": dst, "input_sha256": None, "warnings": []}
     try:
         rec["input_sha256"] = file_sha256(src)
-        mesh = load_mesh(src)
+        notices = []
+        mesh = load_mesh(src, notices=notices)
         truth = None
         if noise:
             from .noise import add_mixed_noise
@@ -130,7 +133,8 @@ def process_one(src: str, dst: str, denoise_kwargs: dict, noise: dict | None = N
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             out, res = denoise_mesh(mesh, return_result=True, **denoise_kwargs)
-        rec["warnings"] = list(dict.fromkeys(str(w.message).splitlines()[0] for w in caught))
+        notices += [str(w.message).splitlines()[0] for w in caught] + dropped_on_save(out, dst)
+        rec["warnings"] = list(dict.fromkeys(notices))
         Path(dst).parent.mkdir(parents=True, exist_ok=True)
         save_mesh(out, dst, inputs=[src], force=True)
         rec.update(status="ok", stats=res.stats(), vertices=len(mesh.vertices), output_sha256=file_sha256(dst))

@@ -566,13 +566,16 @@ class AutoRule:
         """Whether an estimated outlier ratio takes the rule's outlier branch (element by element)."""
         return np.asarray(outlier_ratio) > self.outlier_ratio
 
-    def light(self, estimate: NoiseEstimate) -> bool:
+    def light(self, estimate: NoiseEstimate, displacement: str | None = None) -> bool:
         """Whether ``estimate`` is light noise for the guard (:meth:`keep_threshold`): σ̂ below
-        ``light_sigma``, no outliers, and the normal displacement (no tangential noise for the
-        solve to repair, which the guard's heights do not see and its halvings would take back)."""
-        e = {k: np.asarray(v) for k, v in estimate.as_dict().items()}
-        free = self.choices(e)[3]
-        return bool(estimate.sigma < self.light_sigma and not self.has_outliers(estimate.outlier_ratio) and not free)
+        ``light_sigma``, no outliers, and the normal displacement, ``displacement`` where given,
+        else the rule's choice (no tangential noise for the solve to repair, which the guard's
+        heights do not see and its halvings would take back)."""
+        if displacement is None:
+            e = {k: np.asarray(v) for k, v in estimate.as_dict().items()}
+            displacement = "free" if self.choices(e)[3] else "normal"
+        return bool(estimate.sigma < self.light_sigma and not self.has_outliers(estimate.outlier_ratio)
+                    and displacement == "normal")
 
     def keep_threshold(self, tried: int, outliers: bool, rough, light: bool = False) -> float:
         """The residual correlation at or below which the guard keeps its solve number ``tried``

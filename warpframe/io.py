@@ -902,14 +902,10 @@ def dropped_on_save(mesh, path) -> list[str]:
 
 def _has_alpha(mesh) -> bool:
     """Whether ``mesh`` has vertex or face colours with an alpha below 255 somewhere."""
-    vis = getattr(mesh, "visual", None)
-    kind = getattr(vis, "kind", None)
-    if kind not in ("vertex", "face"):
-        return False
-    with contextlib.suppress(Exception):
-        c = np.asarray(vis.vertex_colors if kind == "vertex" else vis.face_colors)
-        return c.ndim == 2 and c.shape[1] == 4 and bool(np.any(c[:, 3] != 255))
-    return False
+    c = _vertex_colours(mesh, len(mesh.vertices))
+    if c is None:
+        c = _face_colours(mesh, len(mesh.faces))
+    return c is not None and c.shape[1] == 4 and bool(np.any(c[:, 3] != 255))
 
 
 def save_mesh(mesh, path, *, inputs=(), force: bool = False) -> Path:

@@ -141,9 +141,10 @@ class DenoiseResult:
     _surface: dict | None = field(default=None, repr=False, compare=False)
 
     def surface(self) -> dict | None:
-        """For vertex positions, ``{"flipped_faces", "max_displacement"}``: the faces whose
-        normal turned by more than 90° from the input's, and the largest vertex displacement in
-        mean edge lengths of the input (computed on first call); None for a field."""
+        """For vertex positions, :func:`~warpframe.metrics.surface_changes` of the input and the
+        result: ``folded_faces``, ``new_folds``, ``max_displacement`` and
+        ``max_boundary_displacement`` (each vertex's move in mean edge lengths of its own
+        component; computed on first call); None for a field."""
         if self._surface is None and self._surface_inputs is not None:
             self._surface = surface_changes(*self._surface_inputs)
         return self._surface
@@ -528,8 +529,10 @@ class Denoiser:
         and the parameters the estimate would have chosen left unset (None)."""
         count = self.topology.components()[0]
         m = len(self.topology.faces)
-        soup = m > 1 and count - int(np.count_nonzero(self.topology.valence == 0)) == m  # no face shares a vertex
-        weld = ("; its faces share no vertex: weld it first (warpframe.io.welded, or denoise_mesh(..., weld=True); "
+        # no face shares a vertex, and some share a position: welding would join them
+        soup = (m > 1 and count - int(np.count_nonzero(self.topology.valence == 0)) == m
+                and len(np.unique(V, axis=0)) < self.n_vertices)
+        weld = ("; its faces share no vertex but share positions: weld it first (warpframe.io.welded, or denoise_mesh(..., weld=True); "
                 "denoise_mesh and the CLI weld the repeated positions of a file by themselves)") if soup else ""
         warnings.warn(f"every component of this mesh is too small to read ({self.n_vertices} vertices, "
                       f"{count} component{'s' if count != 1 else ''}): it comes back as it was{weld}; give lam and "
@@ -552,7 +555,8 @@ class Denoiser:
             strengths = (AUTO_RULE.guard_strengths() if given.strength is None
                          else [check_positive(given.strength, "strength")])
         # the whiteness guard: weaker while the removed part is not white (above the first
-        # threshold at strength 1, then above the settling one: AutoRule.keep_threshold), and
+        # threshold at strength 1, then above the settling one; on light noise above the settling
+        # one from the start: AutoRule.keep_threshold, AutoRule.light), and
         # while weaker changes what the estimate chooses (not at a clipped λ, or with those
         # parameters given); a callback's stop ends it. Each repeat starts from the solve
         # before (a warm start), and the repeats but the last possible one screen: they stop at
@@ -561,7 +565,7 @@ class Denoiser:
         # twice).
         pairs, solves, used, last, warm, tried = 0, 0, None, None, None, None
         outliers = noise is not None and bool(AUTO_RULE.has_outliers(noise.outlier_ratio))
-        light = noise is not None and AUTO_RULE.light(noise)
+        light = noise is not None and AUTO_RULE.light(noise, given.displacement)
         for i, strength in enumerate(strengths):
             chosen = {} if strength is None else AUTO_RULE.parameters(noise, strength)
             left = {k: v for k, v in chosen.items() if getattr(given, k) is None}
