@@ -332,6 +332,20 @@ def test_colours_dropped_by_the_format_get_a_notice(tmp_path, ext, cmd):
     np.testing.assert_array_equal(trimesh.load(tmp_path / "out.ply", process=False).visual.vertex_colors, colours)
 
 
+def test_coff_colours_that_are_not_read_get_a_notice(tmp_path):
+    body = "4 2 0\n0 0 0 255 0 0 255\n1 0 0 0 255 0 255\n0 1 0 0 0 255 255\n1 1 0 9 9 9 255\n3 0 1 2\n3 1 3 2\n"
+    (tmp_path / "c.off").write_text("COFF\n" + body)
+    notices = []
+    m = load_mesh(tmp_path / "c.off", notices=notices)
+    assert len(m.vertices) == 4 and notices == [f"{tmp_path / 'c.off'}: the per-vertex colours of a COFF file are "
+                                                "not read; they are not in the output"]
+    plain = "".join(line.rsplit(" ", 4)[0] + "\n" if i < 4 else line + "\n"
+                    for i, line in enumerate(body.splitlines()[1:]))
+    (tmp_path / "p.off").write_text("OFF\n4 2 0\n" + plain)
+    notices = []
+    assert len(load_mesh(tmp_path / "p.off", notices=notices).vertices) == 4 and notices == []
+
+
 def test_formats_that_lose_precision_or_alpha_say_so(tmp_path):
     """A double PLY written as STL or GLB is rounded to float32, and RGBA colours written as OBJ
     lose their alpha: each with a notice that names the output (a float32 input, or a PLY

@@ -42,6 +42,17 @@ def _count_obj_faces(data: bytes) -> int:
     return data.count(b"\nf ") + data.count(b"\nf\t") + int(data.startswith((b"f ", b"f\t")))
 
 
+def _off_keyword(path: Path) -> str:
+    """The keyword that starts an OFF file, upper case (``OFF``, ``COFF``, ``NOFF``, ...; "" if none)."""
+    try:
+        with open(path, "rb") as fh:
+            words = fh.read(64).split(None, 1)
+    except OSError:
+        return ""
+    word = words[0].decode("ascii", "replace").upper() if words else ""
+    return word if word.endswith("OFF") else ""
+
+
 def _declared_faces(path: Path, ext: str, data: bytes | None = None) -> int | None:
     """Face count that the file itself declares (to notice polygons that trimesh triangulated)."""
     try:
@@ -431,6 +442,9 @@ def load_mesh(path, *, notices: list | None = None):
         raise MeshFileError(f"{p}: {exc}") from None
     if declared is not None and declared < len(faces) and notices is not None:
         notices.append(f"{p}: {declared} polygon faces were triangulated into {len(faces)} triangles")
+    keyword = _off_keyword(p) if ext == "off" else ""
+    if keyword.startswith("C") and notices is not None and _vertex_colours(mesh, len(mesh.vertices)) is None:
+        notices.append(f"{p}: the per-vertex colours of a {keyword} file are not read; they are not in the output")
     rec: dict = {"format": ext, "dtype": "float32" if ext in ("stl", "glb") else "float64"}
     if ext == "ply":
         try:
