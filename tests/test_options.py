@@ -99,6 +99,11 @@ def test_denoiser_checks_the_row_count(noisy_part):
         dn.denoise_field(noisy[:-1, 0])
     with pytest.raises(TypeError, match="n_vertices"):
         wf.Denoiser(F, Options())  # options are a keyword, never the vertex count
+    for make in (wf.Denoiser, wf.Frame):  # one check for both: a count below 1 is named as such
+        with pytest.raises(ValueError, match="'n_vertices' must be at least 1, but got -1"):
+            make(F, -1)
+        with pytest.raises(TypeError, match="integer for 'n_vertices', but got float 2.5"):
+            make(F, 2.5)
     with pytest.raises(ValueError, match="topology has"):
         wf.Denoiser(dn.topology, len(V) + 1)
 

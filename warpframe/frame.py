@@ -17,7 +17,7 @@ import numpy as np
 
 from . import backends
 from .kernels.filterbank import FILTERS, N_ROWS, RECONSTRUCT
-from .topology import Topology, build_topology, validate_vertices
+from .topology import Topology, build_topology, check_vertex_count, validate_vertices
 
 __all__ = ["Frame", "FILTERS", "RECONSTRUCT"]
 
@@ -52,9 +52,7 @@ class Frame:
     """
 
     def __init__(self, faces, n_vertices: int | None = None):
-        integer = isinstance(n_vertices, (int, np.integer)) and not isinstance(n_vertices, (bool, np.bool_))
-        if n_vertices is not None and not integer:  # 2.5 would silently become 2
-            raise TypeError(f"Expected an integer for 'n_vertices', but got {type(n_vertices).__name__} {n_vertices!r}.")
+        n_vertices = check_vertex_count(n_vertices)
         self.topology = build_topology(faces, n_vertices, allow_empty=n_vertices is not None)
 
     @classmethod

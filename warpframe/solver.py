@@ -36,7 +36,7 @@ from .options import (AUTO_FIELDS, AUTO_SOLVE_FIELDS, RESIDUAL_TOL, SCHEDULES, O
                       check_positive, fidelity_weights)
 from .refine import (NORMAL_FILTER_SIGMA_R, NORMAL_FILTER_SIGMA_S, NORMAL_FILTER_SWEEPS, TAUBIN_LAMBDA, TAUBIN_MU,
                      filter_normals, refine, unfold)
-from .topology import Topology, build_topology, validate_vertices
+from .topology import Topology, build_topology, check_vertex_count, validate_vertices
 
 __all__ = ["DenoiseResult", "Denoiser", "DivergenceError", "SCHEDULES", "Schedule", "denoise", "denoise_field"]
 
@@ -439,8 +439,7 @@ class Denoiser:
     """
 
     def __init__(self, faces, n_vertices: int | None = None, *, options: Options | None = None, **overrides):
-        if n_vertices is not None and (isinstance(n_vertices, bool) or not isinstance(n_vertices, (int, np.integer))):
-            raise TypeError(f"Expected an integer vertex count for 'n_vertices', but got {type(n_vertices).__name__}.")
+        n_vertices = check_vertex_count(n_vertices)
         if isinstance(faces, Topology) and n_vertices is not None and int(n_vertices) != faces.n_vertices:
             raise ValueError(f"n_vertices is {n_vertices}, but the topology has {faces.n_vertices} vertices.")
         self.topology = faces if isinstance(faces, Topology) else build_topology(faces, n_vertices)

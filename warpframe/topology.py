@@ -322,6 +322,18 @@ class Topology:
         )
 
 
+def check_vertex_count(n_vertices) -> int | None:
+    """``n_vertices`` as given to :class:`~warpframe.Frame` and :class:`~warpframe.Denoiser`: None,
+    or an integer (TypeError otherwise: 2.5 would silently become 2) of at least 1 (ValueError)."""
+    if n_vertices is None:
+        return None
+    if isinstance(n_vertices, (bool, np.bool_)) or not isinstance(n_vertices, (int, np.integer)):
+        raise TypeError(f"Expected an integer for 'n_vertices', but got {type(n_vertices).__name__} {n_vertices!r}.")
+    if n_vertices < 1:
+        raise ValueError(f"'n_vertices' must be at least 1, but got {int(n_vertices)}.")
+    return int(n_vertices)
+
+
 def build_topology(faces, n_vertices: int | None = None, *, allow_empty: bool = False) -> Topology:
     """Validate ``faces`` and build the :class:`Topology` of the mesh.
 
