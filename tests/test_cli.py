@@ -662,3 +662,11 @@ def test_estimate_reads_what_denoise_reads(tmp_path):
     trimesh.Trimesh(np.asarray(Vs, dtype=np.float64), Fs, process=False).export(strip)
     p = run("estimate", strip)
     assert p.returncode == 0 and "'denoise' takes the fixed defaults, not this estimate" in p.stderr
+
+
+def test_an_argument_a_command_does_not_take_points_to_that_commands_help(tmp_path):
+    assert_one_line_error(run("denoise", tmp_path / "a.ply", "extra", "-o", tmp_path / "b.ply"),
+                          match="unrecognized arguments: extra (see 'warpframe denoise --help')")
+    assert_one_line_error(run("estimate", tmp_path / "a.ply", "--bogus"),
+                          match="unrecognized arguments: --bogus (see 'warpframe estimate --help')")
+    assert_one_line_error(run("bogus"), match="invalid choice: 'bogus'")

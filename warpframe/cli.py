@@ -733,7 +733,9 @@ def _run(argv) -> int:
 
     try:
         parser = build_parser()
-        args = parser.parse_args(argv)
+        args, extra = parser.parse_known_args(argv)
+        if extra:  # the command's own help lists what it takes
+            raise UsageError(f"unrecognized arguments: {' '.join(extra)} (see 'warpframe {args.command} --help')")
         return int(args.func(args))
     except UsageError as exc:
         print(f"warpframe: error: {_first_line(exc)}", file=sys.stderr)
