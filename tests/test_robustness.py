@@ -52,9 +52,12 @@ def finite_result(V, F, **kw):
         (np.eye(3).astype(complex), [[0, 1, 2]], TypeError, "numeric"),
         ([[0.0, 0, 0], [1, 0, 0], [0, 1]], [[0, 1, 2]], ValueError, "'vertices'.*differ in length"),
         (np.eye(3), [[0, 1, 2], [1, 2]], ValueError, "'faces'.*differ in length"),
+        (None, [[0, 1, 2]], TypeError, "array for 'vertices', but got None"),
+        (np.eye(3), None, TypeError, "array for 'faces', but got None"),
     ],
     ids=["empty", "no-faces", "nan", "inf", "index-out-of-range", "negative-index", "quads",
-         "repeated-index", "float-faces", "complex-vertices", "ragged-vertices", "ragged-faces"],
+         "repeated-index", "float-faces", "complex-vertices", "ragged-vertices", "ragged-faces", "no-vertices-given",
+         "no-faces-given"],
 )
 def test_refused_inputs(V, F, exc, match):
     with pytest.raises(exc, match=match):

@@ -39,7 +39,9 @@ KIND_NAMES = ("regular", "irregular", "boundary", "non-manifold", "isolated")
 
 
 def _as_array(value, name: str) -> np.ndarray:
-    """``np.asarray(value)``, refusing a ragged nesting of sequences by ``name``."""
+    """``np.asarray(value)``, refusing ``None`` and a ragged nesting of sequences by ``name``."""
+    if value is None:
+        raise TypeError(f"Expected an array for '{name}', but got None.")
     try:
         return np.asarray(value)
     except ValueError as exc:
