@@ -346,6 +346,19 @@ def test_coff_colours_that_are_not_read_get_a_notice(tmp_path):
     assert len(load_mesh(tmp_path / "p.off", notices=notices).vertices) == 4 and notices == []
 
 
+def test_a_glb_of_several_meshes_is_merged_with_a_notice(tmp_path):
+    V, F = icosphere(1)
+    trimesh.Scene([trimesh.Trimesh(V, F, process=False), trimesh.Trimesh(V + 3.0, F, process=False)]).export(
+        tmp_path / "two.glb")
+    trimesh.Trimesh(V, F, process=False).export(tmp_path / "one.glb")
+    notices = []
+    assert len(load_mesh(tmp_path / "two.glb", notices=notices).vertices) == 2 * len(V)
+    assert notices == [f"{tmp_path / 'two.glb'}: its 2 meshes (scene nodes) are merged into one; the output holds "
+                       "them as one mesh"]
+    notices = []
+    assert len(load_mesh(tmp_path / "one.glb", notices=notices).vertices) == len(V) and notices == []
+
+
 def test_formats_that_lose_precision_or_alpha_say_so(tmp_path):
     """A double PLY written as STL or GLB is rounded to float32, and RGBA colours written as OBJ
     lose their alpha: each with a notice that names the output (a float32 input, or a PLY

@@ -42,6 +42,21 @@ def _count_obj_faces(data: bytes) -> int:
     return data.count(b"\nf ") + data.count(b"\nf\t") + int(data.startswith((b"f ", b"f\t")))
 
 
+def _glb_parts(path: Path) -> int:
+    """How many mesh primitives a GLB file's scene nodes place (the loader merges them), from its
+    JSON chunk; 1 where it cannot be read."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(20)
+            if len(head) < 20 or head[:4] != b"glTF" or head[16:20] != b"JSON":
+                return 1
+            doc = json.loads(fh.read(int.from_bytes(head[12:16], "little")))
+        meshes = doc.get("meshes", [])
+        return sum(len(meshes[node["mesh"]].get("primitives", [])) for node in doc.get("nodes", []) if "mesh" in node)
+    except (OSError, ValueError, KeyError, IndexError, TypeError, AttributeError):
+        return 1
+
+
 def _off_keyword(path: Path) -> str:
     """The keyword that starts an OFF file, upper case (``OFF``, ``COFF``, ``NOFF``, ...; "" if none)."""
     try:
@@ -442,6 +457,9 @@ def load_mesh(path, *, notices: list | None = None):
         raise MeshFileError(f"{p}: {exc}") from None
     if declared is not None and declared < len(faces) and notices is not None:
         notices.append(f"{p}: {declared} polygon faces were triangulated into {len(faces)} triangles")
+    parts = _glb_parts(p) if ext == "glb" else 1
+    if parts > 1 and notices is not None:
+        notices.append(f"{p}: its {parts} meshes (scene nodes) are merged into one; the output holds them as one mesh")
     keyword = _off_keyword(p) if ext == "off" else ""
     if keyword.startswith("C") and notices is not None and _vertex_colours(mesh, len(mesh.vertices)) is None:
         notices.append(f"{p}: the per-vertex colours of a {keyword} file are not read; they are not in the output")
