@@ -104,8 +104,8 @@ def surface_changes(before, after, topo: Topology) -> dict:
     ``max_displacement``: the largest vertex displacement, each in mean edge lengths of its own
     connected component of ``before`` (the unit the solver measures each component in: a small
     part beside a large one is not measured in the large one's edges; a component whose edges
-    all have length 0, in the whole mesh's mean edge length); None if every edge has length 0; ``max_boundary_displacement``: the same over the vertices of open boundaries (0
-    without any).
+    all have length 0, in the whole mesh's mean edge length); None if every edge has length 0;
+    ``max_boundary_displacement``: the same over the vertices of open boundaries (0 without any).
     """
     A = np.asarray(before, dtype=np.float64)
     B = np.asarray(after, dtype=np.float64)
@@ -113,8 +113,9 @@ def surface_changes(before, after, topo: Topology) -> dict:
     new = folds & ~folded_faces(A, topo.faces)
     ncomp, label = topo.components()
     edge = np.take(component_mean_edges(A, topo, label, np.ones(ncomp)), label)
-    # a component whose edges all have length 0 is measured in the whole mesh's mean edge
-    edge[(edge == 0) & (topo.valence > 0)] = mean_edge_length(A, topo) if topo.n_entries else 0.0
+    collapsed = (edge == 0) & (topo.valence > 0)  # edges all of length 0: the whole mesh's mean edge
+    if np.any(collapsed):
+        edge[collapsed] = mean_edge_length(A, topo)
     measured = edge > 0  # (isolated vertices do not move)
     if not np.any(measured):
         return {"folded_faces": int(folds.sum()), "new_folds": int(new.sum()), "max_displacement": None,

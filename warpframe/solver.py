@@ -531,8 +531,9 @@ class Denoiser:
         # no face shares a vertex, and some share a position: welding would join them
         soup = (m > 1 and count - int(np.count_nonzero(self.topology.valence == 0)) == m
                 and len(np.unique(V, axis=0)) < self.n_vertices)
-        weld = ("; its faces share no vertex but share positions: weld it first (warpframe.io.welded, or denoise_mesh(..., weld=True); "
-                "denoise_mesh and the CLI weld the repeated positions of a file by themselves)") if soup else ""
+        weld = ("; its faces share no vertex but share positions: weld it first (warpframe.io.welded, or "
+                "denoise_mesh(..., weld=True); denoise_mesh and the CLI weld the repeated positions of a file by "
+                "themselves)") if soup else ""
         warnings.warn(f"every component of this mesh is too small to read ({self.n_vertices} vertices, "
                       f"{count} component{'s' if count != 1 else ''}): it comes back as it was{weld}; give lam and "
                       "nu to solve it", UserWarning, stacklevel=_outside_the_package())
