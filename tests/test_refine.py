@@ -366,3 +366,60 @@ def test_denoise_filters_the_normals_when_the_estimate_asks_and_not_when_told_no
     host = wf.denoise(X, F, backend="numpy"), wf.denoise(X, F, backend="numpy", normal_filter=0)
     assert host[0].params["normal_filter"] == k
     np.testing.assert_allclose(host[0].vertices, filter_normals(host[1].vertices, topo, k), rtol=0, atol=1e-12)
+
+
+def test_sampled_face_pairs_are_the_edge_adjacency_both_ways_or_a_strided_sample_of_it():
+    from warpframe.normal_filter import sampled_face_pairs
+
+    V, F = box(6)
+    F = np.vstack([F, [[0, 1, 2]]])  # a duplicated face makes three edges non-simple: no pair across them
+    topo = build_topology(F, len(V))
+    adj, _ = face_adjacency(topo)
+    pairs = sampled_face_pairs(topo, len(F))
+    simple = {tuple(p) for p in pairs.tolist()}
+    assert len(simple) == len(pairs) and all((g, f) in simple for f, g in simple)  # both ways, each once
+    full = {(i, int(j)) for i in range(len(F)) for j in adj.indices[adj.indptr[i]:adj.indptr[i + 1]]}
+    assert simple <= full and len(full - simple) > 0  # the duplicate's edges are left out
+    some = sampled_face_pairs(topo, 10)
+    step = -(-len(F) // 10)
+    assert set(some[:, 0].tolist()) <= set(range(0, len(F), step)) and {tuple(p) for p in some.tolist()} <= simple
+
+
+def test_crease_share_tells_a_piecewise_flat_part_from_a_smooth_surface():
+    from warpframe.estimate import CREASE_TOP, crease_share
+
+    def share(mesh):
+        V, F = mesh
+        return crease_share(V, build_topology(F, len(V)))
+
+    assert share(tri_grid(8, 8)) == 0.0  # no bending at all
+    assert share(box(16)) == pytest.approx(1.0)  # every bend on the 12 creases, under 5 % of the edges
+    # an even bending: the largest 5 % of the angles hold about 5 % of their sum
+    assert share(icosphere(4)) == pytest.approx(CREASE_TOP, abs=0.03)
+    V, F = icosphere(4)
+    assert share((V * 7.0 + 3.0, F)) == pytest.approx(share((V, F)), abs=1e-12)  # angles: any scale and offset
+
+
+def test_the_automatic_normal_filtering_runs_longer_on_a_creased_result():
+    import dataclasses
+
+    from warpframe.estimate import AUTO_RULE
+
+    assert AUTO_RULE.normal_filter_iterations_for(0, 1.0) == 0  # no filtering stays none
+    assert AUTO_RULE.normal_filter_iterations_for(2, AUTO_RULE.crease_share) == AUTO_RULE.crease_iterations
+    assert AUTO_RULE.normal_filter_iterations_for(2, 0.9 * AUTO_RULE.crease_share) == 2
+    for mesh, creased in ((box(16), True), (icosphere(4), False)):
+        V, F = mesh
+        X = wf.add_mixed_noise(V, F, impulse_ratio=0.0, sigma=0.2, amplitude=0.0, seed=3)[0]
+        auto = wf.denoise(X, F)
+        assert (auto.params["crease_share"] >= AUTO_RULE.crease_share) is creased
+        assert auto.params["normal_filter"] == (AUTO_RULE.crease_iterations if creased else 2)
+        # the iterations given are the iterations run, and nothing is read off the result
+        given = wf.denoise(X, F, normal_filter=2)
+        assert given.params["normal_filter"] == 2 and "crease_share" not in given.params
+        if creased:  # on the part, the longer filtering is the better one
+            assert wf.normal_error(auto.vertices, F, V) < wf.normal_error(given.vertices, F, V)
+            assert wf.snr(auto.vertices, V) > wf.snr(given.vertices, V)
+            np.testing.assert_allclose(auto.vertices, wf.denoise(X, F, normal_filter=AUTO_RULE.crease_iterations).vertices,
+                                       rtol=0, atol=1e-12)
+    assert dataclasses.replace(AUTO_RULE, crease_share=np.inf).normal_filter_iterations_for(2, 1.0) == 2

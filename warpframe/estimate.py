@@ -33,8 +33,9 @@ from dataclasses import asdict, dataclass, fields
 import numpy as np
 import scipy.sparse as sp
 
-from .metrics import mean_edge_length, vertex_normals
+from .metrics import face_normals, mean_edge_length, vertex_normals
 from .model import component_normalization, normalize
+from .normal_filter import sampled_face_pairs
 from .refine import umbrella
 from .topology import HOST_BLOCK, Topology, build_topology, squared_edge_lengths, validate_faces, validate_vertices
 
@@ -52,6 +53,10 @@ EM_SAMPLE = 200_000
 TINY_LEVEL = 1e-6
 #: Values of white noise sampled for :func:`rough_correlation` (the guard's reference)
 ROUGH_SAMPLES = 1 << 20
+#: :func:`crease_share`: the share of the angles between edge-adjacent face normals held by
+#: their largest ``CREASE_TOP`` fraction, over the pairs of at most ``CREASE_SAMPLE`` faces
+CREASE_TOP = 0.05
+CREASE_SAMPLE = 200_000
 #: A component of a surface needs this many vertices off its open boundaries for the automatic
 #: parameters to read it, or at least :data:`SMALL_COMPONENT` vertices in all: where they choose
 #: λ or ν, a smaller one keeps its positions and the estimate, the whiteness guard and the solve
@@ -487,7 +492,9 @@ class AutoRule:
     - ``normal_filter_iterations`` of bilateral normal filtering after the other stages
       (:func:`warpframe.refine.filter_normals`) from ``s ≥ normal_filter_sigma`` or with
       outliers, else none: below that level what is left of the noise is finer than the detail
-      that the filter would round.
+      that the filter would round; ``crease_iterations`` instead where the solve's result
+      holds its bending in creases (:func:`crease_share` at least ``crease_share``: a piecewise
+      flat part, whose flat faces more iterations make flatter without rounding its creases).
 
     The **whiteness guard** (:meth:`guard_strengths` and :meth:`keep_threshold`, applied by the
     Denoiser when the user leaves ``strength`` unset): what a denoiser removes from white noise
@@ -502,8 +509,9 @@ class AutoRule:
     The constants are fitted by ``bench/auto_params.py`` on a training split of models, seeds
     and noise families, and reported on the rest (``bench/results/auto_params.md``); the guard's
     two thresholds by ``bench/whiteness.py`` (``bench/results/whiteness.md``); the normal
-    filtering's level and iterations, on the same training split with the other choices fixed,
-    by ``bench/normal_stage.py`` (``bench/results/normal_stage.md``).
+    filtering's level and iterations, and its iterations on creased results, on the same
+    training split with the other choices fixed, by ``bench/normal_stage.py``
+    (``bench/results/normal_stage.md``).
     """
 
     lam_log10_at_unit: float
@@ -526,6 +534,8 @@ class AutoRule:
     lam_range: tuple = (10.0, 1e5)
     normal_filter_sigma: float = np.inf
     normal_filter_iterations: int = 0
+    crease_share: float = np.inf
+    crease_iterations: int = 0
 
     def parameters(self, estimate: NoiseEstimate, strength: float = 1.0) -> dict:
         """The keywords ``lam``, ``nu``, ``polish``, ``displacement`` and ``normal_filter`` for
@@ -542,6 +552,13 @@ class AutoRule:
         s = np.maximum(e["sigma"], self.sigma_floor) * strength
         on = (s >= self.normal_filter_sigma) | self.has_outliers(e["outlier_ratio"])
         return np.where(on, self.normal_filter_iterations, 0)
+
+    def normal_filter_iterations_for(self, iterations, share):
+        """The normal filtering's iterations once the solve's result is known: ``iterations``
+        (:meth:`normal_filtering`'s choice), or ``crease_iterations`` where it filters at all and
+        the result's :func:`crease_share` reaches ``crease_share``; element by element."""
+        iterations = np.asarray(iterations)
+        return np.where((iterations > 0) & (np.asarray(share) >= self.crease_share), self.crease_iterations, iterations)
 
     def choices(self, e: dict, strength: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(λ, ν, polish, free displacement?) for the arrays of estimates ``e`` (the keys of
@@ -610,6 +627,29 @@ def residual_correlation(noisy, denoised, topology: Topology, *, frame=None) -> 
     h = np.einsum("ij,ij->i", noisy - denoised, vertex_normals(denoised, topology.faces))
     h = h / (component_normalization(noisy, topology) if frame is None else frame)[1][:, 0]
     return _self_correlation(h, umbrella(topology))
+
+
+def crease_share(vertices, topology: Topology) -> float:
+    """How much of a surface's bending its creases hold: of the angles between the normals of
+    faces that share an edge, the share of their sum held by the largest ``CREASE_TOP`` of
+    them (0 without a pair that bends). About 0.2-0.35 on a smooth or detailed surface, whose
+    bending is spread over every edge; 0.35-0.85 on a piecewise flat one (a machined part),
+    where a few edges along its creases hold most of it. Read off a denoiser's result, where the
+    noise no longer spreads the bending; from an evenly strided sample of at most
+    ``CREASE_SAMPLE`` faces of a larger mesh (:func:`~warpframe.normal_filter.sampled_face_pairs`)
+    and their neighbours. The automatic normal filtering's choice of iterations
+    (:meth:`AutoRule.normal_filter_iterations_for`)."""
+    pairs = sampled_face_pairs(topology, CREASE_SAMPLE)
+    F = topology.faces
+    V = np.asarray(vertices, dtype=np.float64)
+    a, b = face_normals(V, F[pairs[:, 0]]), face_normals(V, F[pairs[:, 1]])
+    defined = np.any(a != 0, axis=1) & np.any(b != 0, axis=1)  # no zero-area face
+    angle = np.arccos(np.clip(np.einsum("ij,ij->i", a[defined], b[defined]), -1.0, 1.0))
+    total = float(np.sum(angle))
+    if not total > 0:
+        return 0.0
+    top = max(int(np.ceil(CREASE_TOP * angle.size)), 1)
+    return float(np.sum(np.partition(angle, angle.size - top)[angle.size - top :]) / total)
 
 
 def rough_correlation(topology: Topology) -> float:
@@ -743,7 +783,8 @@ def automatic_field_estimate(values: np.ndarray, topology: Topology) -> FieldNoi
 AUTO_RULE = AutoRule(lam_log10_at_unit=1.75, lam_slope=-1.0, outlier_ratio=0.06, lam_outliers=30.0, nu_inliers=6.0,
                      nu_outliers=4.0, light_polish_sigma=0.05, full_polish_sigma=0.15, free_share=0.45,
                      free_tangential=0.2, free_isolated=0.01, free_outlier_tangent=0.45, max_residual_correlation=0.0,
-                     settle_fraction=0.5, light_sigma=0.05, normal_filter_sigma=0.1, normal_filter_iterations=2)
+                     settle_fraction=0.5, light_sigma=0.05, normal_filter_sigma=0.1, normal_filter_iterations=2,
+                     crease_share=0.32, crease_iterations=6)
 
 #: The fitted rule for functions on meshes (bench/results/field_params.md; ``min_isolated``:
 #: bench/results/field_coarse.md).

@@ -114,6 +114,27 @@ def face_adjacency(topo: Topology, order: np.ndarray | None = None) -> tuple[sp.
     return adj, rim
 
 
+def sampled_face_pairs(topo: Topology, limit: int) -> np.ndarray:
+    """(k, 2) int64 ``(f, g)``: each face ``f`` of an evenly strided sample of at most ``limit``
+    faces (every face, below that) with each face ``g`` across one of its simple edges (one
+    half-edge in each of its two entries, as :func:`_faces_across`). A pair of two sampled
+    faces is listed from both sides. O(faces) scatter and O(limit) gathers: a statistic's
+    sample, not the adjacency (:func:`face_adjacency`)."""
+    m = len(topo.faces)
+    if m == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    he_all = topo.face_entries.reshape(-1)
+    owner = np.empty(topo.n_entries, dtype=np.int64)
+    owner[he_all] = np.repeat(np.arange(m), 3)  # the face of an entry's half-edge, where it has one
+    sample = np.arange(0, m, -(-m // max(int(limit), 1)))
+    he = topo.face_entries[sample].reshape(-1)
+    face = np.repeat(sample, 3)
+    per_entry = topo.entry_half_edges()
+    rev = topo.reverse[he]
+    simple = (per_entry[he] == 1) & (per_entry[rev] == 1)
+    return np.stack([face[simple], owner[rev[simple]]], axis=1)
+
+
 def _faces_across(topo: Topology, he: np.ndarray, face: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """For the half-edges ``he`` (their entries) of the faces ``face``: the (m, 3) face across each
     (-1 where its edge is not simple: one half-edge in each of its two entries), and the

@@ -23,13 +23,13 @@ import os
 import sys
 import time
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from . import backends
 from .estimate import (AUTO_RULE, FIELD_RULE, automatic_estimate, automatic_field_estimate, readable_part,
-                       residual_correlation, rough_correlation)
+                       crease_share, residual_correlation, rough_correlation)
 from .metrics import surface_changes
 from .model import component_normalization, denormalize, field_normalization, normalize
 from .options import (AUTO_FIELDS, AUTO_SOLVE_FIELDS, RESIDUAL_TOL, SCHEDULES, Options, Schedule, check_field_keywords,
@@ -589,7 +589,7 @@ class Denoiser:
             pairs += res.operator_applications - screened
             res.residual_correlation = self._residual_correlation(V, res.vertices, frame, tried.resolve("surface"))
         res.solves, res.operator_applications = solves, pairs
-        kept = tried.resolve("surface")
+        kept = self._creased(res, tried.resolve("surface"), given, noise)
         if kept.normal_filter:  # after the guard, which judges the solve and its refine stages (no fold guard)
             res.vertices = self._filter_normals(res.vertices, frame, kept)
             if kept.unfold:
@@ -599,6 +599,20 @@ class Denoiser:
         res.params["strength"] = given.strength if noise is None else used
         res.params["strength_guarded"] = noise is not None and given.strength is None
         return res
+
+    def _creased(self, res: DenoiseResult, kept: Options, given: Options, noise) -> Options:
+        """``kept`` with the normal filtering's iterations that the automatic rule chooses once the
+        guard has kept a solve (:meth:`~warpframe.estimate.AutoRule.normal_filter_iterations_for`:
+        more where ``res`` holds its bending in creases), the statistic in
+        ``res.params["crease_share"]``; ``kept`` itself where the user gave the iterations or the
+        rule filters nothing."""
+        if noise is None or given.normal_filter is not None or not kept.normal_filter:
+            return kept
+        share = crease_share(res.vertices, self.topology)
+        res.params["crease_share"] = share
+        iterations = int(AUTO_RULE.normal_filter_iterations_for(kept.normal_filter, share))
+        res.params["normal_filter"] = iterations
+        return replace(kept, normal_filter=iterations)
 
     def _pinned(self, opts: Options) -> np.ndarray | None:
         """The vertices the fold guard must leave at their input positions: the open rim under
