@@ -15,7 +15,11 @@ or when it takes the outlier branch" (``AutoRule.normal_filtering``) for every `
 It keeps a ``k`` only when none of its levels leaves a training cell worse than its input (a
 margin for noise the training split does not have: more iterations start to lose at the lower
 levels first), and among the rules of those ``k`` the best mean score, a tie going to the higher
-level, which filters fewer inputs. The held-out cells of ``bench/matrix.py`` report the result
+level, which filters fewer inputs. On top of that rule, ``fit`` then tries "``k`` iterations
+instead where the result's ``crease_share`` reaches ``t``" (``AutoRule.crease_share``, read off
+the result of the solve, which ``collect`` stores) for every ``k`` and every ``t`` between two
+crease shares of the filtered cells, and keeps the best mean score with no training cell worse
+than the input. The held-out cells of ``bench/matrix.py`` report the result
 against the peers.
 Writes bench/results/normal_stage.{json,md} (``peers``: normal_stage_peers.json).
 """
@@ -33,7 +37,7 @@ import warpframe as wf
 from auto_params import cell_score, split_cells
 from common import RESULTS, md_table, model_name, write_json, write_report
 from normal_filters import bilateral_normal_filtering
-from warpframe.estimate import AUTO_RULE
+from warpframe.estimate import AUTO_RULE, crease_share
 from warpframe.refine import filter_normals
 
 ITERATIONS = (0, 1, 2, 3, 4, 6, 8, 12)
@@ -47,7 +51,8 @@ def collect() -> None:
         res = dn.denoise(noisy, normal_filter=0)
         cell = {"model": model_name(rel), "direction": fam[0], "sigma": fam[1], "ratio": fam[2],
                 "snr0": wf.snr(noisy, V), "theta0": wf.normal_error(noisy, F, V), "estimate": res.noise,
-                "strength": res.params["strength"], "results": []}
+                "strength": res.params["strength"], "crease_share": crease_share(res.vertices, dn.topology),
+                "results": []}
         for k in ITERATIONS:
             out = filter_normals(res.vertices, dn.topology, k)
             cell["results"].append([k, wf.snr(out, V), wf.normal_error(out, F, V)])
@@ -80,12 +85,31 @@ def result(cell, k) -> list:
 
 
 def chosen(cells, rule) -> list[int]:
-    """The iterations ``rule`` picks for each stored cell."""
+    """The iterations ``rule`` picks for each stored cell, its crease iterations included."""
     out = []
     for c in cells:
         e = {k: np.asarray(v) for k, v in c["estimate"].items()} if c["estimate"] else None
-        out.append(0 if e is None else int(rule.normal_filtering(e, c["strength"] or 1.0)))
+        k = 0 if e is None else int(rule.normal_filtering(e, c["strength"] or 1.0))
+        out.append(int(rule.normal_filter_iterations_for(k, c["crease_share"])))
     return out
+
+
+def fit_creases(cells, rule):
+    """The crease rule on top of ``rule``'s level and iterations: for every iteration count and
+    every threshold between two distinct crease shares of the filtered cells, the mean score;
+    the best with no cell worse than the input (a tie: the lower threshold, which the first
+    candidate is). Returns ((score, iterations, threshold, evaluation) of the best, every row)."""
+    filtered = [c for c, k in zip(cells, chosen(cells, rule)) if k > 0]
+    shares = np.unique([c["crease_share"] for c in filtered])
+    levels = np.concatenate([[np.inf], 0.5 * (shares[1:] + shares[:-1])])
+    best, rows = None, []
+    for k in ITERATIONS[1:]:
+        for t in levels:
+            ev = evaluate(cells, chosen(cells, dataclasses.replace(rule, crease_share=t, crease_iterations=k)))
+            rows.append((ev["score"] / len(cells), k, t, ev))
+            if ev["worse_than_input"] == 0 and (best is None or ev["score"] > best[3]["score"] + 1e-12):
+                best = rows[-1]
+    return best, rows
 
 
 def evaluate(cells, picks) -> dict:
@@ -138,7 +162,8 @@ def fit() -> None:
     for k in ITERATIONS[1:]:
         row = []
         for level in LEVELS:
-            rule = dataclasses.replace(AUTO_RULE, normal_filter_sigma=level, normal_filter_iterations=k)
+            rule = dataclasses.replace(AUTO_RULE, normal_filter_sigma=level, normal_filter_iterations=k,
+                                       crease_share=np.inf)
             ev = evaluate(cells, chosen(cells, rule))
             rows.append([k, f"{level:g}", f"{ev['score'] / len(cells):.3f}", ev["better"], ev["worse"],
                          ev["worse_than_input"]] + ([ev["ahead"]] if peers else []))
@@ -151,6 +176,8 @@ def fit() -> None:
                     best = cand
     off = evaluate(cells, [0] * len(cells))
     ev, k, level = best
+    plain = dataclasses.replace(AUTO_RULE, normal_filter_sigma=level, normal_filter_iterations=k, crease_share=np.inf)
+    creased, crease_rows = fit_creases(cells, plain)
     if peers:  # (ahead, iterations, level, worse than input) of the rules tried
         tried = [(r[6], r[0], float(r[1]), r[5]) for r in rows]
         most = max(tried, key=lambda t: (t[0], -t[3]))
@@ -165,8 +192,13 @@ def fit() -> None:
         f"cells, worse on both in {ev['worse']}, worse than the input in {ev['worse_than_input']}. (The best "
         f"score of all, without the margin: {top[1]} iterations from σ_f = {top[2]:g}, "
         f"{top[0]['score'] / len(cells):.3f}, worse on both in {top[0]['worse']} cells.)", "",
+        f"**Fitted on creased results** (``crease_share``, with the level and iterations above): "
+        f"{creased[1]} iterations where the solve's result has a crease share of at least {creased[2]:.4f}: mean "
+        f"score {creased[0]:.3f}, worse than the input in {creased[3]['worse_than_input']} cells, better on both "
+        f"SNR and θ than without the stage in {creased[3]['better']}, worse on both in {creased[3]['worse']}.", "",
         f"**Shipped** (`AUTO_RULE`: {AUTO_RULE.normal_filter_iterations} iterations from σ_f = "
-        f"{AUTO_RULE.normal_filter_sigma:g}): mean score {shipped['score'] / len(cells):.3f}, better in "
+        f"{AUTO_RULE.normal_filter_sigma:g}, {AUTO_RULE.crease_iterations} from a crease share of "
+        f"{AUTO_RULE.crease_share:g}): mean score {shipped['score'] / len(cells):.3f}, better in "
         f"{shipped['better']}, worse in {shipped['worse']}, worse than the input in {shipped['worse_than_input']}.",
         "", (f"Against every peer's defaults on the same cells (`normal_stage.py peers`, "
              f"bench/results/normal_stage_peers.json), ahead on both SNR and θ: {shipped['ahead']} cells with the "
@@ -175,6 +207,12 @@ def fit() -> None:
              f"{most[3]} training cell(s) worse than the input), the most of those with none {safest[0]} "
              f"({safest[1]} iterations from σ_f = {safest[2]:g})." if peers else
              "(No peers' results: `python bench/normal_stage.py peers` adds the cells ahead of every peer.)"),
+        "", "## Crease rules tried (the best ten without a cell worse than the input)", "",
+        md_table(["iterations on creased results", "crease share from", "mean score", "better on both",
+                  "worse on both", "worse than input"],
+                 [[k, f"{t:.4f}", f"{sc:.3f}", e["better"], e["worse"], e["worse_than_input"]]
+                  for sc, k, t, e in sorted((r for r in crease_rows if r[3]["worse_than_input"] == 0),
+                                            key=lambda r: -r[0])[:10]]),
         "", "## Edge against vertex neighbours", "",
         neighbourhoods(cells), "", "## Every rule tried", "",
         md_table(["iterations", "σ_f", "mean score", "better on both", "worse on both", "worse than input"]
