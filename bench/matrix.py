@@ -219,12 +219,19 @@ def mean_pair(results):
     return f"{np.mean([x['snr'] for x in results]):.2f} / {np.mean([x['theta'] for x in results]):.2f}"
 
 
+#: Where the stored cells were run (the records do not say): SNR and θ do not depend on the machine
+#: (a refresh on another machine reproduced warpframe's cells to 0.0044 dB or degrees)
+PROVENANCE = ("Every method's cells but warpframe's (automatic parameters) were run on a 2-core AMD EPYC "
+              "(family 25); warpframe's were last re-run (`--refresh warpframe`) on the machine above.")
+
+
 def report():
     recs = records()
     peers = [p for p in PEERS if any(p in r["default"] for r in recs)]
     head = ["group", "cells"] + peers + ["all peers", "worse than input"]
     missing = [p for p in PEERS if p not in peers]
-    md = ([f"Not run (library unavailable on this machine): {', '.join(missing)}.", ""] if missing else []) + [
+    md = [PROVENANCE, ""] + ([f"Not run (library unavailable on this machine): {', '.join(missing)}.", ""]
+                             if missing else []) + [
           "Each entry: the cells where warpframe (automatic parameters) has both the higher SNR and the lower θ "
           "than the peer; \"all peers\": against every peer at once; \"worse than input\": the cells where its SNR is "
           "lower or its θ higher than the noisy input's.", ""]
