@@ -211,8 +211,9 @@ def test_denoise_chooses_from_the_estimate_and_explicit_values_win():
     assert auto.noise == est.as_dict() and auto.stats()["noise_estimate"] == est.as_dict()
     chosen = AUTO_RULE.parameters(est, auto.params["strength"])
     # the normal filtering's iterations as the rule refines them once the result is known
+    level = AUTO_RULE.level(est.sigma, auto.params["strength"])
     chosen["normal_filter"] = int(AUTO_RULE.normal_filter_iterations_for(chosen["normal_filter"],
-                                                                         auto.params["crease_share"]))
+                                                                         auto.params["crease_share"], level))
     assert {k: auto.params[k] for k in chosen} == chosen and auto.params["strength_guarded"]
     mixed = wf.denoise(X, F, lam=5.0, displacement="free")
     assert (mixed.params["lam"], mixed.params["displacement"]) == (5.0, "free")

@@ -405,9 +405,13 @@ def test_the_automatic_normal_filtering_runs_longer_on_a_creased_result():
 
     from warpframe.estimate import AUTO_RULE
 
-    assert AUTO_RULE.normal_filter_iterations_for(0, 1.0) == 0  # no filtering stays none
-    assert AUTO_RULE.normal_filter_iterations_for(2, AUTO_RULE.crease_share) == AUTO_RULE.crease_iterations
-    assert AUTO_RULE.normal_filter_iterations_for(2, 0.9 * AUTO_RULE.crease_share) == 2
+    at = AUTO_RULE.crease_sigma
+    assert at > AUTO_RULE.sigma_floor * 0.5 and AUTO_RULE.level(0.5 * at, 2.0) == at
+    assert AUTO_RULE.normal_filter_iterations_for(0, 1.0, 1.0) == 0  # no filtering stays none
+    assert AUTO_RULE.normal_filter_iterations_for(2, AUTO_RULE.crease_share, at) == AUTO_RULE.crease_iterations
+    assert AUTO_RULE.normal_filter_iterations_for(2, 0.9 * AUTO_RULE.crease_share, at) == 2
+    # below the level (a light noise the guard weakened the solve for): the detail is kept
+    assert AUTO_RULE.normal_filter_iterations_for(2, 1.0, 0.9 * at) == 2
     for mesh, creased in ((box(16), True), (icosphere(4), False)):
         V, F = mesh
         X = wf.add_mixed_noise(V, F, impulse_ratio=0.0, sigma=0.2, amplitude=0.0, seed=3)[0]
@@ -422,4 +426,4 @@ def test_the_automatic_normal_filtering_runs_longer_on_a_creased_result():
             assert wf.snr(auto.vertices, V) > wf.snr(given.vertices, V)
             np.testing.assert_allclose(auto.vertices, wf.denoise(X, F, normal_filter=AUTO_RULE.crease_iterations).vertices,
                                        rtol=0, atol=1e-12)
-    assert dataclasses.replace(AUTO_RULE, crease_share=np.inf).normal_filter_iterations_for(2, 1.0) == 2
+    assert dataclasses.replace(AUTO_RULE, crease_share=np.inf).normal_filter_iterations_for(2, 1.0, 1.0) == 2

@@ -494,7 +494,8 @@ class AutoRule:
       outliers, else none: below that level what is left of the noise is finer than the detail
       that the filter would round; ``crease_iterations`` instead where the solve's result
       holds its bending in creases (:func:`crease_share` at least ``crease_share``: a piecewise
-      flat part, whose flat faces more iterations make flatter without rounding its creases).
+      flat part, whose flat faces more iterations make flatter without rounding its creases)
+      and ``s ≥ crease_sigma``.
 
     The **whiteness guard** (:meth:`guard_strengths` and :meth:`keep_threshold`, applied by the
     Denoiser when the user leaves ``strength`` unset): what a denoiser removes from white noise
@@ -536,6 +537,7 @@ class AutoRule:
     normal_filter_iterations: int = 0
     crease_share: float = np.inf
     crease_iterations: int = 0
+    crease_sigma: float = 0.0
 
     def parameters(self, estimate: NoiseEstimate, strength: float = 1.0) -> dict:
         """The keywords ``lam``, ``nu``, ``polish``, ``displacement`` and ``normal_filter`` for
@@ -549,22 +551,30 @@ class AutoRule:
     def normal_filtering(self, e: dict, strength: float = 1.0) -> np.ndarray:
         """The iterations of normal filtering for the arrays of estimates ``e``, element by
         element (as :meth:`choices`)."""
-        s = np.maximum(e["sigma"], self.sigma_floor) * strength
+        s = self.level(e["sigma"], strength)
         on = (s >= self.normal_filter_sigma) | self.has_outliers(e["outlier_ratio"])
         return np.where(on, self.normal_filter_iterations, 0)
 
-    def normal_filter_iterations_for(self, iterations, share):
+    def level(self, sigma, strength: float = 1.0):
+        """``s``, the level the rule reads: the estimated Gaussian level (edge lengths, at least
+        ``sigma_floor``) times the strength; element by element."""
+        return np.maximum(sigma, self.sigma_floor) * strength
+
+    def normal_filter_iterations_for(self, iterations, share, level):
         """The normal filtering's iterations once the solve's result is known: ``iterations``
-        (:meth:`normal_filtering`'s choice), or ``crease_iterations`` where it filters at all and
-        the result's :func:`crease_share` reaches ``crease_share``; element by element."""
+        (:meth:`normal_filtering`'s choice), or ``crease_iterations`` where it filters at all, the
+        result's :func:`crease_share` reaches ``crease_share`` and the level :meth:`level` reaches
+        ``crease_sigma`` (below it the guard has weakened the solve to keep a light noise's
+        detail, which more iterations would round); element by element."""
         iterations = np.asarray(iterations)
-        return np.where((iterations > 0) & (np.asarray(share) >= self.crease_share), self.crease_iterations, iterations)
+        creased = (iterations > 0) & (np.asarray(share) >= self.crease_share) & (np.asarray(level) >= self.crease_sigma)
+        return np.where(creased, self.crease_iterations, iterations)
 
     def choices(self, e: dict, strength: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(λ, ν, polish, free displacement?) for the arrays of estimates ``e`` (the keys of
         :meth:`NoiseEstimate.as_dict`), element by element: the rule, written once for one
         estimate and for the fit's many (``bench/auto_params.py``)."""
-        s = np.maximum(e["sigma"], self.sigma_floor) * strength
+        s = self.level(e["sigma"], strength)
         outliers = self.has_outliers(e["outlier_ratio"])
         lam = np.where(outliers, self.lam_outliers / strength,
                        10.0 ** (self.lam_log10_at_unit + self.lam_slope * np.log10(s)))
@@ -784,7 +794,7 @@ AUTO_RULE = AutoRule(lam_log10_at_unit=1.75, lam_slope=-1.0, outlier_ratio=0.06,
                      nu_outliers=4.0, light_polish_sigma=0.05, full_polish_sigma=0.15, free_share=0.45,
                      free_tangential=0.2, free_isolated=0.01, free_outlier_tangent=0.45, max_residual_correlation=0.0,
                      settle_fraction=0.5, light_sigma=0.05, normal_filter_sigma=0.1, normal_filter_iterations=2,
-                     crease_share=0.32, crease_iterations=6)
+                     crease_share=0.32, crease_iterations=6, crease_sigma=0.05)
 
 #: The fitted rule for functions on meshes (bench/results/field_params.md; ``min_isolated``:
 #: bench/results/field_coarse.md).

@@ -589,7 +589,7 @@ class Denoiser:
             pairs += res.operator_applications - screened
             res.residual_correlation = self._residual_correlation(V, res.vertices, frame, tried.resolve("surface"))
         res.solves, res.operator_applications = solves, pairs
-        kept = self._creased(res, tried.resolve("surface"), given, noise)
+        kept = self._creased(res, tried.resolve("surface"), given, noise, used)
         if kept.normal_filter:  # after the guard, which judges the solve and its refine stages (no fold guard)
             res.vertices = self._filter_normals(res.vertices, frame, kept)
             if kept.unfold:
@@ -600,17 +600,18 @@ class Denoiser:
         res.params["strength_guarded"] = noise is not None and given.strength is None
         return res
 
-    def _creased(self, res: DenoiseResult, kept: Options, given: Options, noise) -> Options:
+    def _creased(self, res: DenoiseResult, kept: Options, given: Options, noise, strength) -> Options:
         """``kept`` with the normal filtering's iterations that the automatic rule chooses once the
         guard has kept a solve (:meth:`~warpframe.estimate.AutoRule.normal_filter_iterations_for`:
         more where ``res`` holds its bending in creases), the statistic in
-        ``res.params["crease_share"]``; ``kept`` itself where the user gave the iterations or the
-        rule filters nothing."""
+        ``res.params["crease_share"]``, at the strength the guard kept; ``kept`` itself where the
+        user gave the iterations or the rule filters nothing."""
         if noise is None or given.normal_filter is not None or not kept.normal_filter:
             return kept
         share = crease_share(res.vertices, self.topology)
         res.params["crease_share"] = share
-        iterations = int(AUTO_RULE.normal_filter_iterations_for(kept.normal_filter, share))
+        level = AUTO_RULE.level(noise.sigma, 1.0 if strength is None else strength)
+        iterations = int(AUTO_RULE.normal_filter_iterations_for(kept.normal_filter, share, level))
         res.params["normal_filter"] = iterations
         return replace(kept, normal_filter=iterations)
 
