@@ -16,11 +16,12 @@ It keeps a ``k`` only when none of its levels leaves a training cell worse than 
 margin for noise the training split does not have: more iterations start to lose at the lower
 levels first), and among the rules of those ``k`` the best mean score, a tie going to the higher
 level, which filters fewer inputs. On top of that rule, ``fit`` then tries "``k`` iterations
-instead where the result's ``crease_share`` reaches ``t``" (``AutoRule.crease_share``, read off
-the result of the solve, which ``collect`` stores) for every ``k`` and every ``t`` between two
-crease shares of the filtered cells, and keeps the best mean score with no training cell worse
-than the input. The held-out cells of ``bench/matrix.py`` report the result
-against the peers.
+instead where the result's ``crease_share`` reaches ``t`` and ``s`` the level ``l``"
+(``AutoRule.crease_share``, read off the result of the solve, which ``collect`` stores) for
+every ``k``, every ``t`` between two crease shares of the filtered cells and every ``l`` of
+``CREASE_LEVELS``, and keeps, among the rules with no training cell worse than the input that
+score within ``SCORE_TIE`` of the best, the one of the fewest iterations. The held-out cells of
+``bench/matrix.py`` report the result against the peers.
 Writes bench/results/normal_stage.{json,md} (``peers``: normal_stage_peers.json).
 """
 
@@ -43,6 +44,8 @@ from warpframe.refine import filter_normals
 ITERATIONS = (0, 1, 2, 3, 4, 6, 8, 12)
 LEVELS = (0.05, 0.08, 0.1, 0.15, 0.2, 0.3, np.inf)  # σ_f; inf: only with outliers
 VERTEX_ITERATIONS = 2  # compared over the reference's vertex neighbourhood, on every cell
+CREASE_LEVELS = (0.0, 0.02, 0.05, 0.08, 0.1, 0.15, 0.2)  # s from which the crease iterations run
+SCORE_TIE = 0.01  # mean scores this close are a tie (0.01 of mean score: 1.3 dB on one of 126 cells)
 
 
 def collect() -> None:
@@ -90,25 +93,34 @@ def chosen(cells, rule) -> list[int]:
     for c in cells:
         e = {k: np.asarray(v) for k, v in c["estimate"].items()} if c["estimate"] else None
         k = 0 if e is None else int(rule.normal_filtering(e, c["strength"] or 1.0))
-        out.append(int(rule.normal_filter_iterations_for(k, c["crease_share"])))
+        level = 0.0 if e is None else rule.level(e["sigma"], c["strength"] or 1.0)
+        out.append(int(rule.normal_filter_iterations_for(k, c["crease_share"], level)))
     return out
 
 
 def fit_creases(cells, rule):
-    """The crease rule on top of ``rule``'s level and iterations: for every iteration count and
-    every threshold between two distinct crease shares of the filtered cells, the mean score;
-    the best with no cell worse than the input (a tie: the lower threshold, which the first
-    candidate is). Returns ((score, iterations, threshold, evaluation) of the best, every row)."""
+    """The crease rule on top of ``rule``'s level and iterations: for every iteration count, every
+    threshold between two distinct crease shares of the filtered cells and every level of
+    ``CREASE_LEVELS``, the mean score. Kept: among the rules with no cell worse than the input
+    that score within ``SCORE_TIE`` of the best of them, the fewest iterations (more of them
+    round more of what the training split does not have), and for those the best score, a tie
+    going to the lower threshold and then, as for the level rule, to the higher level, which
+    filters fewer inputs. Returns ((score, iterations, threshold, level, evaluation) of the
+    rule kept, every row)."""
     filtered = [c for c, k in zip(cells, chosen(cells, rule)) if k > 0]
     shares = np.unique([c["crease_share"] for c in filtered])
-    levels = np.concatenate([[np.inf], 0.5 * (shares[1:] + shares[:-1])])
-    best, rows = None, []
+    thresholds = np.concatenate([[np.inf], 0.5 * (shares[1:] + shares[:-1])])
+    rows = []
     for k in ITERATIONS[1:]:
-        for t in levels:
-            ev = evaluate(cells, chosen(cells, dataclasses.replace(rule, crease_share=t, crease_iterations=k)))
-            rows.append((ev["score"] / len(cells), k, t, ev))
-            if ev["worse_than_input"] == 0 and (best is None or ev["score"] > best[3]["score"] + 1e-12):
-                best = rows[-1]
+        for t in thresholds:
+            for level in CREASE_LEVELS:
+                cand = dataclasses.replace(rule, crease_share=t, crease_iterations=k, crease_sigma=level)
+                ev = evaluate(cells, chosen(cells, cand))
+                rows.append((ev["score"] / len(cells), k, t, level, ev))
+    safe = [r for r in rows if r[4]["worse_than_input"] == 0]
+    top = max(r[0] for r in safe)
+    fewest = min(r[1] for r in safe if r[0] >= top - SCORE_TIE)
+    best = max((r for r in safe if r[1] == fewest), key=lambda r: (round(r[0], 9), -r[2], r[3]))
     return best, rows
 
 
@@ -176,7 +188,8 @@ def fit() -> None:
                     best = cand
     off = evaluate(cells, [0] * len(cells))
     ev, k, level = best
-    plain = dataclasses.replace(AUTO_RULE, normal_filter_sigma=level, normal_filter_iterations=k, crease_share=np.inf)
+    plain = dataclasses.replace(AUTO_RULE, normal_filter_sigma=level, normal_filter_iterations=k,
+                                crease_share=np.inf)
     creased, crease_rows = fit_creases(cells, plain)
     if peers:  # (ahead, iterations, level, worse than input) of the rules tried
         tried = [(r[6], r[0], float(r[1]), r[5]) for r in rows]
@@ -193,12 +206,13 @@ def fit() -> None:
         f"score of all, without the margin: {top[1]} iterations from σ_f = {top[2]:g}, "
         f"{top[0]['score'] / len(cells):.3f}, worse on both in {top[0]['worse']} cells.)", "",
         f"**Fitted on creased results** (``crease_share``, with the level and iterations above): "
-        f"{creased[1]} iterations where the solve's result has a crease share of at least {creased[2]:.4f}: mean "
-        f"score {creased[0]:.3f}, worse than the input in {creased[3]['worse_than_input']} cells, better on both "
-        f"SNR and θ than without the stage in {creased[3]['better']}, worse on both in {creased[3]['worse']}.", "",
+        f"{creased[1]} iterations where the solve's result has a crease share of at least {creased[2]:.4f} and "
+        f"s ≥ {creased[3]:g}: mean score {creased[0]:.3f}, worse than the input in "
+        f"{creased[4]['worse_than_input']} cells, better on both SNR and θ than without the stage in "
+        f"{creased[4]['better']}, worse on both in {creased[4]['worse']}.", "",
         f"**Shipped** (`AUTO_RULE`: {AUTO_RULE.normal_filter_iterations} iterations from σ_f = "
         f"{AUTO_RULE.normal_filter_sigma:g}, {AUTO_RULE.crease_iterations} from a crease share of "
-        f"{AUTO_RULE.crease_share:g}): mean score {shipped['score'] / len(cells):.3f}, better in "
+        f"{AUTO_RULE.crease_share:g} and s ≥ {AUTO_RULE.crease_sigma:g}): mean score {shipped['score'] / len(cells):.3f}, better in "
         f"{shipped['better']}, worse in {shipped['worse']}, worse than the input in {shipped['worse_than_input']}.",
         "", (f"Against every peer's defaults on the same cells (`normal_stage.py peers`, "
              f"bench/results/normal_stage_peers.json), ahead on both SNR and θ: {shipped['ahead']} cells with the "
@@ -208,11 +222,11 @@ def fit() -> None:
              f"({safest[1]} iterations from σ_f = {safest[2]:g})." if peers else
              "(No peers' results: `python bench/normal_stage.py peers` adds the cells ahead of every peer.)"),
         "", "## Crease rules tried (the best ten without a cell worse than the input)", "",
-        md_table(["iterations on creased results", "crease share from", "mean score", "better on both",
+        md_table(["iterations on creased results", "crease share from", "s from", "mean score", "better on both",
                   "worse on both", "worse than input"],
-                 [[k, f"{t:.4f}", f"{sc:.3f}", e["better"], e["worse"], e["worse_than_input"]]
-                  for sc, k, t, e in sorted((r for r in crease_rows if r[3]["worse_than_input"] == 0),
-                                            key=lambda r: -r[0])[:10]]),
+                 [[k, f"{t:.4f}", f"{lv:g}", f"{sc:.3f}", e["better"], e["worse"], e["worse_than_input"]]
+                  for sc, k, t, lv, e in sorted((r for r in crease_rows if r[4]["worse_than_input"] == 0),
+                                                key=lambda r: -r[0])[:10]]),
         "", "## Edge against vertex neighbours", "",
         neighbourhoods(cells), "", "## Every rule tried", "",
         md_table(["iterations", "σ_f", "mean score", "better on both", "worse on both", "worse than input"]
