@@ -297,3 +297,22 @@ def test_edges_are_every_undirected_edge_once_computed_once_and_read_only():
     assert t.edges()[0] is a  # the cached arrays, which no caller may change
     with pytest.raises(ValueError):
         a[0] = 0
+
+
+def test_entry_faces_name_the_face_of_each_half_edge_and_none_outside_an_open_edge():
+    from warpframe.meshes import tri_grid
+
+    V, F = tri_grid(4, 3)
+    F = np.vstack([F, F[:1]])  # a duplicated face: its entries hold two half-edges
+    topo = build_topology(F, len(V))
+    owner = topo.entry_faces()
+    m = len(F)
+    for f in range(m):
+        for e in topo.face_entries[f]:
+            # the face recorded holds the same half-edge (one of two for the duplicate)
+            assert e in topo.face_entries[owner[e]] and (owner[e] == f or {f, owner[e]} == {0, m - 1})
+    held = np.zeros(topo.n_entries, dtype=bool)
+    held[topo.face_entries.reshape(-1)] = True
+    assert np.all((owner >= 0) == held) and not owner.flags.writeable
+    plain = build_topology(F[:-1], len(V))  # without the duplicate: -1 exactly on the outer side of the rim
+    assert np.count_nonzero(plain.entry_faces() < 0) == plain.boundary_edges > 0

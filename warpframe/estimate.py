@@ -54,9 +54,10 @@ TINY_LEVEL = 1e-6
 #: Values of white noise sampled for :func:`rough_correlation` (the guard's reference)
 ROUGH_SAMPLES = 1 << 20
 #: :func:`crease_share`: the share of the angles between edge-adjacent face normals held by
-#: their largest ``CREASE_TOP`` fraction, over the pairs of at most ``CREASE_SAMPLE`` faces
+#: their largest ``CREASE_TOP`` fraction, over the pairs of at most ``CREASE_SAMPLE`` faces (above
+#: every training model's 21k faces: the fit saw every pair)
 CREASE_TOP = 0.05
-CREASE_SAMPLE = 200_000
+CREASE_SAMPLE = 50_000
 #: A component of a surface needs this many vertices off its open boundaries for the automatic
 #: parameters to read it, or at least :data:`SMALL_COMPONENT` vertices in all: where they choose
 #: λ or ν, a smaller one keeps its positions and the estimate, the whiteness guard and the solve
@@ -650,9 +651,10 @@ def crease_share(vertices, topology: Topology) -> float:
     and their neighbours. The automatic normal filtering's choice of iterations
     (:meth:`AutoRule.normal_filter_iterations_for`)."""
     pairs = sampled_face_pairs(topology, CREASE_SAMPLE)
-    F = topology.faces
-    V = np.asarray(vertices, dtype=np.float64)
-    a, b = face_normals(V, F[pairs[:, 0]]), face_normals(V, F[pairs[:, 1]])
+    # each face's normal once (a face is in up to four pairs of a sample), both ends in one call
+    faces, which = np.unique(pairs.reshape(-1), return_inverse=True)
+    N = face_normals(np.asarray(vertices, dtype=np.float64), topology.faces[faces])
+    a, b = N[which[0::2]], N[which[1::2]]
     defined = np.any(a != 0, axis=1) & np.any(b != 0, axis=1)  # no zero-area face
     angle = np.arccos(np.clip(np.einsum("ij,ij->i", a[defined], b[defined]), -1.0, 1.0))
     total = float(np.sum(angle))

@@ -99,7 +99,7 @@ def face_adjacency(topo: Topology, order: np.ndarray | None = None) -> tuple[sp.
     the 3m edges and assembling the pairs took 0.63–0.74 s (docs/design.md §7)."""
     he = (topo.face_entries if order is None else np.take(topo.face_entries, order, axis=0)).reshape(-1)
     face = np.repeat(np.arange(len(he) // 3, dtype=np.int32), 3)
-    across, tangled = _faces_across(topo, he, face)
+    across, tangled = _faces_across(topo, he, order)
     rim = topo.open_rim()
     if not tangled.size:
         return _rows_of_table(across), rim
@@ -118,26 +118,25 @@ def sampled_face_pairs(topo: Topology, limit: int) -> np.ndarray:
     """(k, 2) int64 ``(f, g)``: each face ``f`` of an evenly strided sample of at most ``limit``
     faces (every face, below that) with each face ``g`` across one of its simple edges (one
     half-edge in each of its two entries, as :func:`_faces_across`). A pair of two sampled
-    faces is listed from both sides. O(faces) scatter and O(limit) gathers: a statistic's
-    sample, not the adjacency (:func:`face_adjacency`)."""
+    faces is listed from both sides. O(limit) gathers once the topology has its
+    :meth:`~warpframe.topology.Topology.entry_faces`: a statistic's sample, not the adjacency
+    (:func:`face_adjacency`)."""
     m = len(topo.faces)
     if m == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    he_all = topo.face_entries.reshape(-1)
-    owner = np.empty(topo.n_entries, dtype=np.int64)
-    owner[he_all] = np.repeat(np.arange(m), 3)  # the face of an entry's half-edge, where it has one
     sample = np.arange(0, m, -(-m // max(int(limit), 1)))
     he = topo.face_entries[sample].reshape(-1)
     face = np.repeat(sample, 3)
     per_entry = topo.entry_half_edges()
     rev = topo.reverse[he]
     simple = (per_entry[he] == 1) & (per_entry[rev] == 1)
-    return np.stack([face[simple], owner[rev[simple]]], axis=1)
+    return np.stack([face[simple], topo.entry_faces()[rev[simple]].astype(np.int64)], axis=1)
 
 
-def _faces_across(topo: Topology, he: np.ndarray, face: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """For the half-edges ``he`` (their entries) of the faces ``face``: the (m, 3) face across each
-    (-1 where its edge is not simple: one half-edge in each of its two entries), and the
+def _faces_across(topo: Topology, he: np.ndarray, order: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """For the half-edges ``he`` (their entries) of the faces ``topo.faces[order]`` (all faces in
+    their own order when ``order`` is None), three per face: the (m, 3) face across each, in that
+    order (-1 where its edge is not simple: one half-edge in each of its two entries), and the
     positions of the half-edges that are neither simple nor the one face of their edge (tangled:
     non-manifold, flipped, duplicated)."""
     per_entry = topo.entry_half_edges()  # the same counts in any order of the faces
@@ -145,10 +144,12 @@ def _faces_across(topo: Topology, he: np.ndarray, face: np.ndarray) -> tuple[np.
     here, there = per_entry[he], per_entry[rev]
     alone = here + there == 1
     simple = (here == 1) & (there == 1)
-    owner = np.empty(topo.n_entries, dtype=np.int32)
-    owner[he] = face  # the face of an entry's half-edge (used only where it has one: `simple`)
-    across = np.where(simple, owner[rev], -1).reshape(-1, 3)
-    return across, np.flatnonzero(~simple & ~alone)
+    across = np.where(simple, topo.entry_faces()[rev], -1)  # the face of the reverse entry's half-edge
+    if order is not None:  # renumbered: face order[k] is face k here
+        position = np.empty(len(order), dtype=np.int32)
+        position[order] = np.arange(len(order), dtype=np.int32)
+        across = np.where(simple, position[np.maximum(across, 0)], -1)
+    return across.astype(np.int32, copy=False).reshape(-1, 3), np.flatnonzero(~simple & ~alone)
 
 
 def _rows_of_table(across: np.ndarray) -> sp.csr_matrix:

@@ -214,6 +214,21 @@ class Topology:
         per_entry.setflags(write=False)
         return per_entry
 
+    def entry_faces(self) -> np.ndarray:
+        """(2E,) int32 (int64 from 2^31 faces): the face whose half-edge each entry holds
+        (:attr:`face_entries`), one of them where it holds several, -1 where it holds none (the
+        outer side of an open edge). The face across a simple edge is that of its reverse
+        entry. Found once per topology; read-only."""
+        return self._entry_faces
+
+    @cached_property
+    def _entry_faces(self) -> np.ndarray:
+        m = len(self.faces)
+        owner = np.full(self.n_entries, -1, dtype=np.int32 if m < 2**31 else np.int64)
+        owner[self.face_entries] = np.arange(m, dtype=owner.dtype)[:, None]
+        owner.setflags(write=False)
+        return owner
+
     def inside(self) -> np.ndarray:
         """(n,) bool: the vertices that are neither ``BOUNDARY`` nor ``ISOLATED``, those whose
         count the automatic parameters read (``estimate.AUTO_MIN_INTERIOR``)."""
