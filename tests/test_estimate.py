@@ -720,3 +720,15 @@ def test_a_constant_column_changes_no_field_estimate(sphere):
         assert both.sigma == pytest.approx(alone.sigma, rel=1e-12)
         assert both.outlier_ratio == alone.outlier_ratio and both.isolated_outliers == alone.isolated_outliers
     assert wf.FieldNoiseEstimate.from_dict(alone.as_dict()) == alone
+
+
+def test_readable_part_is_the_mesh_itself_or_its_large_components_renumbered():
+    from warpframe.estimate import readable_part
+
+    V, F = icosphere(3)
+    whole = readable_part(build_topology(F, len(V)))
+    assert whole.kept == 0 and np.array_equal(whole.vertices, np.arange(len(V))) and np.array_equal(whole.faces, F)
+    Vb, Fb = box(2)  # a small component beside the sphere: kept where it is, its faces left out
+    both = build_topology(np.vstack([F, Fb + len(V)]), len(V) + len(Vb))
+    part = readable_part(both)
+    assert part.kept == len(Vb) and np.array_equal(part.vertices, np.arange(len(V))) and np.array_equal(part.faces, F)

@@ -708,6 +708,8 @@ class ReadablePart:
 def readable_part(topology: Topology) -> ReadablePart:
     """The vertices and faces of ``topology`` outside :func:`too_small_to_read`."""
     unread = too_small_to_read(topology)
+    if not unread.any():  # every component is read: the mesh itself (no copy of its faces)
+        return ReadablePart(kept=0, vertices=np.arange(topology.n_vertices), faces=topology.faces)
     idx = np.flatnonzero(~unread)
     new_of_old = np.full(topology.n_vertices, -1, dtype=np.int64)
     new_of_old[idx] = np.arange(idx.size)
