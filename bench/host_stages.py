@@ -21,7 +21,8 @@ that run them (whichever of them the package in use has):
 - whiteness: the whiteness guard's test after each solve, `Denoiser._residual_correlation` (its
   kernels on the fast backends) or, before it, `residual_correlation` on the host;
 - normal filter: the normal filtering after the guard, `Denoiser._filter_normals` (its kernels,
-  and their tables on first use) or, before it, `filter_normals` on the host;
+  and their tables on first use) or, before it, `filter_normals` on the host, and the
+  `crease_share` of the kept solve that chooses its iterations;
 - other: the rest of the wall time (normalisation, validation, downloads).
 
 ``--baseline PKGDIR`` runs the same measurement, in the same run and mesh by mesh before this
@@ -63,6 +64,7 @@ WRAPPED = (
     ("whiteness", "warpframe.solver", "residual_correlation"),
     ("normal filter", "warpframe.solver", "Denoiser._filter_normals"),
     ("normal filter", "warpframe.solver", "filter_normals"),
+    ("normal filter", "warpframe.solver", "crease_share"),
 )
 
 
