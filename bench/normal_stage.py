@@ -105,7 +105,8 @@ def fit_creases(cells, rule):
     that score within ``SCORE_TIE`` of the best of them, the fewest iterations (more of them
     round more of what the training split does not have), and for those the best score, a tie
     going to the lower threshold and then, as for the level rule, to the higher level, which
-    filters fewer inputs. Returns ((score, iterations, threshold, level, evaluation) of the
+    filters fewer inputs; the level rule itself (threshold inf) where no crease rule beats it by
+    more than ``SCORE_TIE``. Returns ((score, iterations, threshold, level, evaluation) of the
     rule kept, every row)."""
     filtered = [c for c, k in zip(cells, chosen(cells, rule)) if k > 0]
     shares = np.unique([c["crease_share"] for c in filtered])
@@ -117,8 +118,13 @@ def fit_creases(cells, rule):
                 cand = dataclasses.replace(rule, crease_share=t, crease_iterations=k, crease_sigma=level)
                 ev = evaluate(cells, chosen(cells, cand))
                 rows.append((ev["score"] / len(cells), k, t, level, ev))
-    safe = [r for r in rows if r[4]["worse_than_input"] == 0]
-    top = max(r[0] for r in safe)
+    # the rows of threshold inf are the level rule itself, whatever their k: the crease rules are
+    # the others, and one is kept only where it beats the level rule by more than a tie
+    plain = rows[0]
+    safe = [r for r in rows if r[4]["worse_than_input"] == 0 and np.isfinite(r[2])]
+    top = max((r[0] for r in safe), default=-np.inf)
+    if top <= plain[0] + SCORE_TIE:
+        return plain, rows
     fewest = min(r[1] for r in safe if r[0] >= top - SCORE_TIE)
     best = max((r for r in safe if r[1] == fewest), key=lambda r: (round(r[0], 9), -r[2], r[3]))
     return best, rows

@@ -543,7 +543,8 @@ class AutoRule:
     def parameters(self, estimate: NoiseEstimate, strength: float = 1.0) -> dict:
         """The keywords ``lam``, ``nu``, ``polish``, ``displacement`` and ``normal_filter`` for
         ``estimate``; ``strength`` > 1 treats the noise as that much stronger (smoother
-        results), < 1 weaker."""
+        results), < 1 weaker. ``normal_filter`` is the level rule's choice, before the solve:
+        the Denoiser refines it once the result is known (:meth:`normal_filter_iterations_for`)."""
         e = {k: np.asarray(v) for k, v in estimate.as_dict().items()}
         lam, nu, polish, free = self.choices(e, strength)
         return {"lam": float(lam), "nu": float(nu), "polish": int(polish), "displacement": "free" if free else "normal",
@@ -643,15 +644,18 @@ def residual_correlation(noisy, denoised, topology: Topology, *, frame=None) -> 
 def crease_share(vertices, topology: Topology) -> float:
     """How much of a surface's bending its creases hold: of the angles between the normals of
     faces that share an edge, the share of their sum held by the largest ``CREASE_TOP`` of
-    them (0 without a pair that bends). About 0.2-0.35 on a smooth or detailed surface, whose
-    bending is spread over every edge; 0.35-0.85 on a piecewise flat one (a machined part),
-    where a few edges along its creases hold most of it. Read off a denoiser's result, where the
-    noise no longer spreads the bending; from an evenly strided sample of at most
-    ``CREASE_SAMPLE`` faces of a larger mesh (:func:`~warpframe.normal_filter.sampled_face_pairs`)
-    and their neighbours. The automatic normal filtering's choice of iterations
+    them (0 without a pair that bends). About 0.05 on an evenly bent surface (a sphere), where
+    every edge bends alike; on the denoised training cells (``bench/results/normal_stage.json``)
+    0.19-0.38 on the organic models, whose bending follows their detail, and 0.36-0.68 on the
+    machined parts, where a few edges along their creases hold most of it; 1 on a clean box.
+    Read off a denoiser's result, where the noise no longer spreads the bending; from an evenly
+    strided sample of at most ``CREASE_SAMPLE`` faces of a larger mesh and their neighbours
+    (:func:`~warpframe.normal_filter.sampled_face_pairs`: a pair of two sampled faces counts from
+    both sides, which rounds the count of the largest differently only on a mesh of a few
+    dozen pairs). The automatic normal filtering's choice of iterations
     (:meth:`AutoRule.normal_filter_iterations_for`)."""
     pairs = sampled_face_pairs(topology, CREASE_SAMPLE)
-    # each face's normal once (a face is in up to four pairs of a sample), both ends in one call
+    # each face's normal once (a face is in up to six pairs of a sample), both ends in one call
     faces, which = np.unique(pairs.reshape(-1), return_inverse=True)
     N = face_normals(np.asarray(vertices, dtype=np.float64), topology.faces[faces])
     a, b = N[which[0::2]], N[which[1::2]]
