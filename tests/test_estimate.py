@@ -732,3 +732,30 @@ def test_readable_part_is_the_mesh_itself_or_its_large_components_renumbered():
     both = build_topology(np.vstack([F, Fb + len(V)]), len(V) + len(Vb))
     part = readable_part(both)
     assert part.kept == len(Vb) and np.array_equal(part.vertices, np.arange(len(V))) and np.array_equal(part.faces, F)
+
+
+def test_the_shipped_crease_rule_is_the_fit_of_the_committed_training_cells():
+    # bench/normal_stage.py's fit on its stored cells: the shipped constants must score what the
+    # committed report says the fitted rule scores, with no training cell worse than its input
+    import json
+    import re
+    from pathlib import Path
+
+    bench = Path(__file__).resolve().parents[1] / "bench"
+    sys.path.insert(0, str(bench))
+    try:
+        import normal_stage
+    finally:
+        sys.path.remove(str(bench))
+    cells = json.loads((bench / "results" / "normal_stage.json").read_text())["cells"]
+    report = (bench / "results" / "normal_stage.md").read_text()
+    fitted = re.search(r"\*\*Fitted on creased results\*\*.*?(\d+) iterations where .*? at least ([\d.]+) and "
+                       r"s ≥ ([\d.]+): mean score ([\d.]+)", report)
+    k, share, level, score = int(fitted[1]), float(fitted[2]), float(fitted[3]), float(fitted[4])
+    assert (AUTO_RULE.crease_iterations, AUTO_RULE.crease_sigma) == (k, level)
+    shipped = normal_stage.evaluate(cells, normal_stage.chosen(cells, AUTO_RULE))
+    assert shipped["score"] / len(cells) == pytest.approx(score, abs=5e-4) and shipped["worse_than_input"] == 0
+    # the shipped threshold lies in the fitted one's interval of equal score: no stored share between them
+    shares = [c["crease_share"] for c in cells]
+    lo, hi = sorted((AUTO_RULE.crease_share, share))
+    assert not any(lo <= s < hi for s in shares)
