@@ -125,12 +125,20 @@ def sampled_face_pairs(topo: Topology, limit: int) -> np.ndarray:
     if m == 0:
         return np.zeros((0, 2), dtype=np.int64)
     sample = np.arange(0, m, -(-m // max(int(limit), 1)))
-    he = topo.face_entries[sample].reshape(-1)
-    face = np.repeat(sample, 3)
-    per_entry = topo.entry_half_edges()
+    across, simple, _ = _across_entries(topo, topo.face_entries[sample].reshape(-1))
+    return np.stack([np.repeat(sample, 3)[simple], across[simple].astype(np.int64)], axis=1)
+
+
+def _across_entries(topo: Topology, he: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For the half-edges ``he`` (their entries): the face across each in the topology's own face
+    order (-1 where its edge is not simple), and the masks of the simple ones (one half-edge in
+    each of its two entries) and of those alone on their edge (an open edge)."""
+    per_entry = topo.entry_half_edges()  # the same counts in any order of the faces
     rev = topo.reverse[he]
-    simple = (per_entry[he] == 1) & (per_entry[rev] == 1)
-    return np.stack([face[simple], topo.entry_faces()[rev[simple]].astype(np.int64)], axis=1)
+    here, there = per_entry[he], per_entry[rev]
+    simple = (here == 1) & (there == 1)
+    across = np.where(simple, topo.entry_faces()[rev], -1)  # the face of the reverse entry's half-edge
+    return across, simple, here + there == 1
 
 
 def _faces_across(topo: Topology, he: np.ndarray, order: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -139,12 +147,7 @@ def _faces_across(topo: Topology, he: np.ndarray, order: np.ndarray | None) -> t
     order (-1 where its edge is not simple: one half-edge in each of its two entries), and the
     positions of the half-edges that are neither simple nor the one face of their edge (tangled:
     non-manifold, flipped, duplicated)."""
-    per_entry = topo.entry_half_edges()  # the same counts in any order of the faces
-    rev = topo.reverse[he]
-    here, there = per_entry[he], per_entry[rev]
-    alone = here + there == 1
-    simple = (here == 1) & (there == 1)
-    across = np.where(simple, topo.entry_faces()[rev], -1)  # the face of the reverse entry's half-edge
+    across, simple, alone = _across_entries(topo, he)
     if order is not None:  # renumbered: face order[k] is face k here
         position = np.empty(len(order), dtype=np.int32)
         position[order] = np.arange(len(order), dtype=np.int32)
