@@ -610,7 +610,7 @@ class Denoiser:
             return kept
         share = crease_share(res.vertices, self.topology)
         res.params["crease_share"] = share
-        level = AUTO_RULE.level(noise.sigma, 1.0 if strength is None else strength)
+        level = AUTO_RULE.level(noise.sigma, strength)  # with an estimate, the guard always keeps a strength
         iterations = int(AUTO_RULE.normal_filter_iterations_for(kept.normal_filter, share, level))
         res.params["normal_filter"] = iterations
         return replace(kept, normal_filter=iterations)
